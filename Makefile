@@ -1,0 +1,29 @@
+# Two commands on a fresh clone:  make paper   (the five flights + Table I)   and   make test
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+SPEED ?= 20
+
+.PHONY: paper test lint bench clean
+
+$(BIN)/sitl-harness: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@
+
+paper: $(BIN)/sitl-harness
+	$(BIN)/sitl-harness scenario run --all --sim-speed $(SPEED) --out runs/paper
+
+test: $(BIN)/sitl-harness
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/pytest
+
+bench: $(BIN)/sitl-harness
+	$(BIN)/python bench/bench_physics.py
+	$(BIN)/python bench/bench_speed.py
+	$(BIN)/python bench/bench_five_flights.py
+
+clean:
+	rm -rf $(VENV) runs

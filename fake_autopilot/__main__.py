@@ -1,0 +1,144 @@
+"""``fake-autopilot`` / ``python -m fake_autopilot``: run one simulated PX4 quadrotor."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import sys
+from pathlib import Path
+
+from .autopilot import PX4_SITL_HOME, AutopilotConfig, FakeAutopilot
+from .link import LinkError
+from .params import ParamError
+
+
+class UsageError(Exception):
+    pass
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT_AMSL, got {text!r}")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not numbers: {text!r}") from None
+    if not all(math.isfinite(v) for v in (lat, lon, alt)):
+        raise argparse.ArgumentTypeError(f"coordinates must be finite, got {text!r}")
+    if not -90 <= lat <= 90:
+        raise argparse.ArgumentTypeError(f"latitude {lat} outside [-90, 90]")
+    if not -180 <= lon <= 180:
+        raise argparse.ArgumentTypeError(f"longitude {lon} outside [-180, 180]")
+    if not -500 <= alt <= 9000:
+        raise argparse.ArgumentTypeError(f"altitude {alt} m AMSL outside [-500, 9000]")
+    return lat, lon, alt
+
+
+def _speed(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or not 0.05 <= v <= 200:
+        raise argparse.ArgumentTypeError(f"speed factor must be in [0.05, 200], got {text}")
+    return v
+
+
+def _param(text: str) -> tuple[str, float]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    name, value = text.split("=", 1)
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fake-autopilot",
+        description="A PX4-compatible MAVLink quadrotor with 6-DOF dynamics, for MAVSDK and "
+        "any MAVLink client. Sim time runs --speed times wall time.",
+    )
+    p.add_argument("--connect", default="udpout:127.0.0.1:14540",
+                   help="udpout:HOST:PORT (send to a listening GCS; PX4 SITL convention) or "
+                   "udpin:HOST:PORT (listen; port 0 = any free port). Default: %(default)s")
+    p.add_argument("--home", type=_home, default=PX4_SITL_HOME, metavar="LAT,LON,ALT_AMSL",
+                   help="start/home position (default: PX4 SITL's 47.397742,8.545594,488)")
+    p.add_argument("--speed", type=_speed, default=1.0, help="sim speed factor (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random source")
+    p.add_argument("--params", type=Path, metavar="FILE", help="parameter file (NAME VALUE lines)")
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                   help="set one parameter (repeatable)")
+    p.add_argument("--truth-log", type=Path, metavar="CSV", help="write ground truth here")
+    p.add_argument("--tlog", type=Path, metavar="FILE", help="record every MAVLink frame (.tlog)")
+    p.add_argument("--faults", type=Path, metavar="JSON",
+                   help="GPS fault timeline: a JSON list of {kind, at_s, duration_s, ...}")
+    p.add_argument("--allow-remote", action="store_true", help="allow a non-loopback address")
+    p.add_argument("--exit-after-gcs-loss", type=float, default=0.0, metavar="S",
+                   help="exit after S wall seconds without a GCS heartbeat (0 = never)")
+    p.add_argument("--ready-json", action="store_true",
+                   help="print one JSON line {ready, port, pid} to stdout when listening")
+    p.add_argument("--log-level", default="warning",
+                   choices=["debug", "info", "warning", "error"], help="log level")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
+    faults = []
+    if args.faults:
+        try:
+            faults = json.loads(args.faults.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise UsageError(f"--faults {args.faults}: {e}") from None
+        if not isinstance(faults, list):
+            raise UsageError(f"--faults {args.faults}: expected a JSON list")
+    return AutopilotConfig(
+        connect=args.connect,
+        home=args.home,
+        speed=args.speed,
+        seed=args.seed,
+        params_file=args.params,
+        param_overrides=dict(args.param),
+        truth_log=args.truth_log,
+        tlog=args.tlog,
+        allow_remote=args.allow_remote,
+        exit_after_gcs_loss_s=args.exit_after_gcs_loss,
+        faults=faults,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="fake-autopilot: %(message)s")
+    try:
+        ap = FakeAutopilot(config_from_args(args))
+    except (LinkError, ParamError, UsageError, OSError) as e:
+        print(f"fake-autopilot: error: {e}", file=sys.stderr)
+        return 2
+
+    def _stop(signum, frame):  # noqa: ARG001
+        ap.stop()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    if args.ready_json:
+        print(json.dumps({"ready": True, "port": ap.local_port, "pid": _pid()}), flush=True)
+    logging.info("running at %sx, link %s (local port %d)", args.speed, args.connect, ap.local_port)
+    ap.run()
+    return 0
+
+
+def _pid() -> int:
+    import os
+
+    return os.getpid()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

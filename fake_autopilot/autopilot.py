@@ -1,0 +1,575 @@
+"""The fake autopilot process: link -> commander -> control -> mixer -> dynamics -> sensors ->
+estimator -> link, paced by the sim clock.
+
+``FakeAutopilot(config).run()`` blocks until ``stop()`` (or SIGINT/SIGTERM in the CLI).
+Ground truth for the harness goes to an optional CSV truth log (``truth_log``), flushed as it
+is written, and to HIL_STATE_QUATERNION on request (MAVSDK ``Telemetry.ground_truth``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import random
+import select
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from . import commander as cmdr
+from . import modes
+from .clock import SimClock
+from .commander import Commander, OffboardSetpoint
+from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
+from .geodesy import GeoOrigin
+from .link import Endpoint, LinkFaults, MavlinkLink, TlogWriter
+from .mavlink import mav
+from .params import INT32, ParamError, ParamTable
+from .sensors import GpsFault, GpsFaultKind
+from .simulation import Simulation, quat_to_euler
+from .telemetry import Telemetry
+
+NAN = float("nan")
+PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
+
+# MAV_CMD
+CMD_NAV_LAND, CMD_NAV_TAKEOFF, CMD_DO_SET_MODE, CMD_DO_CHANGE_SPEED = 21, 22, 176, 178
+CMD_DO_SET_HOME, CMD_DO_REPOSITION, CMD_ARM_DISARM, CMD_INJECT_FAILURE = 179, 192, 400, 420
+CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 511, 512, 520
+CMD_NAV_RTL, CMD_FLIGHTTERMINATION, CMD_PREFLIGHT_REBOOT = 20, 185, 246
+
+# FAILURE_UNIT / FAILURE_TYPE
+FAILURE_UNIT_GPS = 4
+FAILURE_TYPES = {
+    1: GpsFaultKind.OFF,
+    2: GpsFaultKind.STUCK,
+    3: GpsFaultKind.DEGRADED,  # GARBAGE
+    4: GpsFaultKind.JUMP,  # WRONG (a drift when SIM_GPS_DRIFT > 0)
+    5: GpsFaultKind.SLOW,
+    6: GpsFaultKind.DELAYED,
+    7: GpsFaultKind.INTERMITTENT,
+}
+
+TRUTH_COLUMNS = (
+    "t", "lat", "lon", "alt", "n", "e", "d", "vn", "ve", "vd", "roll", "pitch", "yaw",
+    "est_n", "est_e", "est_d", "est_vn", "est_ve", "est_vd", "est_lat", "est_lon",
+    "gps_fix", "gps_sats", "eph", "pos_valid", "armed", "mode", "landed_state",
+    "wind_n", "wind_e", "battery_pct",
+)  # fmt: skip
+
+
+def _finite(x: float) -> bool:
+    return x is not None and math.isfinite(x)
+
+
+@dataclass
+class AutopilotConfig:
+    connect: str = "udpout:127.0.0.1:14540"
+    home: tuple[float, float, float] = PX4_SITL_HOME
+    speed: float = 1.0
+    seed: int = 0
+    params_file: Path | None = None
+    param_overrides: dict[str, float] = field(default_factory=dict)
+    truth_log: Path | None = None
+    truth_rate_hz: float = 50.0
+    tlog: Path | None = None
+    allow_remote: bool = False
+    physics_hz: float = 250.0
+    exit_after_gcs_loss_s: float = 0.0  # wall seconds; 0 = never (a launcher sets it)
+    faults: list[dict[str, Any]] = field(default_factory=list)  # sim-time GPS fault timeline
+
+
+class FakeAutopilot:
+    """One simulated PX4 quadrotor on one MAVLink link."""
+
+    def __init__(self, config: AutopilotConfig) -> None:
+        self.config = config
+        self.params = ParamTable()
+        if config.params_file:
+            self.params.load_file(config.params_file)
+        for k, v in config.param_overrides.items():
+            self.params.set(k, v)
+        self.rng = random.Random(config.seed)
+        lat, lon, alt = config.home
+        self.origin = GeoOrigin(lat, lon, alt)
+        self.endpoint = Endpoint.parse(config.connect, config.allow_remote)
+        self.sim = Simulation(self.origin, self.params, self.rng, dt=1.0 / config.physics_hz)
+        self.params.set("MPC_THR_HOVER", round(self.sim.vehicle.hover_thrust_fraction, 3))
+        self.commander = Commander(self.params, self.sim, self._status, self._mode_changed)
+        self.telemetry = Telemetry(self)
+        self.clock = SimClock(speed=config.speed, dt=self.sim.dt)
+        self.epoch0 = time.time()
+        tlog = TlogWriter(config.tlog, self.epoch0) if config.tlog else None
+        self.link = MavlinkLink(self.endpoint, 1, 1, random.Random(config.seed + 1), None, tlog)
+        self.link.faults = self._link_faults()
+        self.params.on_change(self._param_changed)
+        self._stop = threading.Event()
+        self._hb_now = False
+        self._outbox: list[Any] = []
+        self._rebroadcast: list[tuple[float, str]] = []
+        self._pending_failures: list[tuple[float, GpsFault | None, str]] = []
+        self._timeline = sorted(config.faults, key=lambda f: float(f.get("at_s", 0.0)))
+        self._truth_f: TextIO | None = None
+        self._truth_w: Any = None
+        self._next_truth = 0.0
+        self._last_gcs_wall = None
+        self.ready = threading.Event()
+        if config.truth_log:
+            self._truth_f = open(config.truth_log, "w", newline="")  # noqa: SIM115
+            self._truth_w = csv.writer(self._truth_f)
+            self._truth_w.writerow(TRUTH_COLUMNS)
+
+    # -- public --------------------------------------------------------------------------------
+    def epoch_s(self, t_sim: float) -> float:
+        return self.epoch0 + t_sim
+
+    @property
+    def local_port(self) -> int:
+        return self.link.local_port
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> None:
+        """Main loop until stopped. Steps owed by the clock are run; the socket is drained
+        between steps so commands are handled with at most one step of delay."""
+        self.ready.set()
+        clock, sim, link = self.clock, self.sim, self.link
+        try:
+            while not self._stop.is_set():
+                wait = clock.wall_until_next_step()
+                if wait > 0:
+                    select.select([link.sock], [], [], min(wait, 0.05))
+                for msg in link.receive(sim.t):
+                    self._handle(msg)
+                steps = min(clock.due_steps(), 50)
+                for _ in range(steps):
+                    self._step()
+                    if steps > 5:
+                        for msg in link.receive(sim.t):
+                            self._handle(msg)
+                if steps:
+                    self._flush()
+                if self._gcs_gone():
+                    break
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        if self._truth_f:
+            self._truth_f.close()
+            self._truth_f = None
+        self.link.close()
+
+    # -- one step ------------------------------------------------------------------------------
+    def _step(self) -> None:
+        sim, c = self.sim, self.commander
+        self._run_timeline()
+        setpoint = c.update(sim.dt)
+        sim.step(setpoint, c.armed)
+        self.clock.advance()
+        for t_ev, ev in sim.gps_events:
+            self._status(cmdr.WARNING if ev == "reset" else cmdr.INFO,
+                         "EKF: position reset to GPS" if ev == "reset" else "EKF: GPS fusion resumed")
+        sim.gps_events.clear()
+        t = sim.t
+        wall = time.monotonic()
+        if self._hb_now:
+            self._hb_now = False
+            self._outbox.append(self.telemetry.heartbeat())
+            self._outbox.append(self.telemetry.extended_sys_state())
+        self._outbox.extend(self.telemetry.due(t, wall))
+        while self._rebroadcast and self._rebroadcast[0][0] <= t:
+            self._outbox.append(self._param_value(self._rebroadcast.pop(0)[1]))
+        if self._truth_w and t + 1e-9 >= self._next_truth:
+            self._next_truth = t + 1.0 / self.config.truth_rate_hz
+            self._write_truth()
+        for msg in self._outbox:
+            link_send = self.link.send
+            link_send(msg, t)
+        self._outbox.clear()
+
+    def _flush(self) -> None:
+        if self._truth_f:
+            self._truth_f.flush()
+        if self.link.tlog:
+            self.link.tlog.flush()
+
+    def _write_truth(self) -> None:
+        sim, c = self.sim, self.commander
+        s, e = sim.truth, sim.est
+        lat, lon, alt = self.origin.to_geodetic(s.pn, s.pe, s.pd)
+        elat, elon, _ = self.origin.to_geodetic(e.pn, e.pe, e.pd)
+        roll, pitch, yaw = quat_to_euler(s.qw, s.qx, s.qy, s.qz)
+        fix = sim.gps.last_output
+        self._truth_w.writerow((
+            f"{sim.t:.3f}", f"{lat:.9f}", f"{lon:.9f}", f"{alt:.3f}",
+            f"{s.pn:.4f}", f"{s.pe:.4f}", f"{s.pd:.4f}", f"{s.vn:.4f}", f"{s.ve:.4f}", f"{s.vd:.4f}",
+            f"{roll:.5f}", f"{pitch:.5f}", f"{yaw:.5f}",
+            f"{e.pn:.4f}", f"{e.pe:.4f}", f"{e.pd:.4f}", f"{e.vn:.4f}", f"{e.ve:.4f}", f"{e.vd:.4f}",
+            f"{elat:.9f}", f"{elon:.9f}",
+            fix.fix_type if fix else 0, fix.satellites if fix else 0, f"{e.eph:.3f}",
+            int(e.global_valid(sim.t)), int(c.armed), modes.name(c.mode), c.landed_state,
+            f"{sim.wind_ned[0]:.3f}", f"{sim.wind_ned[1]:.3f}", f"{sim.battery.remaining_pct:.2f}",
+        ))  # fmt: skip
+
+    def _gcs_gone(self) -> bool:
+        limit = self.config.exit_after_gcs_loss_s
+        if limit <= 0 or self._last_gcs_wall is None:
+            return False
+        return time.monotonic() - self._last_gcs_wall > limit
+
+    # -- callbacks from the commander ----------------------------------------------------------
+    def _status(self, severity: int, text: str) -> None:
+        self.commander.events.append((self.sim.t, text))
+        self._outbox.append(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+
+    def _mode_changed(self) -> None:
+        self._hb_now = True
+
+    def _link_faults(self) -> LinkFaults:
+        p = self.params
+        return LinkFaults(
+            p["SIM_LINK_LOSS"], p["SIM_LINK_ULOSS"], p["SIM_LINK_LAT"], p["SIM_LINK_JIT"]
+        )
+
+    def _param_changed(self, name: str, value: float) -> None:
+        self.sim.apply_params()
+        if name.startswith("SIM_LINK"):
+            outages = self.link.faults.outages
+            self.link.faults = self._link_faults()
+            self.link.faults.outages = outages
+        # PX4 re-broadcasts changed params shortly after the update (protocol note §9/§10).
+        self._rebroadcast.append((self.sim.t + 0.02, name))
+
+    # -- GPS fault timeline (sim time) ---------------------------------------------------------
+    def _run_timeline(self) -> None:
+        t = self.sim.t
+        while self._timeline and float(self._timeline[0].get("at_s", 0.0)) <= t:
+            spec = dict(self._timeline.pop(0))
+            kind = GpsFaultKind(spec.pop("kind"))
+            spec.pop("at_s", None)
+            duration = float(spec.pop("duration_s", 0.0))
+            self.set_gps_fault(GpsFault(kind, t, **spec), source="timeline")
+            if duration > 0:
+                self._timeline.append({"kind": "clear", "at_s": t + duration})
+                self._timeline.sort(key=lambda f: float(f.get("at_s", 0.0)))
+        while self._timeline and self._timeline[0].get("kind") == "clear":
+            if float(self._timeline[0]["at_s"]) > t:
+                break
+            self._timeline.pop(0)
+            self.set_gps_fault(None, source="timeline")
+
+    def set_gps_fault(self, fault: GpsFault | None, source: str) -> None:
+        self.sim.gps.set_fault(fault)
+        if fault is None:
+            self._status(cmdr.INFO, f"GPS fault cleared ({source})")
+        else:
+            self._status(cmdr.WARNING, f"GPS fault injected: {fault.kind.value} ({source})")
+
+    # -- message dispatch ----------------------------------------------------------------------
+    def _handle(self, msg: Any) -> None:
+        mid = msg.get_msgId()
+        if mid < 0:
+            return
+        src = msg.get_srcSystem()
+        if src == 0:
+            return
+        if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            if msg.type == mav.MAV_TYPE_GCS:
+                self._last_gcs_wall = time.monotonic()
+            return
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, 1):
+            return
+        handler = self._handlers.get(mid)
+        if handler:
+            handler(self, msg)
+
+    def _ack(self, msg: Any, result: int, progress: int = 0) -> None:
+        self._outbox.append(
+            mav.MAVLink_command_ack_message(
+                msg.command, result, progress, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    def _on_command(self, msg: Any) -> None:
+        if getattr(msg, "target_component", 0) not in (0, 1):
+            return
+        result = self._command(msg)
+        if result is not None:
+            self._ack(msg, result)
+
+    def _command(self, msg: Any) -> int | None:
+        c = self.commander
+        cmd = msg.command
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        is_int = msg.get_msgId() == mav.MAVLINK_MSG_ID_COMMAND_INT
+        if is_int:
+            p += [msg.x, msg.y, msg.z]
+        else:
+            p += [msg.param5, msg.param6, msg.param7]
+        if cmd == CMD_ARM_DISARM:
+            if not _finite(p[0]):
+                return cmdr.DENIED
+            forced = _finite(p[1]) and int(p[1]) == cmdr.FORCE_MAGIC
+            return c.arm(forced) if p[0] >= 0.5 else c.disarm(forced, "external command")
+        if cmd == CMD_NAV_TAKEOFF:
+            return c.takeoff(p[6])
+        if cmd == CMD_NAV_LAND:
+            return c.land()
+        if cmd == CMD_NAV_RTL:
+            return c.set_mode(modes.Main.AUTO, modes.Sub.RTL)
+        if cmd == CMD_DO_SET_MODE:
+            if not (_finite(p[0]) and _finite(p[1])):
+                return cmdr.DENIED
+            if not int(p[0]) & 1:
+                return cmdr.UNSUPPORTED
+            return c.set_mode(int(p[1]), int(p[2]) if _finite(p[2]) else 0)
+        if cmd == CMD_DO_REPOSITION:
+            return self._reposition(p, is_int)
+        if cmd == CMD_DO_CHANGE_SPEED:
+            return c.change_speed(p[1])
+        if cmd == CMD_DO_SET_HOME:
+            return self._set_home(p, is_int)
+        if cmd == CMD_REQUEST_MESSAGE:
+            return self._request_message(msg, p[0])
+        if cmd == CMD_REQUEST_CAPABILITIES:
+            self._ack(msg, cmdr.ACCEPTED)
+            self._outbox.append(self.telemetry.autopilot_version())
+            return None
+        if cmd == CMD_SET_MESSAGE_INTERVAL:
+            if not (_finite(p[0]) and _finite(p[1])):
+                return cmdr.DENIED
+            return cmdr.ACCEPTED if self.telemetry.set_interval(int(p[0]), p[1]) else cmdr.UNSUPPORTED
+        if cmd == CMD_INJECT_FAILURE:
+            return self._inject_failure(p)
+        if cmd == CMD_FLIGHTTERMINATION:
+            if not c.armed:
+                return cmdr.DENIED
+            if _finite(p[0]) and p[0] >= 0.5:
+                c.disarm(True, "flight termination")
+            return cmdr.ACCEPTED
+        return cmdr.UNSUPPORTED
+
+    def _latlon(self, p: list[float], is_int: bool) -> tuple[float, float]:
+        lat, lon = p[4], p[5]
+        if is_int:
+            lat, lon = lat * 1e-7, lon * 1e-7
+        return lat, lon
+
+    def _reposition(self, p: list[float], is_int: bool) -> int:
+        c = self.commander
+        est = self.sim.est
+        lat, lon = self._latlon(p, is_int)
+        if not (_finite(lat) and _finite(lon)) or (is_int and p[4] == 0 and p[5] == 0):
+            n, e = c.carrot.n, c.carrot.e
+        else:
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                return cmdr.DENIED
+            n, e, _ = self.origin.to_ned(lat, lon, self.origin.alt_m)
+        alt = p[6]
+        d = self.origin.alt_m - alt if _finite(alt) else est.pd
+        if _finite(p[0]) and p[0] > 0:
+            c.change_speed(p[0])
+        return c.reposition(n, e, d, p[3])
+
+    def _set_home(self, p: list[float], is_int: bool) -> int:
+        c = self.commander
+        if _finite(p[0]) and p[0] >= 0.5:
+            c.set_home_here()
+        else:
+            lat, lon = self._latlon(p, is_int)
+            if not all(_finite(x) for x in (lat, lon, p[6])):
+                return cmdr.DENIED
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                return cmdr.DENIED
+            c.home_ned = self.origin.to_ned(lat, lon, p[6])
+            c.home_set_count += 1
+        self._outbox.append(self.telemetry.home_position())
+        return cmdr.ACCEPTED
+
+    def _request_message(self, msg: Any, msg_id: float) -> int | None:
+        if not _finite(msg_id):
+            return cmdr.DENIED
+        built = self.telemetry.build(int(msg_id))
+        if built is None:
+            return cmdr.UNSUPPORTED
+        self._ack(msg, cmdr.ACCEPTED)
+        self._outbox.append(built)
+        return None
+
+    def _inject_failure(self, p: list[float]) -> int:
+        if int(self.params["SYS_FAILURE_EN"]) != 1:
+            self._status(cmdr.WARNING, "Failure injection denied: SYS_FAILURE_EN is 0")
+            return cmdr.DENIED
+        if not (_finite(p[0]) and _finite(p[1])):
+            return cmdr.DENIED
+        unit, ftype = int(p[0]), int(p[1])
+        if unit != FAILURE_UNIT_GPS:
+            return cmdr.UNSUPPORTED
+        if ftype == 0:
+            self.set_gps_fault(None, source="MAV_CMD_INJECT_FAILURE")
+            return cmdr.ACCEPTED
+        kind = FAILURE_TYPES.get(ftype)
+        if kind is None:
+            return cmdr.UNSUPPORTED
+        pr = self.params
+        if kind == GpsFaultKind.JUMP and pr["SIM_GPS_DRIFT"] > 0:
+            kind = GpsFaultKind.DRIFT
+        fault = GpsFault(kind, self.sim.t, jump_m=pr["SIM_GPS_JUMP"], drift_m_s=pr["SIM_GPS_DRIFT"])
+        self.set_gps_fault(fault, source="MAV_CMD_INJECT_FAILURE")
+        return cmdr.ACCEPTED
+
+    # -- offboard setpoints --------------------------------------------------------------------
+    def _on_position_target_local(self, msg: Any) -> None:
+        if msg.target_component not in (0, 1):
+            return
+        m = msg.type_mask
+        frame = msg.coordinate_frame
+        pos = tuple(NAN if m & b else v for b, v in ((1, msg.x), (2, msg.y), (4, msg.z)))
+        vel = tuple(NAN if m & b else v for b, v in ((8, msg.vx), (16, msg.vy), (32, msg.vz)))
+        acc = tuple(NAN if m & b else v for b, v in ((64, msg.afx), (128, msg.afy), (256, msg.afz)))
+        yaw = NAN if m & 1024 else msg.yaw
+        yaw_rate = NAN if m & 2048 else msg.yaw_rate
+        est = self.sim.est
+        if frame == mav.MAV_FRAME_LOCAL_OFFSET_NED:
+            pos = tuple(
+                NAN if math.isnan(v) else v + o for v, o in zip(pos, (est.pn, est.pe, est.pd))
+            )
+        kind = (
+            "position" if not math.isnan(pos[0]) or not math.isnan(pos[2]) else
+            "velocity" if not all(math.isnan(v) for v in vel) else
+            "acceleration"
+        )  # fmt: skip
+        sp = TrajectorySetpoint(pos, vel, acc, yaw, yaw_rate)
+        ob = OffboardSetpoint(sp, kind, self.sim.t)
+        if frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED, mav.MAV_FRAME_BODY_FRD):
+            ob.body_velocity = (
+                0.0 if math.isnan(vel[0]) else vel[0],
+                0.0 if math.isnan(vel[1]) else vel[1],
+                0.0 if math.isnan(vel[2]) else vel[2],
+            )
+            ob.body_yaw_rate = 0.0 if math.isnan(yaw_rate) else yaw_rate
+            sp.position = (NAN, NAN, NAN)
+        self.commander.set_offboard(ob)
+
+    def _on_position_target_global(self, msg: Any) -> None:
+        if msg.target_component not in (0, 1):
+            return
+        m = msg.type_mask
+        lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
+        c = self.commander
+        if msg.coordinate_frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            home_amsl = self.origin.alt_m - (c.home_ned[2] if c.home_ned else 0.0)
+            alt = home_amsl + msg.alt
+        else:  # AMSL (terrain frames are taken as AMSL: flat world)
+            alt = msg.alt
+        n, e, d = self.origin.to_ned(lat, lon, alt)
+        pos = (NAN, NAN, NAN) if m & 7 == 7 else (n, e, d)
+        vel = tuple(NAN if m & b else v for b, v in ((8, msg.vx), (16, msg.vy), (32, msg.vz)))
+        yaw = NAN if m & 1024 else msg.yaw
+        sp = TrajectorySetpoint(pos, vel, (NAN, NAN, NAN), yaw, NAN if m & 2048 else msg.yaw_rate)
+        c.set_offboard(OffboardSetpoint(sp, "position", self.sim.t))
+
+    def _on_attitude_target(self, msg: Any) -> None:
+        if msg.target_component not in (0, 1):
+            return
+        m = msg.type_mask
+        thrust = min(1.0, max(0.0, msg.thrust)) if _finite(msg.thrust) else 0.0
+        if m & 128 == 0 and all(_finite(x) for x in msg.q) and any(msg.q):
+            qw, qx, qy, qz = msg.q
+            norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            sp: Any = AttitudeSetpoint(qw / norm, qx / norm, qy / norm, qz / norm, thrust)
+            kind = "attitude"
+        else:
+            rates = [
+                0.0 if (m & b or not _finite(v)) else v
+                for b, v in ((1, msg.body_roll_rate), (2, msg.body_pitch_rate), (4, msg.body_yaw_rate))
+            ]
+            sp = RateSetpoint(rates[0], rates[1], rates[2], thrust)
+            kind = "rate"
+        self.commander.set_offboard(OffboardSetpoint(sp, kind, self.sim.t))
+
+    # -- parameters ----------------------------------------------------------------------------
+    def _param_value(self, name: str) -> Any:
+        pt = self.params
+        return mav.MAVLink_param_value_message(
+            name.encode(), pt.wire_value(name), pt.defs[name].type, len(pt.names), pt.index(name)
+        )
+
+    def _param_error(self, msg: Any, name: str, index: int, error: int) -> None:
+        self._outbox.append(
+            mav.MAVLink_param_error_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), name.encode(), index, error
+            )
+        )
+
+    @staticmethod
+    def _param_name(raw: Any) -> str:
+        if isinstance(raw, bytes):
+            raw = raw.decode(errors="replace")
+        return raw.split("\x00", 1)[0]
+
+    def _on_param_request_list(self, msg: Any) -> None:
+        if msg.target_component not in (0, 1):
+            return
+        for name in self.params.names:
+            self._outbox.append(self._param_value(name))
+
+    def _on_param_request_read(self, msg: Any) -> None:
+        if msg.target_component not in (0, 1):
+            return
+        name = self._param_name(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index >= len(self.params.names):
+                self._param_error(msg, name, msg.param_index, mav.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+                return
+            name = self.params.names[msg.param_index]
+        if name not in self.params:
+            self._param_error(msg, name, -1, mav.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+            return
+        self._outbox.append(self._param_value(name))
+
+    def _on_param_set(self, msg: Any) -> None:
+        if msg.target_component not in (0, 1):
+            return
+        name = self._param_name(msg.param_id)
+        pt = self.params
+        if name not in pt:
+            self._param_error(msg, name, -1, mav.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+            return
+        value = pt.from_wire(name, msg.param_value, msg.param_type)
+        if (pt.defs[name].type == INT32) != (msg.param_type != mav.MAV_PARAM_TYPE_REAL32):
+            # Type mismatch: answer with the real type; MAVSDK reports WRONG_TYPE.
+            self._outbox.append(self._param_value(name))
+            return
+        try:
+            pt.set(name, value)
+        except ParamError as e:
+            self._status(cmdr.WARNING, f"Param rejected: {e}"[:50])
+            self._param_error(msg, name, pt.index(name), mav.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
+            return
+        self._outbox.append(self._param_value(name))
+
+    def _on_ping(self, msg: Any) -> None:
+        if msg.target_system == 0:
+            self._outbox.append(
+                mav.MAVLink_ping_message(
+                    msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
+
+    _handlers = {
+        mav.MAVLINK_MSG_ID_COMMAND_LONG: _on_command,
+        mav.MAVLINK_MSG_ID_COMMAND_INT: _on_command,
+        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _on_position_target_local,
+        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: _on_position_target_global,
+        mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: _on_attitude_target,
+        mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: _on_param_request_list,
+        mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
+        mav.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
+        mav.MAVLINK_MSG_ID_PING: _on_ping,
+    }

@@ -1,0 +1,456 @@
+"""Commander: arming, flight modes, the land detector, auto modes and failsafes.
+
+It owns no socket. ``handle_command`` answers MAVLink commands with a MAV_RESULT; ``update``
+runs once per control step and returns the setpoint the control cascade should follow (or None
+for motors off). Status texts and "send a heartbeat now" go out through callbacks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from . import modes
+from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
+from .modes import Main, Mode, Sub
+from .params import ParamTable
+
+NAN = float("nan")
+
+# MAV_RESULT
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS = 0, 1, 2, 3, 4, 5
+
+# MAV_LANDED_STATE
+ON_GROUND, IN_AIR, TAKING_OFF, LANDING = 1, 2, 3, 4
+
+# MAV_SEVERITY
+EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = 0, 1, 2, 3, 4, 5, 6
+
+FORCE_MAGIC = 21196
+
+
+def _finite(x: float) -> bool:
+    return x is not None and math.isfinite(x)
+
+
+@dataclass
+class OffboardSetpoint:
+    """The last offboard setpoint: a control setpoint plus the sim time it arrived."""
+
+    setpoint: TrajectorySetpoint | AttitudeSetpoint | RateSetpoint
+    kind: str  # position, velocity, acceleration, attitude, rate, ...
+    t: float
+    body_velocity: tuple[float, float, float] | None = None  # frame BODY_NED: rotate by yaw
+    body_yaw_rate: float = NAN
+
+
+@dataclass
+class Carrot:
+    """A point moving towards a target at bounded speed and acceleration (auto-mode setpoint)."""
+
+    n: float = 0.0
+    e: float = 0.0
+    d: float = 0.0
+    vn: float = 0.0
+    ve: float = 0.0
+    vd: float = 0.0
+
+    def reset(self, n: float, e: float, d: float, vn=0.0, ve=0.0, vd=0.0) -> None:
+        self.n, self.e, self.d, self.vn, self.ve, self.vd = n, e, d, vn, ve, vd
+
+    def step(self, dt, tn, te, td, v_xy, v_up, v_dn, acc=2.0) -> None:
+        dn, de = tn - self.n, te - self.e
+        dist = math.hypot(dn, de)
+        speed = min(v_xy, math.sqrt(2.0 * acc * 0.8 * dist)) if dist > 1e-6 else 0.0
+        wn, we = (speed * dn / dist, speed * de / dist) if dist > 1e-6 else (0.0, 0.0)
+        dd = td - self.d
+        vz_lim = v_dn if dd > 0 else v_up
+        wd = math.copysign(min(vz_lim, math.sqrt(2.0 * acc * 0.8 * abs(dd))), dd)
+        dv = acc * dt
+        for attr, want in (("vn", wn), ("ve", we), ("vd", wd)):
+            v = getattr(self, attr)
+            setattr(self, attr, v + max(-dv, min(dv, want - v)))
+        self.n += self.vn * dt
+        self.e += self.ve * dt
+        self.d += self.vd * dt
+        # Never overshoot the target.
+        if (tn - self.n) * dn + (te - self.e) * de < 0:
+            self.n, self.e, self.vn, self.ve = tn, te, 0.0, 0.0
+        if (td - self.d) * dd < 0:
+            self.d, self.vd = td, 0.0
+
+    def setpoint(self, yaw: float) -> TrajectorySetpoint:
+        return TrajectorySetpoint(
+            (self.n, self.e, self.d), (self.vn, self.ve, self.vd), (NAN, NAN, NAN), yaw, NAN
+        )
+
+
+@dataclass
+class Commander:
+    params: ParamTable
+    sim: object  # fake_autopilot.simulation.Simulation (duck-typed to avoid a cycle)
+    status: Callable[[int, str], None]
+    mode_changed: Callable[[], None]
+    armed: bool = False
+    mode: Mode = modes.HOLD
+    in_air: bool = False
+    landed_state: int = ON_GROUND
+    failsafe: bool = False
+    offboard: OffboardSetpoint | None = None
+    home_ned: tuple[float, float, float] | None = None
+    home_set_count: int = 0
+    cruise_speed: float = NAN
+    target: tuple[float, float, float] | None = None
+    target_yaw: float = NAN
+    carrot: Carrot = field(default_factory=Carrot)
+    blind: bool = False  # descending without a position estimate
+    _armed_at: float = 0.0
+    _ground_since: float | None = None
+    _air_since: float | None = None
+    _rtl_phase: str = ""
+    _offboard_lost: bool = False
+    _pos_lost: bool = False
+    _bat_warned: bool = False
+    _takeoff_started: float = 0.0
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    # -- helpers -------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self.sim.t
+
+    def _log(self, text: str) -> None:
+        self.events.append((self.t, text))
+
+    def _set_mode(self, mode: Mode) -> None:
+        if mode != self.mode:
+            self._log(f"mode {modes.name(self.mode)} -> {modes.name(mode)}")
+            self.mode = mode
+            self.blind = False
+            self._enter(mode)
+            self.mode_changed()
+
+    def _enter(self, mode: Mode) -> None:
+        est = self.sim.est
+        if mode in (modes.HOLD, modes.POSCTL, modes.LAND, modes.RTL, modes.TAKEOFF):
+            self.carrot.reset(est.pn, est.pe, est.pd, est.vn, est.ve, est.vd)
+            self.target = None
+            self.target_yaw = self.sim.yaw_est
+        if mode == modes.RTL:
+            self._rtl_phase = "climb"
+        if mode == modes.TAKEOFF:
+            self._takeoff_started = self.t
+            home_d = self.home_ned[2] if self.home_ned else est.pd
+            self.target = (est.pn, est.pe, home_d - self.params["MIS_TAKEOFF_ALT"])
+
+    def set_home_here(self) -> None:
+        est = self.sim.est
+        self.home_ned = (est.pn, est.pe, est.pd)
+        self.home_set_count += 1
+        self._log("home set")
+
+    def local_position_ok(self) -> bool:
+        return self.sim.est.global_valid(self.t)
+
+    def offboard_fresh(self) -> bool:
+        return (
+            self.offboard is not None
+            and self.t - self.offboard.t <= self.params["COM_OF_LOSS_T"]
+        )
+
+    def prearm_failure(self) -> str | None:
+        """The first failing pre-arm check, as PX4 words it, or None."""
+        gps = self.sim.gps.last_output
+        if gps is None or gps.fix_type < 3:
+            return "GPS fix too low"
+        if not self.sim.est.global_valid(self.t):
+            return "global position required"
+        if self.home_ned is None:
+            return "home position not set"
+        if self.sim.battery.remaining_pct < 100.0 * self.params["BAT_LOW_THR"]:
+            return "low battery"
+        if self.mode == modes.OFFBOARD and not self.offboard_fresh():
+            return "offboard signal lost"
+        if self.mode in (modes.MISSION,):
+            return "no valid mission"
+        return None
+
+    # -- commands ------------------------------------------------------------------------------
+    def arm(self, forced: bool) -> int:
+        if self.armed:
+            return ACCEPTED
+        reason = self.prearm_failure()
+        if reason is not None:
+            self.status(CRITICAL, f"Arming denied: {reason}")
+            return TEMP_REJECTED
+        self.armed = True
+        self._armed_at = self.t
+        self.in_air = False
+        self.set_home_here()
+        self.status(INFO, "Armed by external command")
+        self.mode_changed()
+        return ACCEPTED
+
+    def disarm(self, forced: bool, reason: str = "external command") -> int:
+        if not self.armed:
+            return ACCEPTED
+        if self.in_air and not forced:
+            self.status(CRITICAL, "Disarming denied: not landed")
+            return TEMP_REJECTED
+        self.armed = False
+        self.in_air = False
+        self.landed_state = ON_GROUND
+        self.status(INFO, f"Disarmed by {reason}")
+        if self.mode in (modes.LAND, modes.TAKEOFF, modes.RTL):
+            self._set_mode(modes.HOLD)
+        self.mode_changed()
+        return ACCEPTED
+
+    def takeoff(self, alt_amsl: float) -> int:
+        if not self.armed:
+            self.status(CRITICAL, "Takeoff denied: disarmed")
+            return TEMP_REJECTED
+        if not self.local_position_ok():
+            self.status(CRITICAL, "Takeoff denied: no position estimate")
+            return TEMP_REJECTED
+        self._set_mode(modes.TAKEOFF)
+        if _finite(alt_amsl):  # a finite p7 is AMSL (PX4 FlightTaskTakeoff)
+            est = self.sim.est
+            home_amsl = self.sim.origin.alt_m - (self.home_ned[2] if self.home_ned else 0.0)
+            self.target = (est.pn, est.pe, self.home_ned[2] - (alt_amsl - home_amsl))
+        return ACCEPTED
+
+    def land(self) -> int:
+        self._set_mode(modes.LAND)  # PX4 always allows LAND
+        return ACCEPTED
+
+    def set_mode(self, main: int, sub: int) -> int:
+        try:
+            mode: Mode = (Main(main), Sub(sub) if main == Main.AUTO else Sub.NONE)
+        except ValueError:
+            return UNSUPPORTED
+        if mode == (Main.AUTO, Sub.NONE):
+            mode = modes.MISSION
+        if mode == self.mode:
+            return ACCEPTED
+        needs_pos = mode in (modes.HOLD, modes.RTL, modes.TAKEOFF, modes.POSCTL, modes.MISSION)
+        if mode == modes.OFFBOARD:
+            if not self.offboard_fresh():
+                self.status(CRITICAL, "Switching to Offboard denied: no offboard signal")
+                return TEMP_REJECTED
+            if self.offboard.kind in ("position", "velocity") and not self.local_position_ok():
+                self.status(CRITICAL, "Switching to Offboard denied: no local position")
+                return TEMP_REJECTED
+        elif mode == modes.MISSION:
+            self.status(CRITICAL, "Switching to Mission denied: no valid mission")
+            return TEMP_REJECTED
+        elif mode == modes.TAKEOFF:
+            return self.takeoff(NAN)
+        elif mode not in modes.NAMES:
+            return UNSUPPORTED
+        if needs_pos and not self.local_position_ok():
+            self.status(CRITICAL, f"Switching to {modes.name(mode)} denied: no position")
+            return TEMP_REJECTED
+        self._offboard_lost = False
+        self._set_mode(mode)
+        return ACCEPTED
+
+    def reposition(self, n: float, e: float, d: float, yaw: float) -> int:
+        if not self.armed or not self.in_air:
+            return TEMP_REJECTED
+        if not self.local_position_ok():
+            return TEMP_REJECTED
+        self._set_mode(modes.HOLD)
+        self.target = (n, e, d)
+        self.target_yaw = yaw if _finite(yaw) else self.sim.yaw_est
+        return ACCEPTED
+
+    def change_speed(self, speed: float) -> int:
+        if not _finite(speed) or speed <= 0:
+            self.cruise_speed = NAN
+        else:
+            self.cruise_speed = min(speed, self.params["MPC_XY_VEL_MAX"])
+        return ACCEPTED
+
+    def set_offboard(self, sp: OffboardSetpoint) -> None:
+        self.offboard = sp
+
+    # -- periodic ------------------------------------------------------------------------------
+    def update(self, dt: float):
+        """One control step: land detector, failsafes, and the setpoint to fly."""
+        if self.home_ned is None and not self.armed and self.sim.est.global_valid(self.t):
+            self.set_home_here()  # PX4 sets home once the position estimate is valid
+        self._land_detector()
+        self._failsafes()
+        if not self.armed:
+            return None
+        if not self.in_air and self.mode not in (modes.TAKEOFF, modes.OFFBOARD):
+            return "idle"
+        return self._setpoint(dt)
+
+    def _cruise(self) -> float:
+        v = self.cruise_speed if _finite(self.cruise_speed) else self.params["MPC_XY_CRUISE"]
+        return min(v, self.params["MPC_XY_VEL_MAX"])
+
+    def _setpoint(self, dt: float):
+        p, est, c = self.params, self.sim.est, self.carrot
+        yaw = self.target_yaw if _finite(self.target_yaw) else self.sim.yaw_est
+        up, dn = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
+        if self.blind or (self.mode == modes.ALTCTL):
+            # No horizontal position: level flight; hold or descend on the barometer.
+            if self.mode == modes.ALTCTL:
+                return TrajectorySetpoint((NAN, NAN, c.d), (NAN, NAN, 0.0), (0.0, 0.0, NAN), yaw, NAN)
+            return TrajectorySetpoint(
+                (NAN, NAN, NAN), (NAN, NAN, p["MPC_LAND_SPEED"]), (0.0, 0.0, NAN), yaw, NAN
+            )
+        if self.mode == modes.TAKEOFF:
+            tn, te, td = self.target
+            c.step(dt, tn, te, td, 1.0, p["MPC_TKO_SPEED"], dn)
+            if abs(est.pd - td) < 0.1 and abs(est.vd) < 0.3:
+                self.status(INFO, "Takeoff complete, holding")
+                self._set_mode(modes.HOLD)
+                self.target = (tn, te, td)
+            return c.setpoint(yaw)
+        if self.mode in (modes.HOLD, modes.POSCTL):
+            if self.target is None:
+                # Brake to a stop and hold there.
+                c.step(dt, c.n, c.e, c.d, self._cruise(), up, dn, acc=3.0)
+                if abs(c.vn) + abs(c.ve) + abs(c.vd) < 1e-3:
+                    self.target = (c.n, c.e, c.d)
+            else:
+                c.step(dt, *self.target, self._cruise(), up, dn)
+            return c.setpoint(yaw)
+        if self.mode == modes.LAND:
+            c.step(dt, c.n, c.e, c.d + 100.0, 0.0, up, p["MPC_LAND_SPEED"], acc=1.5)
+            sp = c.setpoint(yaw)
+            # Below the carrot the ground stops us: command the descent rate, not a position.
+            return TrajectorySetpoint(
+                (c.n, c.e, NAN), (0.0, 0.0, p["MPC_LAND_SPEED"]), (NAN, NAN, NAN), sp.yaw, NAN
+            )
+        if self.mode == modes.RTL:
+            home = self.home_ned or (0.0, 0.0, 0.0)
+            rtl_d = min(home[2] - p["RTL_RETURN_ALT"], est.pd)
+            if self._rtl_phase == "climb":
+                c.step(dt, c.n, c.e, rtl_d, self._cruise(), up, dn)
+                if abs(est.pd - rtl_d) < 0.3:
+                    self._rtl_phase = "return"
+            elif self._rtl_phase == "return":
+                c.step(dt, home[0], home[1], c.d, self._cruise(), up, dn)
+                if math.hypot(est.pn - home[0], est.pe - home[1]) < p["NAV_ACC_RAD"]:
+                    self._rtl_phase = "land"
+                    self.status(INFO, "RTL: landing")
+                    self._set_mode(modes.LAND)
+            return c.setpoint(yaw)
+        if self.mode == modes.OFFBOARD and self.offboard is not None:
+            return self._offboard_setpoint()
+        return c.setpoint(yaw)
+
+    def _offboard_setpoint(self):
+        ob = self.offboard
+        if ob.body_velocity is not None:
+            f, r, dwn = ob.body_velocity
+            yaw = self.sim.yaw_est
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            sp = ob.setpoint
+            return TrajectorySetpoint(
+                sp.position,
+                (f * cy - r * sy, f * sy + r * cy, dwn),
+                sp.acceleration,
+                NAN,
+                ob.body_yaw_rate,
+            )
+        return ob.setpoint
+
+    def _land_detector(self) -> None:
+        t, truth, est = self.t, self.sim.truth, self.sim.est
+        if not self.armed:
+            self.in_air = False
+            self.landed_state = ON_GROUND
+            self._ground_since = None
+            return
+        if not self.in_air:
+            if not truth.on_ground and self.home_ned and est.pd < self.home_ned[2] - 0.2:
+                self.in_air = True
+                self._air_since = t
+                self.status(INFO, "Takeoff detected")
+                self.mode_changed()
+        else:
+            descending_cmd = self.mode == modes.LAND or self.blind
+            settled = truth.on_ground and abs(truth.vd) < 0.3
+            if settled and (descending_cmd or self.mode in (modes.HOLD, modes.OFFBOARD)):
+                if self._ground_since is None:
+                    self._ground_since = t
+                elif t - self._ground_since > 0.5:
+                    self.in_air = False
+                    self.status(INFO, "Landing detected")
+                    self.mode_changed()
+            else:
+                self._ground_since = None
+        if self.in_air:
+            landing = self.mode == modes.LAND or self.blind
+            self.landed_state = LANDING if landing else (
+                TAKING_OFF if self.mode == modes.TAKEOFF else IN_AIR
+            )
+        else:
+            self.landed_state = TAKING_OFF if self.mode == modes.TAKEOFF else ON_GROUND
+        # Auto-disarm after landing, or armed on the ground without taking off.
+        p = self.params
+        if not self.in_air and self._ground_since is not None and p["COM_DISARM_LAND"] >= 0:
+            if t - self._ground_since > 0.5 + p["COM_DISARM_LAND"]:
+                self.disarm(True, "auto disarm after landing")
+                self._ground_since = None
+        elif (
+            not self.in_air
+            and self._air_since is None
+            and self.mode != modes.TAKEOFF
+            and p["COM_DISARM_PRFLT"] >= 0
+            and t - self._armed_at > p["COM_DISARM_PRFLT"]
+        ):
+            self.disarm(True, "auto preflight disarming")
+
+    def _failsafes(self) -> None:
+        if not self.armed:
+            self._pos_lost = False
+            return
+        p, t = self.params, self.t
+        # Offboard setpoint loss.
+        if self.mode == modes.OFFBOARD and not self.offboard_fresh():
+            act = int(p["COM_OBL_RC_ACT"])
+            self._offboard_lost = True
+            if act == 4 or not self.local_position_ok():
+                self.status(CRITICAL, "Failsafe: offboard signal lost, landing")
+                self._set_mode(modes.LAND)
+            else:
+                self.status(CRITICAL, "Failsafe: offboard signal lost, holding")
+                self._set_mode(modes.HOLD)
+        # Position loss (dead-reckoning timeout).
+        pos_ok = self.local_position_ok()
+        needs_pos = self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF) or (
+            self.mode == modes.OFFBOARD
+            and self.offboard is not None
+            and self.offboard.kind in ("position", "velocity")
+        ) or (self.mode == modes.LAND and not self.blind)
+        if not pos_ok and not self._pos_lost and self.in_air and needs_pos:
+            self._pos_lost = True
+            act = int(p["COM_POSCTL_NAVL"])
+            if act == 0:
+                self.status(CRITICAL, "Failsafe: no position estimate, holding altitude")
+                self.carrot.reset(self.carrot.n, self.carrot.e, self.sim.est.pd)
+                self._set_mode(modes.ALTCTL)
+            else:
+                word = "landing" if act == 1 else "descending"
+                self.status(CRITICAL, f"Failsafe: no position estimate, {word}")
+                self._set_mode(modes.LAND)
+                self.blind = True
+        elif pos_ok and self._pos_lost:
+            self._pos_lost = False
+            self.status(INFO, "Position estimate recovered")
+            if self.mode == modes.LAND and self.blind:
+                self.blind = False
+                self._enter(modes.LAND)
+        # Battery.
+        if not self._bat_warned and self.sim.battery.remaining_pct < 100 * p["BAT_LOW_THR"]:
+            self._bat_warned = True
+            self.status(WARNING, "Low battery level")
+        del t

@@ -1,0 +1,156 @@
+"""Start a fake autopilot process on a free port and know when it is ready.
+
+The process listens (``udpin``) on an ephemeral loopback port chosen by the kernel, so parallel
+launches never race for a port; MAVSDK connects to it with ``udpout://127.0.0.1:PORT``. The
+child dies with its parent (Linux PR_SET_PDEATHSIG) and also exits after a while without a GCS
+heartbeat, so a killed harness leaves no stray simulator behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+class LaunchError(RuntimeError):
+    """The fake autopilot did not start (its own error message is included)."""
+
+
+def _die_with_parent() -> None:  # runs in the child before exec
+    with contextlib.suppress(Exception):
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+@dataclass
+class LaunchOptions:
+    speed: float = 1.0
+    seed: int = 0
+    home: tuple[float, float, float] | None = None
+    params: dict[str, float] = field(default_factory=dict)
+    truth_log: Path | None = None
+    tlog: Path | None = None
+    faults: list[dict[str, Any]] = field(default_factory=list)
+    exit_after_gcs_loss_s: float = 10.0
+    log_level: str = "warning"
+
+
+@dataclass
+class LaunchedAutopilot:
+    process: subprocess.Popen
+    port: int
+    stderr_path: Path
+    faults_path: Path | None = None
+
+    @property
+    def mavsdk_url(self) -> str:
+        return f"udpout://127.0.0.1:{self.port}"
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """SIGTERM, then SIGKILL after ``timeout``; always reaps. Returns the exit code."""
+        p = self.process
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for path in (self.stderr_path, self.faults_path):
+            if path:
+                with contextlib.suppress(OSError):
+                    path.unlink()
+        return p.returncode
+
+    def __enter__(self) -> LaunchedAutopilot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def command_line(opts: LaunchOptions, faults_path: Path | None) -> list[str]:
+    cmd = [sys.executable, "-m", "fake_autopilot", "--connect", "udpin:127.0.0.1:0",
+           "--ready-json", "--speed", repr(opts.speed), "--seed", str(opts.seed),
+           "--exit-after-gcs-loss", repr(opts.exit_after_gcs_loss_s),
+           "--log-level", opts.log_level]  # fmt: skip
+    if opts.home:
+        cmd += ["--home", ",".join(repr(float(x)) for x in opts.home)]
+    for k, v in opts.params.items():
+        cmd += ["--param", f"{k}={v!r}"]
+    if opts.truth_log:
+        cmd += ["--truth-log", str(opts.truth_log)]
+    if opts.tlog:
+        cmd += ["--tlog", str(opts.tlog)]
+    if faults_path:
+        cmd += ["--faults", str(faults_path)]
+    return cmd
+
+
+def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> LaunchedAutopilot:
+    """Start the process and wait (wall time) for its ready line."""
+    opts = opts or LaunchOptions()
+    faults_path = None
+    if opts.faults:
+        fd, name = tempfile.mkstemp(prefix="fake-ap-faults-", suffix=".json")
+        with os.fdopen(fd, "w") as f:
+            json.dump(opts.faults, f)
+        faults_path = Path(name)
+    fd, err_name = tempfile.mkstemp(prefix="fake-ap-", suffix=".stderr")
+    err = os.fdopen(fd, "w")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        command_line(opts, faults_path),
+        stdout=subprocess.PIPE,
+        stderr=err,
+        stdin=subprocess.DEVNULL,
+        env=env,
+        preexec_fn=_die_with_parent,  # noqa: PLW1509 - no threads touched before exec
+        text=True,
+    )
+    err.close()
+    handle = LaunchedAutopilot(proc, 0, Path(err_name), faults_path)
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise LaunchError(f"fake autopilot not ready within {timeout_s:.0f} s")
+            if not sel.select(left):
+                continue
+            line = proc.stdout.readline()
+            if not line:
+                proc.wait(5)
+                msg = Path(err_name).read_text().strip().splitlines()
+                raise LaunchError(msg[-1] if msg else f"fake autopilot exited ({proc.returncode})")
+            with contextlib.suppress(json.JSONDecodeError):
+                info = json.loads(line)
+                if info.get("ready"):
+                    handle.port = int(info["port"])
+                    proc.stdout.close()
+                    return handle
+    except BaseException:
+        handle.stop()
+        raise
+    finally:
+        sel.close()

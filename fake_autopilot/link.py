@@ -1,0 +1,227 @@
+"""MAVLink over UDP: one socket for both directions, optional link faults, optional tlog.
+
+``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral port and listens on that same port
+(MAVSDK replies to the datagram's source, protocol note §1). ``udpin:HOST:PORT`` binds and
+learns its peer from the first datagram. Faults (loss, latency, jitter, outages) are timed in
+sim seconds and draw from the simulation's seeded generator.
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+import socket
+import struct
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from .mavlink import mav
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+class LinkError(ValueError):
+    """A connection URL is malformed, not allowed, or cannot be opened."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    mode: str  # "udpout" or "udpin"
+    host: str
+    port: int
+
+    @classmethod
+    def parse(cls, url: str, allow_remote: bool = False) -> Endpoint:
+        text = url.replace("://", ":")
+        parts = text.split(":")
+        if len(parts) != 3 or parts[0] not in ("udpout", "udpin"):
+            raise LinkError(f"bad connection {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+        mode, host, port_text = parts
+        try:
+            port = int(port_text)
+        except ValueError:
+            raise LinkError(f"bad connection {url!r}: port {port_text!r} is not a number") from None
+        if not 0 <= port <= 65535 or (mode == "udpout" and port == 0):
+            raise LinkError(f"bad connection {url!r}: port {port} out of range")
+        host = host or "127.0.0.1"
+        if not allow_remote and host not in LOOPBACK and not host.startswith("127."):
+            raise LinkError(
+                f"connection {url!r} is not on loopback; pass --allow-remote to use {host}"
+            )
+        return cls(mode, host, port)
+
+
+@dataclass
+class LinkFaults:
+    """Link degradation, both directions. Outages are (start_s, end_s) windows of sim time."""
+
+    loss_pct: float = 0.0
+    uplink_loss_pct: float = 0.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    outages: list[tuple[float, float]] = field(default_factory=list)
+
+    def in_outage(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.outages)
+
+    @property
+    def active(self) -> bool:
+        return bool(
+            self.loss_pct or self.uplink_loss_pct or self.latency_s or self.jitter_s or self.outages
+        )
+
+
+class TlogWriter:
+    """Standard .tlog: each frame prefixed by a big-endian uint64 of unix time in µs.
+
+    The stamp is sim-epoch time (start of run + sim seconds). The file is flushed by
+    ``flush()``, which the main loop calls every iteration, so a killed run stays readable.
+    """
+
+    def __init__(self, path: Path, epoch0_s: float) -> None:
+        self._f: BinaryIO = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self.epoch0_s = epoch0_s
+
+    def write(self, t_sim: float, frame: bytes) -> None:
+        self._f.write(struct.pack(">Q", int((self.epoch0_s + t_sim) * 1e6)) + frame)
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class MavlinkLink:
+    """Sends and receives MAVLink 2 frames as sysid/compid of the autopilot."""
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        sysid: int = 1,
+        compid: int = 1,
+        rng: random.Random | None = None,
+        faults: LinkFaults | None = None,
+        tlog: TlogWriter | None = None,
+    ) -> None:
+        self.endpoint = endpoint
+        self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.rng = rng or random.Random(0)
+        self.faults = faults or LinkFaults()
+        self.tlog = tlog
+        family = socket.AF_INET6 if ":" in endpoint.host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        try:
+            if endpoint.mode == "udpin":
+                self.sock.bind((endpoint.host, endpoint.port))
+                self.peer: tuple[Any, ...] | None = None
+            else:
+                self.sock.bind((endpoint.host if family == socket.AF_INET6 else "127.0.0.1", 0))
+                self.peer = (endpoint.host, endpoint.port)
+        except OSError as e:
+            self.sock.close()
+            raise LinkError(f"cannot open {endpoint.mode}:{endpoint.host}:{endpoint.port}: {e.strerror}")
+        self.sock.setblocking(False)
+        self._delayed_out: list[tuple[float, int, bytes]] = []
+        self._delayed_in: list[tuple[float, int, bytes]] = []
+        self._seq = 0
+        self.sent = 0
+        self.received = 0
+        self.dropped = 0
+        self.send_errors = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    # -- sending ------------------------------------------------------------------------------
+    def send(self, msg: Any, t_sim: float) -> None:
+        frame = msg.pack(self.mav)
+        if self.tlog:
+            self.tlog.write(t_sim, frame)
+        self._out(frame, t_sim)
+
+    def _out(self, frame: bytes, t_sim: float) -> None:
+        f = self.faults
+        if f.active:
+            if f.in_outage(t_sim) or (f.loss_pct and self.rng.random() * 100.0 < f.loss_pct):
+                self.dropped += 1
+                return
+            delay = self._delay()
+            if delay > 0:
+                self._seq += 1
+                heapq.heappush(self._delayed_out, (t_sim + delay, self._seq, frame))
+                return
+        self._sendto(frame)
+
+    def _delay(self) -> float:
+        f = self.faults
+        d = f.latency_s + (self.rng.uniform(-f.jitter_s, f.jitter_s) if f.jitter_s else 0.0)
+        return max(0.0, d)
+
+    def _sendto(self, frame: bytes) -> None:
+        if self.peer is None:
+            return
+        try:
+            self.sock.sendto(frame, self.peer)
+            self.sent += 1
+        except (BlockingIOError, ConnectionRefusedError, OSError):
+            # Nobody listening yet (ICMP refused) or buffer full: UDP semantics, drop it.
+            self.send_errors += 1
+
+    # -- receiving ----------------------------------------------------------------------------
+    def receive(self, t_sim: float) -> list[Any]:
+        """Drain the socket; return parsed messages due by ``t_sim`` (after link faults)."""
+        out: list[Any] = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            if self.endpoint.mode == "udpin":
+                self.peer = addr
+            f = self.faults
+            if f.active:
+                lost = f.in_outage(t_sim) or (
+                    f.loss_pct and self.rng.random() * 100.0 < f.loss_pct
+                ) or (f.uplink_loss_pct and self.rng.random() * 100.0 < f.uplink_loss_pct)
+                if lost:
+                    self.dropped += 1
+                    continue
+                delay = self._delay()
+                if delay > 0:
+                    self._seq += 1
+                    heapq.heappush(self._delayed_in, (t_sim + delay, self._seq, data))
+                    continue
+            out.extend(self._parse(data, t_sim))
+        while self._delayed_in and self._delayed_in[0][0] <= t_sim:
+            out.extend(self._parse(heapq.heappop(self._delayed_in)[2], t_sim))
+        while self._delayed_out and self._delayed_out[0][0] <= t_sim:
+            self._sendto(heapq.heappop(self._delayed_out)[2])
+        return out
+
+    def _parse(self, data: bytes, t_sim: float) -> Iterable[Any]:
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mav.MAVError:
+            return []
+        self.received += len(msgs)
+        if self.tlog:
+            for m in msgs:
+                self.tlog.write(t_sim, m.get_msgbuf())
+        return msgs
+
+    def close(self) -> None:
+        self.sock.close()
+        if self.tlog:
+            self.tlog.close()

@@ -1,0 +1,326 @@
+"""The one tester object: a MAVSDK connection to one vehicle and the mechanics of flying it.
+
+``Drone`` subscribes to the telemetry the harness needs, keeps the latest values in a
+``TelemetryCache`` and feeds the sim clock; every wait is in sim seconds. It talks to the
+vehicle only through MAVSDK (``mavsdk.asyncio``), so it flies the bundled fake autopilot, PX4
+SITL or a real vehicle alike.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
+from mavsdk.asyncio.plugins.info import InfoAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from mavsdk.plugins.offboard import Attitude, PositionNedYaw, VelocityNedYaw
+
+from .simclock import SimClockView, SimTimeout
+
+NAN = float("nan")
+
+
+class VehicleError(RuntimeError):
+    """A vehicle operation failed; the message names the operation and the reason."""
+
+
+@dataclass
+class TelemetryCache:
+    """Latest value of every stream the harness reads (NaN/None before the first message)."""
+
+    lat: float = NAN
+    lon: float = NAN
+    alt_amsl: float = NAN
+    rel_alt: float = NAN
+    position_t: float = NAN  # sim time the last position arrived
+    vn: float = NAN
+    ve: float = NAN
+    vd: float = NAN
+    roll_deg: float = NAN
+    pitch_deg: float = NAN
+    yaw_deg: float = NAN
+    armed: bool = False
+    in_air: bool = False
+    landed_state: LandedState | None = None
+    flight_mode: FlightMode | None = None
+    health_all_ok: bool = False
+    armable: bool = False
+    global_position_ok: bool = False
+    local_position_ok: bool = False
+    home_ok: bool = False
+    gps_fix: int = 0
+    gps_sats: int = 0
+    home_lat: float = NAN
+    home_lon: float = NAN
+    home_alt: float = NAN
+    battery_pct: float = NAN
+    status_texts: list[tuple[float, str]] = field(default_factory=list)
+    truth_lat: float = NAN
+    truth_lon: float = NAN
+    truth_alt: float = NAN
+
+
+@dataclass
+class StreamRates:
+    """Telemetry rates the harness asks for, in sim Hz (keep total below MAVSDK's ~5 k msg/s
+    of wall time at the chosen speed factor)."""
+
+    position_hz: float = 20.0
+    attitude_hz: float = 20.0
+
+
+class Drone:
+    """Connect, wait until ready, arm, take off, fly offboard, land: the flight-card mechanics."""
+
+    def __init__(self, speed_hint: float = 1.0, on_status: Callable[[float, str], None] | None = None):
+        self.clock = SimClockView(speed_hint)
+        self.tel = TelemetryCache()
+        self.url = ""
+        self._mavsdk: Mavsdk | None = None
+        self.system: Any = None
+        self._tasks: list[asyncio.Task] = []
+        self._on_status = on_status
+        self._listeners: list[Callable[[], None]] = []
+
+    # -- connection ----------------------------------------------------------------------------
+    async def connect(self, url: str, timeout_s: float = 20.0) -> None:
+        """Add the connection and wait for an autopilot. MAVSDK's discovery is paced by its
+        wall-clock heartbeat, so this one wait is never shorter than 5 wall seconds."""
+        self.url = url
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(config)
+        try:
+            await self._mavsdk.add_any_connection(url)
+        except Exception as e:  # MavsdkConnectionError and friends
+            raise VehicleError(f"connect: cannot open {url}: {e}") from None
+        wall = max(5.0, timeout_s / max(self.clock.speed_hint, 1e-3))
+        system = await self._mavsdk.first_autopilot(timeout_s=wall)
+        if system is None:
+            raise VehicleError(f"connect: no autopilot answered at {url} within {wall:.0f} s")
+        self.system = system
+        self.telemetry = TelemetryAsync(system)
+        self.action = ActionAsync(system)
+        self.offboard = OffboardAsync(system)
+        self.param = ParamAsync(system)
+        self.failure = FailureAsync(system)
+        self.info = InfoAsync(system)
+        self._start_streams()
+        await self._wait_wall(lambda: self.clock.synced, 5.0, "first attitude timestamp")
+
+    async def set_rates(self, rates: StreamRates) -> None:
+        """Ask for what the runner reads (best effort: some vehicles refuse rate changes)."""
+        with contextlib.suppress(Exception):
+            await self.telemetry.set_rate_position(rates.position_hz)
+        with contextlib.suppress(Exception):
+            await self.telemetry.set_rate_attitude_euler(rates.attitude_hz)
+
+    async def set_rates_for(self, control_rate_hz: float) -> None:
+        await self.set_rates(StreamRates(control_rate_hz, control_rate_hz))
+
+    def _start_streams(self) -> None:
+        t = self.telemetry
+        c = self.tel
+        clock = self.clock
+
+        def now() -> float:
+            return clock.now()
+
+        async def pump(gen, apply) -> None:
+            async for item in gen:
+                apply(item)
+                for listener in self._listeners:
+                    listener()
+
+        def on_att(a):
+            if a.timestamp_us:
+                clock.observe(a.timestamp_us * 1e-6)
+            c.roll_deg, c.pitch_deg, c.yaw_deg = a.roll_deg, a.pitch_deg, a.yaw_deg
+
+        def on_pos(p):
+            c.lat, c.lon, c.alt_amsl, c.rel_alt = (
+                p.latitude_deg, p.longitude_deg, p.absolute_altitude_m, p.relative_altitude_m
+            )
+            c.position_t = now()
+
+        def on_vel(v):
+            c.vn, c.ve, c.vd = v.north_m_s, v.east_m_s, v.down_m_s
+
+        def on_health(h):
+            c.global_position_ok = h.is_global_position_ok
+            c.local_position_ok = h.is_local_position_ok
+            c.home_ok = h.is_home_position_ok
+            c.armable = h.is_armable
+
+        def on_gps(g):
+            c.gps_fix, c.gps_sats = int(g.fix_type), g.num_satellites
+
+        def on_home(h):
+            c.home_lat, c.home_lon, c.home_alt = h.latitude_deg, h.longitude_deg, h.absolute_altitude_m
+
+        def on_text(s):
+            c.status_texts.append((now(), s.text))
+            if self._on_status:
+                self._on_status(now(), s.text)
+
+        def on_truth(g):
+            c.truth_lat, c.truth_lon, c.truth_alt = g.latitude_deg, g.longitude_deg, g.absolute_altitude_m
+
+        streams = [
+            (t.subscribe_attitude_euler(), on_att),
+            (t.subscribe_position(), on_pos),
+            (t.subscribe_velocity_ned(), on_vel),
+            (t.subscribe_armed(), lambda v: setattr(c, "armed", v)),
+            (t.subscribe_in_air(), lambda v: setattr(c, "in_air", v)),
+            (t.subscribe_landed_state(), lambda v: setattr(c, "landed_state", v)),
+            (t.subscribe_flight_mode(), lambda v: setattr(c, "flight_mode", v)),
+            (t.subscribe_health(), on_health),
+            (t.subscribe_health_all_ok(), lambda v: setattr(c, "health_all_ok", v)),
+            (t.subscribe_gps_info(), on_gps),
+            (t.subscribe_home(), on_home),
+            (t.subscribe_battery(), lambda b: setattr(c, "battery_pct", b.remaining_percent)),
+            (t.subscribe_status_text(), on_text),
+            (t.subscribe_ground_truth(), on_truth),
+        ]
+        for gen, apply in streams:
+            self._tasks.append(asyncio.create_task(pump(gen, apply)))
+
+    def add_listener(self, fn: Callable[[], None]) -> None:
+        self._listeners.append(fn)
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(BaseException):
+                await task
+        self._tasks.clear()
+        if self._mavsdk is not None:
+            with contextlib.suppress(Exception):
+                await self._mavsdk.destroy()
+            self._mavsdk = None
+
+    async def _wait_wall(self, pred: Callable[[], bool], wall_s: float, what: str) -> None:
+        end = time.monotonic() + wall_s
+        while not pred():
+            if time.monotonic() > end:
+                raise VehicleError(f"connect: no {what} from {self.url} within {wall_s:.0f} s")
+            await asyncio.sleep(0.01)
+
+    # -- waits (sim seconds) -------------------------------------------------------------------
+    async def wait_until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        try:
+            await self.clock.wait_for(pred, timeout_s, what)
+        except SimTimeout as e:
+            raise VehicleError(str(e)) from None
+
+    async def wait_until_ready(self, timeout_s: float = 30.0) -> None:
+        """Like PX4's mavsdk_tests: health_all_ok, then is_armable."""
+        await self.wait_until(lambda: self.tel.health_all_ok, timeout_s, "health_all_ok")
+        await self.wait_until(lambda: self.tel.armable, timeout_s, "is_armable")
+
+    # -- actions -------------------------------------------------------------------------------
+    async def _do(self, what: str, coro) -> Any:
+        try:
+            return await coro
+        except Exception as e:
+            result = getattr(e, "_result", None) or getattr(e, "result", None)
+            raise VehicleError(f"{what}: {getattr(result, 'result', result) or e}") from None
+
+    async def set_takeoff_altitude(self, alt_m: float) -> None:
+        await self._do("set_takeoff_altitude", self.action.set_takeoff_altitude(alt_m))
+
+    async def arm(self, timeout_s: float = 10.0) -> None:
+        await self._do("arm", self.action.arm())
+        await self.wait_until(lambda: self.tel.armed, timeout_s, "armed")
+
+    async def takeoff(
+        self, alt_m: float | None = None, timeout_s: float = 30.0, tol_m: float = 0.3,
+        target: float | None = None,
+    ) -> None:
+        """Take off (to ``alt_m`` if given, else MIS_TAKEOFF_ALT) and wait for Hold there."""
+        if alt_m is not None:
+            await self.set_takeoff_altitude(alt_m)
+            target = alt_m
+        if target is None:
+            target = await self._do("get_takeoff_altitude", self.action.get_takeoff_altitude())
+        await self._do("takeoff", self.action.takeoff())
+        await self.wait_until(
+            lambda: self.tel.in_air and abs(self.tel.rel_alt - target) < tol_m
+            and self.tel.flight_mode == FlightMode.HOLD,
+            timeout_s,
+            f"takeoff to {target:g} m",
+        )
+
+    async def land(self, timeout_s: float = 60.0) -> None:
+        await self._do("land", self.action.land())
+        await self.wait_until(lambda: not self.tel.in_air, timeout_s, "landed")
+
+    async def wait_until_disarmed(self, timeout_s: float = 15.0) -> None:
+        await self.wait_until(lambda: not self.tel.armed, timeout_s, "disarmed")
+
+    async def hold(self) -> None:
+        await self._do("hold", self.action.hold())
+
+    async def goto(self, lat: float, lon: float, alt_amsl: float, yaw_deg: float) -> None:
+        await self._do("goto_location", self.action.goto_location(lat, lon, alt_amsl, yaw_deg))
+
+    async def hover_thrust(self) -> float:
+        """PX4's MPC_THR_HOVER (normalised collective), or 0.5 if the vehicle has none."""
+        try:
+            return float(await self.param.get_param_float("MPC_THR_HOVER"))
+        except Exception:
+            return 0.5
+
+    # -- offboard ------------------------------------------------------------------------------
+    async def set_velocity_ned(self, vn: float, ve: float, vd: float, yaw_deg: float) -> None:
+        await self.offboard.set_velocity_ned(VelocityNedYaw(vn, ve, vd, yaw_deg))
+
+    async def set_position_ned(self, n: float, e: float, d: float, yaw_deg: float) -> None:
+        await self.offboard.set_position_ned(PositionNedYaw(n, e, d, yaw_deg))
+
+    async def set_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float):
+        await self.offboard.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
+
+    async def start_offboard(self, timeout_s: float = 5.0) -> None:
+        await self._do("offboard start", self.offboard.start())
+        await self.wait_until(
+            lambda: self.tel.flight_mode == FlightMode.OFFBOARD, timeout_s, "offboard mode"
+        )
+
+    async def stop_offboard(self) -> None:
+        await self._do("offboard stop", self.offboard.stop())
+
+    # -- failure injection ---------------------------------------------------------------------
+    async def inject_gps_failure(self, failure_type: FailureType) -> None:
+        await self._do("inject GPS failure", self.failure.inject(FailureUnit.GPS, failure_type, 0))
+
+    # -- helpers -------------------------------------------------------------------------------
+    async def system_info(self) -> Any:
+        """AUTOPILOT_VERSION as MAVSDK decodes it (``Info.get_version``), retried briefly."""
+        for _ in range(20):
+            try:
+                return await self.info.get_version()
+            except Exception:
+                await asyncio.sleep(0.1)
+        return await self.info.get_version()
+
+    async def local_north_east(self) -> tuple[float, float]:
+        """Reported position as north/east metres from home (WGS84 tangent plane)."""
+        import pymap3d
+
+        t = self.tel
+        n, e, _ = pymap3d.geodetic2ned(t.lat, t.lon, 0.0, t.home_lat, t.home_lon, 0.0)
+        return n, e
+
+    def saw_status(self, fragment: str, since: float = -math.inf) -> bool:
+        return any(fragment in text for t, text in self.tel.status_texts if t >= since)

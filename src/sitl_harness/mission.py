@@ -1,0 +1,226 @@
+"""Fly one scenario end to end: launch the bundled fake autopilot (or attach to a vehicle),
+run the mission, score it from ground truth and from what the runner saw, write the summary.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fake_autopilot.launcher import LaunchedAutopilot, LaunchError, LaunchOptions, launch
+
+from .drone import Drone
+from .metrics import FlightMetrics, compute_metrics
+from .records import RunRecorder
+from .runner import ExitStatus, MissionResult, MissionRunner, Progress, Stage
+from .scenario import Scenario
+
+
+@dataclass
+class FlightOptions:
+    """How to fly: sim speed and seed for the bundled fake, or an external ``connect_url``."""
+
+    sim_speed: float = 10.0
+    seed: int | None = None  # None: the scenario's environment.seed
+    connect_url: str | None = None
+    run_dir: Path | None = None
+    progress: Callable[[Progress], None] | None = None
+    extra_params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class FlightOutcome:
+    scenario: Scenario
+    result: MissionResult
+    truth: FlightMetrics | None
+    seen: FlightMetrics | None
+    run_dir: Path | None
+    summary: dict[str, Any]
+    wall_s: float
+
+    @property
+    def ok(self) -> bool:
+        return self.result.ok
+
+
+def sim_params(sc: Scenario) -> dict[str, float]:
+    """The fake autopilot's parameters a scenario's ``[environment]`` sets."""
+    env = sc.environment
+    return {
+        "SIM_WIND_N": env.wind_north_m_s,
+        "SIM_WIND_E": env.wind_east_m_s,
+        "SIM_GUST_STD": env.gust_std_m_s,
+        "SIM_GPS_NOISE": env.gps_noise_m,
+        "SIM_GPS_TAU": env.gps_noise_tau_s,
+        "SIM_GPS_RATE": env.gps_rate_hz,
+    }
+
+
+def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> LaunchOptions:
+    seed = sc.environment.seed if opts.seed is None else opts.seed
+    timeline = [
+        {"kind": f.kind, "at_s": f.at_s, "duration_s": f.duration_s, **f.params}
+        for f in sc.faults
+        if f.at_s is not None
+    ]
+    return LaunchOptions(
+        speed=opts.sim_speed,
+        seed=seed,
+        home=(sc.a1.lat_deg, sc.a1.lon_deg, sc.a1.alt_m),
+        params={**sim_params(sc), **opts.extra_params},
+        truth_log=recorder.truth_path,
+        tlog=recorder.tlog_path,
+        faults=timeline,
+    )
+
+
+async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
+    """Fly ``sc``; never raises for a mission failure (see ``outcome.result``)."""
+    wall0 = time.monotonic()
+    rec = RunRecorder(opts.run_dir)
+    ap: LaunchedAutopilot | None = None
+    if opts.connect_url is None:
+        try:
+            ap = launch(launch_options(sc, opts, rec))
+        except LaunchError as e:
+            rec.close()
+            result = MissionResult(ExitStatus.STAGE_FAILED, Stage.CONNECT, f"fake autopilot: {e}")
+            return _finish(sc, opts, rec, result, None, time.monotonic() - wall0)
+        url = ap.mavsdk_url
+    else:
+        url = opts.connect_url
+    speed_hint = opts.sim_speed if ap else 1.0
+    drone = Drone(speed_hint, on_status=lambda t, text: rec.event(t, "status", text=text))
+    runner = MissionRunner(sc, drone, url, rec, opts.progress)
+    try:
+        result = await runner.run()
+    finally:
+        await drone.close()
+        if ap:
+            ap.stop()
+        rec.close()
+    return _finish(sc, opts, rec, result, ap, time.monotonic() - wall0)
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    out: dict[str, np.ndarray] = {}
+    for key in rows[0]:
+        col = [r[key] for r in rows]
+        try:
+            out[key] = np.array([float(x) if x != "" else np.nan for x in col])
+        except ValueError:
+            out[key] = np.array(col)
+    return out
+
+
+def _metrics(
+    sc: Scenario, data: dict[str, np.ndarray], result: MissionResult, deg: bool
+) -> FlightMetrics | None:
+    st = result.stage_times
+    if not data or "track" not in st or "t" not in data:
+        return None
+    t = data["t"]
+    t0, t1 = st["track"]
+    if not math.isfinite(t1):
+        t1 = float(t[-1])
+    mask = (t >= t0) & (t <= t1) & np.isfinite(data["lat"])
+    if not mask.any():
+        return None
+    # Where the vehicle came to rest after tracking: the end of the hold at A2.
+    rest_t = st.get("hold", [t1, t1])[1]
+    rest_t = rest_t if math.isfinite(rest_t) else t1
+    valid = np.isfinite(data["lat"]) & (t <= rest_t)
+    i = int(np.nonzero(valid)[0][-1])
+    scale = math.pi / 180.0 if deg else 1.0
+    roll = data["roll_deg" if deg else "roll"] * scale
+    pitch = data["pitch_deg" if deg else "pitch"] * scale
+    alt = data["alt"]
+    return compute_metrics(
+        sc.frame, t, data["lat"], data["lon"], alt, roll, pitch, mask,
+        float(data["lat"][i]), float(data["lon"][i]),
+        {k: v[0] for k, v in st.items()}, speed_m_s=sc.mission.speed_m_s,
+    )  # fmt: skip
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("sitl-harness", "mavsdk", "pymavlink", "numpy", "pymap3d"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "?"
+    return out
+
+
+def _finish(sc, opts, rec, result, ap, wall_s) -> FlightOutcome:
+    truth = seen = None
+    if rec.dir is not None:
+        if rec.truth_path and rec.truth_path.exists():
+            truth = _metrics(sc, _read_csv(rec.truth_path), result, deg=False)
+        tel = rec.dir / "telemetry.csv"
+        if tel.exists():
+            seen = _metrics(sc, _read_csv(tel), result, deg=True)
+    summary = {
+        "scenario": sc.name,
+        "source": str(sc.source) if sc.source else None,
+        "parameters": sc.to_dict(),
+        "seed": sc.environment.seed if opts.seed is None else opts.seed,
+        "sim_speed_requested": opts.sim_speed if ap or opts.connect_url is None else None,
+        "connect_url": opts.connect_url,
+        "versions": versions(),
+        "outcome": result.status.value,
+        "ok": result.ok,
+        "failed_stage": result.stage.value if result.stage else None,
+        "reason": result.reason,
+        "stage_times": result.stage_times,
+        "achieved_speed_factor": result.achieved_speed,
+        "wall_time_s": wall_s,
+        "gps_transitions": result.gps_transitions,
+        "metrics_truth": truth.to_dict() if truth else None,
+        "metrics_seen": seen.to_dict() if seen else None,
+    }
+    rec.write_summary(summary)
+    return FlightOutcome(sc, result, truth, seen, rec.dir, summary, wall_s)
+
+
+def line_scenario(
+    a1: tuple[float, float],
+    a2: tuple[float, float],
+    name: str = "line",
+    *,
+    altitude_m: float = 5.0,
+    speed_m_s: float = 2.0,
+    control: str = "velocity",
+    **sections: dict[str, Any],
+) -> Scenario:
+    """A validated scenario for an arbitrary line A1->A2 (defaults as the flight tests').
+
+    ``sections`` add or replace keys per section, e.g. ``guidance={"variant": "paper"}``.
+    """
+    from .scenario import parse_scenario
+
+    raw: dict[str, Any] = {
+        "scenario": {"name": name, "description": f"line {a1} -> {a2}"},
+        "paper": {"a1": list(a1), "a2": list(a2)},
+        "mission": {"altitude_m": altitude_m, "speed_m_s": speed_m_s, "control": control},
+        "guidance": {"omega_rad_s": 0.5, "delta_rad_s": 0.6},
+    }
+    for section, values in sections.items():
+        if section == "faults":
+            raw["faults"] = values
+        else:
+            raw.setdefault(section, {}).update(values)
+    return parse_scenario(raw, name)

@@ -1,0 +1,383 @@
+"""The asyncio mission runner: the paper's Fig. 2/3 stages, flown through MAVSDK only.
+
+connect -> ready -> takeoff altitude -> arm -> takeoff -> climb (goto A1 at the scenario
+altitude, facing A2) -> offboard (a setpoint first) -> track A1->A2 with the guidance law at a
+fixed rate of sim time -> hold at A2 -> land -> disarmed.
+
+Two offboard interfaces: ``attitude`` (the paper's: roll = Delta, yaw along the course, pitch
+for speed and thrust for altitude, those loops closed here) and ``velocity`` (course integrated
+from the law's course rate, altitude by down velocity). Every stage has a sim-time timeout and
+fails with a ``MissionError`` naming it; on any error or cancellation the vehicle is left safe
+(offboard stopped, then land) and the records are closed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+from .drone import Drone, VehicleError
+from .geo import wrap_pi
+from .guidance import GuidanceInput, GuidanceOutput, guidance_step
+from .records import RunRecorder
+from .scenario import ControlMode, GpsLossPolicy, Scenario
+
+G = 9.80665
+
+
+class Stage(StrEnum):
+    CONNECT = "connect"
+    READY = "ready"
+    TAKEOFF_ALT = "set_takeoff_altitude"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    CLIMB = "climb"
+    OFFBOARD = "offboard"
+    TRACK = "track"
+    HOLD = "hold"
+    LAND = "land"
+    DISARM = "disarm"
+
+
+class ExitStatus(StrEnum):
+    """Why a mission ended."""
+
+    COMPLETED = "completed"
+    STAGE_FAILED = "stage_failed"  # a stage timed out or the vehicle refused
+    FAILSAFE = "failsafe"  # the vehicle left offboard on its own
+    GPS_LAND = "gps_land"  # landed early by the GPS-loss policy
+    GPS_ABORT = "gps_abort"  # aborted by the GPS-loss policy
+    CANCELLED = "cancelled"
+
+
+class MissionError(RuntimeError):
+    def __init__(self, stage: Stage, reason: str, status: ExitStatus = ExitStatus.STAGE_FAILED):
+        super().__init__(f"{stage.value}: {reason}")
+        self.stage, self.reason, self.status = stage, reason, status
+
+
+@dataclass
+class MissionResult:
+    status: ExitStatus
+    stage: Stage | None
+    reason: str
+    stage_times: dict[str, list[float]] = field(default_factory=dict)
+    achieved_speed: float = math.nan
+    gps_transitions: list[tuple[float, str]] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == ExitStatus.COMPLETED
+
+
+@dataclass
+class Progress:
+    stage: str
+    t: float
+    along_pct: float = math.nan
+    cross_m: float = math.nan
+    speed_factor: float = math.nan
+
+
+@dataclass
+class AttitudeLoops:
+    """The loops the attitude interface closes on the runner: speed by pitch, height by
+    thrust (PI-D, plain floats)."""
+
+    hover_thrust: float
+    kp_v: float = 1.2
+    ki_v: float = 0.4
+    kp_z: float = 1.5
+    kd_z: float = 1.8
+    ki_z: float = 0.4
+    i_v: float = 0.0
+    i_z: float = 0.0
+
+    def pitch(self, v_ref: float, v_fwd: float, dt: float, limit: float) -> float:
+        err = v_ref - v_fwd
+        self.i_v = max(-3.0, min(3.0, self.i_v + err * dt))
+        acc = self.kp_v * err + self.ki_v * self.i_v
+        return -max(-limit, min(limit, math.atan2(acc, G)))
+
+    def thrust(self, alt_err: float, climb: float, roll: float, pitch: float, dt: float) -> float:
+        self.i_z = max(-2.0, min(2.0, self.i_z + alt_err * dt))
+        acc = self.kp_z * alt_err - self.kd_z * climb + self.ki_z * self.i_z
+        tilt = max(0.5, math.cos(roll) * math.cos(pitch))
+        return max(0.05, min(1.0, self.hover_thrust * (1.0 + acc / G) / tilt))
+
+
+class MissionRunner:
+    """Flies one scenario on an already-constructed ``Drone``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        drone: Drone,
+        url: str,
+        recorder: RunRecorder | None = None,
+        progress: Callable[[Progress], None] | None = None,
+    ) -> None:
+        self.sc = scenario
+        self.drone = drone
+        self.url = url
+        self.rec = recorder or RunRecorder(None)
+        self.progress = progress
+        self.frame = scenario.frame
+        self.params = scenario.guidance_params()
+        self.result = MissionResult(ExitStatus.CANCELLED, None, "not started")
+        self.stage: Stage | None = None
+        self._setpoint: dict[str, float] = {}
+        self._gps_lost = False
+        self._guidance: dict[str, float] = {}
+        self._sampler: asyncio.Task | None = None
+
+    # -- stage bookkeeping ---------------------------------------------------------------------
+    def _begin(self, stage: Stage) -> None:
+        t = self.drone.clock.now()
+        if self.stage is not None:
+            self.result.stage_times[self.stage.value][1] = t
+        self.stage = stage
+        self.result.stage_times[stage.value] = [t, math.nan]
+        self.rec.event(t, "stage", stage=stage.value)
+        self._report(Progress(stage.value, t))
+
+    def _report(self, p: Progress) -> None:
+        p.speed_factor = self.drone.clock.speed
+        if self.progress:
+            self.progress(p)
+
+    async def _stage(self, stage: Stage, coro, timeout_s: float | None = None) -> Any:
+        self._begin(stage)
+        try:
+            return await coro
+        except VehicleError as e:
+            raise MissionError(stage, str(e)) from None
+
+    # -- the mission ---------------------------------------------------------------------------
+    async def run(self) -> MissionResult:
+        d, sc, to = self.drone, self.sc, self.sc.timeouts
+        try:
+            await self._stage(Stage.CONNECT, d.connect(self.url, to.connect_s))
+            await d.set_rates_for(sc.mission.control_rate_hz)
+            self._sampler = asyncio.create_task(self._sample_loop())
+            await self._stage(Stage.READY, d.wait_until_ready(to.ready_s))
+            takeoff_alt = min(2.5, sc.mission.altitude_m)
+            await self._stage(Stage.TAKEOFF_ALT, d.set_takeoff_altitude(takeoff_alt))
+            self.hover_thrust = await d.hover_thrust()
+            await self._stage(Stage.ARM, d.arm(to.arm_s))
+            await self._stage(Stage.TAKEOFF, d.takeoff(None, to.takeoff_s, target=takeoff_alt))
+            await self._stage(Stage.CLIMB, self._climb())
+            await self._stage(Stage.OFFBOARD, self._start_offboard())
+            self._begin(Stage.TRACK)
+            await self._track()
+            await self._stage(Stage.HOLD, self._hold())
+            await self._stage(Stage.LAND, d.land(to.land_s))
+            await self._stage(Stage.DISARM, d.wait_until_disarmed(15.0))
+            self.result.status, self.result.reason = ExitStatus.COMPLETED, "mission completed"
+            self.result.stage = None
+        except MissionError as e:
+            self.result.status, self.result.stage, self.result.reason = e.status, e.stage, e.reason
+            await self._make_safe()
+        except asyncio.CancelledError:
+            self.result.status, self.result.stage = ExitStatus.CANCELLED, self.stage
+            self.result.reason = "cancelled"
+            await asyncio.shield(self._make_safe())
+            raise
+        finally:
+            if self._sampler:
+                self._sampler.cancel()
+                with contextlib.suppress(BaseException):
+                    await self._sampler
+            t = d.clock.now()
+            if self.stage is not None and self.stage.value in self.result.stage_times:
+                self.result.stage_times[self.stage.value][1] = t
+            self.result.achieved_speed = d.clock.achieved_speed()
+            self.rec.event(t, "end", status=self.result.status.value, reason=self.result.reason,
+                           stage=self.result.stage.value if self.result.stage else None)
+        return self.result
+
+    async def _make_safe(self) -> None:
+        """Offboard stopped, then land (or nothing if the vehicle is on the ground)."""
+        d = self.drone
+        if d.system is None:
+            return
+        with contextlib.suppress(Exception):
+            if await d.offboard.is_active():
+                await d.offboard.stop()
+        if d.tel.in_air:
+            with contextlib.suppress(Exception):
+                await d.action.land()
+                self.rec.event(d.clock.now(), "safe", action="land")
+                if self.result.status == ExitStatus.GPS_LAND:
+                    await d.wait_until(lambda: not d.tel.armed, self.sc.timeouts.land_s, "disarm")
+
+    # -- stages --------------------------------------------------------------------------------
+    def start_point(self) -> tuple[float, float]:
+        """A1, shifted sideways by ``start_offset_m`` (right of A1->A2 positive)."""
+        off = self.sc.mission.start_offset_m
+        b = self.frame.bearing_rad
+        lat, lon, _ = self.frame.to_geodetic(-off * math.sin(b), off * math.cos(b), 0.0)
+        return lat, lon
+
+    async def _climb(self) -> None:
+        d, sc = self.drone, self.sc
+        lat, lon = self.start_point()
+        alt = d.tel.home_alt + sc.mission.altitude_m
+        yaw = math.degrees(self.frame.bearing_rad)
+        await d.goto(lat, lon, alt, yaw)
+
+        def arrived() -> bool:
+            n, e, _ = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
+            tn, te, _ = self.frame.to_ned(lat, lon, 0.0)
+            return (
+                math.hypot(n - tn, e - te) < 0.2
+                and abs(d.tel.rel_alt - sc.mission.altitude_m) < 0.2
+                and math.hypot(d.tel.vn, d.tel.ve) < 0.2
+                and abs(wrap_pi(math.radians(d.tel.yaw_deg) - self.frame.bearing_rad)) < 0.1
+            )
+
+        await d.wait_until(arrived, sc.timeouts.climb_s, "climb to the start point")
+
+    async def _start_offboard(self) -> None:
+        d = self.drone
+        yaw = math.degrees(self.frame.bearing_rad)
+        if self.sc.mission.control == ControlMode.ATTITUDE:
+            await d.set_attitude(0.0, 0.0, yaw, self.hover_thrust)
+        else:
+            await d.set_velocity_ned(0.0, 0.0, 0.0, yaw)
+        await d.start_offboard(self.sc.timeouts.offboard_s)
+
+    async def _hold(self) -> None:
+        """Offboard off (PX4 Hold), reposition onto A2, hover ``hold_s``."""
+        d, sc = self.drone, self.sc
+        await d.stop_offboard()
+        a2 = self.frame.a2
+        alt = d.tel.home_alt + sc.mission.altitude_m
+        await d.goto(a2.lat_deg, a2.lon_deg, alt, math.degrees(self.frame.bearing_rad))
+
+        def settled() -> bool:
+            n, e, _ = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
+            along, cross = self.frame.track(n, e)
+            return (
+                math.hypot(along - self.frame.length_m, cross) < sc.mission.acceptance_radius_m
+                and math.hypot(d.tel.vn, d.tel.ve) < 0.1
+            )
+
+        await d.wait_until(settled, sc.timeouts.hold_s, "settle at A2")
+        await d.clock.sleep(sc.mission.hold_s)
+
+    # -- tracking ------------------------------------------------------------------------------
+    def _gps_ok(self) -> bool:
+        tel = self.drone.tel
+        stale = self.drone.clock.now() - tel.position_t > 1.0
+        return tel.global_position_ok and tel.gps_fix >= 3 and not stale
+
+    async def _track(self) -> None:
+        d, sc, fr = self.drone, self.sc, self.frame
+        m = sc.mission
+        dt = 1.0 / m.control_rate_hz
+        chi_p = fr.bearing_rad
+        length = fr.length_m
+        chi_cmd = chi_p
+        loops = AttitudeLoops(self.hover_thrust)
+        a_brake = 0.8  # m/s^2: speed profile into A2
+        policy = sc.gps_loss.policy
+        t_next = d.clock.now()
+        deadline = t_next + sc.track_timeout_s()
+        while True:
+            t_next += dt
+            await d.clock.sleep_until(t_next)
+            tel = d.tel
+            t = d.clock.now()
+            if t > deadline:
+                raise MissionError(Stage.TRACK, f"A2 not reached within {sc.track_timeout_s():g} s")
+            if tel.flight_mode != FlightMode.OFFBOARD:
+                raise MissionError(
+                    Stage.TRACK,
+                    f"vehicle left offboard (now {tel.flight_mode.name if tel.flight_mode else '?'})",
+                    ExitStatus.FAILSAFE,
+                )
+            gps_ok = self._gps_ok()
+            if gps_ok == self._gps_lost:
+                self._gps_lost = not gps_ok
+                word = "lost" if self._gps_lost else "regained"
+                self.result.gps_transitions.append((t, word))
+                self.rec.event(t, "gps", state=word, policy=policy.value)
+                if self._gps_lost and policy == GpsLossPolicy.ABORT:
+                    raise MissionError(Stage.TRACK, "GPS lost (policy: abort)", ExitStatus.GPS_ABORT)
+                if self._gps_lost and policy == GpsLossPolicy.LAND:
+                    raise MissionError(Stage.TRACK, "GPS lost (policy: land)", ExitStatus.GPS_LAND)
+            n, e, _ = fr.to_ned(tel.lat, tel.lon, 0.0)
+            along, cross = fr.track(n, e)
+            speed = math.hypot(tel.vn, tel.ve)
+            course = math.atan2(tel.ve, tel.vn) if speed > self.params.min_speed_m_s else chi_cmd
+            out = guidance_step(self.params, GuidanceInput(cross, along, course, chi_p, speed))
+            remaining = length - along
+            hover = self._gps_lost and policy == GpsLossPolicy.HOVER
+            if not hover:
+                chi_cmd = wrap_pi(chi_cmd + out.course_rate_rad_s * dt)
+            v_ref = 0.0 if hover else min(m.speed_m_s, math.sqrt(2 * a_brake * max(remaining, 0.0)))
+            alt_err = m.altitude_m - tel.rel_alt
+            yaw_deg = math.degrees(chi_cmd)
+            if m.control == ControlMode.VELOCITY:
+                vd = max(-1.0, min(1.0, -1.0 * alt_err))
+                vn, ve = v_ref * math.cos(chi_cmd), v_ref * math.sin(chi_cmd)
+                await d.set_velocity_ned(vn, ve, vd, yaw_deg)
+                self._setpoint = {"sp_vn": vn, "sp_ve": ve, "sp_vd": vd, "sp_yaw": yaw_deg}
+            else:
+                heading = math.radians(tel.yaw_deg)
+                v_fwd = tel.vn * math.cos(heading) + tel.ve * math.sin(heading)
+                roll = 0.0 if hover else out.tilt_rad
+                pitch = loops.pitch(v_ref, v_fwd, dt, self.params.tilt_max_rad)
+                thrust = loops.thrust(alt_err, -tel.vd, roll, pitch, dt)
+                await d.set_attitude(math.degrees(roll), math.degrees(pitch), yaw_deg, thrust)
+                self._setpoint = {
+                    "sp_roll": math.degrees(roll), "sp_pitch": math.degrees(pitch),
+                    "sp_yaw": yaw_deg, "sp_thrust": thrust,
+                }  # fmt: skip
+            self._guidance = {
+                "course_deg": math.degrees(course), "l": out.l, "a": out.a, "e_sat": out.e,
+                "N": out.N, "N_d": out.N_d, "s": out.s, "u": out.u,
+                "delta_deg": math.degrees(out.tilt_rad), "course_rate": out.course_rate_rad_s,
+            }  # fmt: skip
+            if t_next % 0.25 < dt:
+                self._report(Progress(Stage.TRACK.value, t, 100 * along / length, cross))
+            if remaining <= 0.02 or (
+                math.hypot(remaining, cross) < m.acceptance_radius_m and speed < 0.3
+            ):
+                self.rec.event(t, "arrived", along=along, cross=cross)
+                return
+
+    async def _sample_loop(self) -> None:
+        """One telemetry row per control period of sim time, for the whole mission."""
+        d, fr = self.drone, self.frame
+        dt = 1.0 / self.sc.mission.control_rate_hz
+        t_next = d.clock.now()
+        while True:
+            t_next += dt
+            await d.clock.sleep_until(t_next)
+            tel = d.tel
+            n = e = along = cross = math.nan
+            if math.isfinite(tel.lat):
+                n, e, _ = fr.to_ned(tel.lat, tel.lon, 0.0)
+                along, cross = fr.track(n, e)
+            row = {
+                "t": d.clock.now(), "stage": self.stage.value if self.stage else "",
+                "lat": tel.lat, "lon": tel.lon, "alt": tel.alt_amsl, "rel_alt": tel.rel_alt,
+                "n": n, "e": e, "vn": tel.vn, "ve": tel.ve, "vd": tel.vd,
+                "roll_deg": tel.roll_deg, "pitch_deg": tel.pitch_deg, "yaw_deg": tel.yaw_deg,
+                "gps_fix": tel.gps_fix, "gps_sats": tel.gps_sats, "along_m": along,
+                "cross_m": cross, "speed_m_s": math.hypot(tel.vn, tel.ve),
+                "gps_lost": int(self._gps_lost),
+            }  # fmt: skip
+            if self.stage == Stage.TRACK:
+                row.update(self._guidance)
+                row.update(self._setpoint)
+            self.rec.sample(row)

@@ -1,0 +1,89 @@
+"""The harness's view of the vehicle's sim clock.
+
+The autopilot owns the clock; the harness reads it from MAVLink timestamps (ATTITUDE
+``time_boot_ms``, in sim time on the fake autopilot and real time on PX4 or a real vehicle),
+estimates the speed factor from how fast they advance against the wall clock, and converts
+sim-second waits into wall-clock sleeps. So every rate and timeout in a mission means sim
+seconds at any speed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+
+class SimTimeout(TimeoutError):
+    """A wait ran past its sim-time budget."""
+
+
+@dataclass
+class SimClockView:
+    speed_hint: float = 1.0
+    _samples: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
+    _first: tuple[float, float] | None = None
+
+    def observe(self, sim_s: float, wall_s: float | None = None) -> None:
+        """Feed one timestamp (sim seconds) as it arrives."""
+        wall = time.monotonic() if wall_s is None else wall_s
+        if self._samples and sim_s < self._samples[-1][1] - 1.0:
+            self._samples.clear()  # the vehicle rebooted its clock
+            self._first = None
+        self._samples.append((wall, sim_s))
+        if self._first is None:
+            self._first = (wall, sim_s)
+
+    @property
+    def synced(self) -> bool:
+        return bool(self._samples)
+
+    @property
+    def speed(self) -> float:
+        """Recent speed factor (sim s per wall s), from the last ~64 timestamps."""
+        if len(self._samples) >= 8:
+            (w0, s0), (w1, s1) = self._samples[0], self._samples[-1]
+            if w1 - w0 > 0.05 and s1 > s0:
+                return (s1 - s0) / (w1 - w0)
+        return self.speed_hint
+
+    def achieved_speed(self) -> float:
+        """Speed factor averaged since the first timestamp."""
+        if self._first is None or not self._samples:
+            return float("nan")
+        (w0, s0), (w1, s1) = self._first, self._samples[-1]
+        return (s1 - s0) / (w1 - w0) if w1 > w0 else float("nan")
+
+    def now(self) -> float:
+        """Current sim time, extrapolated from the last timestamp."""
+        if not self._samples:
+            return 0.0
+        wall, sim = self._samples[-1]
+        # Extrapolate at most 0.5 s of sim past the last sample (a stalled link stalls time).
+        return sim + min((time.monotonic() - wall) * self.speed, 0.5)
+
+    def wall_for(self, sim_seconds: float) -> float:
+        return max(0.0, sim_seconds) / max(self.speed, 1e-3)
+
+    async def sleep(self, sim_seconds: float) -> None:
+        await self.sleep_until(self.now() + sim_seconds)
+
+    async def sleep_until(self, sim_t: float) -> None:
+        while True:
+            left = sim_t - self.now()
+            if left <= 0:
+                return
+            await asyncio.sleep(min(self.wall_for(left), 0.2))
+
+    async def wait_for(
+        self, predicate: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05
+    ) -> None:
+        """Wait until ``predicate()`` holds, at most ``timeout_s`` sim seconds."""
+        deadline = self.now() + timeout_s
+        wall_deadline = time.monotonic() + self.wall_for(timeout_s) * 3 + 5.0
+        while not predicate():
+            if self.now() >= deadline or time.monotonic() > wall_deadline:
+                raise SimTimeout(f"{what}: not within {timeout_s:g} s (sim)")
+            await asyncio.sleep(max(0.002, min(self.wall_for(poll_s), 0.1)))
