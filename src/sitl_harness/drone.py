@@ -233,8 +233,8 @@ class Drone:
         try:
             return await coro
         except Exception as e:
-            result = getattr(e, "_result", None) or getattr(e, "result", None)
-            raise VehicleError(f"{what}: {getattr(result, 'result', result) or e}") from None
+            result = getattr(e, "result", None)
+            raise VehicleError(f"{what}: {getattr(result, 'name', None) or e}") from None
 
     async def set_takeoff_altitude(self, alt_m: float) -> None:
         await self._do("set_takeoff_altitude", self.action.set_takeoff_altitude(alt_m))
@@ -302,7 +302,7 @@ class Drone:
 
     # -- failure injection ---------------------------------------------------------------------
     async def inject_gps_failure(self, failure_type: FailureType) -> None:
-        await self._do("inject GPS failure", self.failure.inject(FailureUnit.GPS, failure_type, 0))
+        await self._do("inject GPS failure", self.failure.inject(FailureUnit.SENSOR_GPS, failure_type, 0))
 
     # -- helpers -------------------------------------------------------------------------------
     async def system_info(self) -> Any:

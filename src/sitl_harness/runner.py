@@ -92,7 +92,7 @@ class AttitudeLoops:
     thrust (PI-D, plain floats)."""
 
     hover_thrust: float
-    kp_v: float = 1.2
+    kp_v: float = 2.0
     ki_v: float = 0.4
     kp_z: float = 1.5
     kd_z: float = 1.8
@@ -100,10 +100,12 @@ class AttitudeLoops:
     i_v: float = 0.0
     i_z: float = 0.0
 
-    def pitch(self, v_ref: float, v_fwd: float, dt: float, limit: float) -> float:
+    def pitch(self, v_ref: float, a_ref: float, v_fwd: float, dt: float, limit: float) -> float:
+        """Pitch (rad, nose down negative) for forward speed ``v_ref`` with feed-forward
+        acceleration ``a_ref``."""
         err = v_ref - v_fwd
         self.i_v = max(-3.0, min(3.0, self.i_v + err * dt))
-        acc = self.kp_v * err + self.ki_v * self.i_v
+        acc = a_ref + self.kp_v * err + self.ki_v * self.i_v
         return -max(-limit, min(limit, math.atan2(acc, G)))
 
     def thrust(self, alt_err: float, climb: float, roll: float, pitch: float, dt: float) -> float:
@@ -287,7 +289,11 @@ class MissionRunner:
         length = fr.length_m
         chi_cmd = chi_p
         loops = AttitudeLoops(self.hover_thrust)
-        a_brake = 0.8  # m/s^2: speed profile into A2
+        a_accel, a_brake = 1.0, 0.8  # m/s^2: the speed reference's ramp up and braking into A2
+        v_cmd = 0.0
+        # Course-response time constant of the vehicle under each interface: PX4's velocity
+        # loop (1 / MPC_XY_VEL_P_ACC ~ 0.55 s), or the yaw/attitude loop (~0.25 s).
+        lead = 0.55 if m.control == ControlMode.VELOCITY else 0.25
         policy = sc.gps_loss.policy
         t_next = d.clock.now()
         deadline = t_next + sc.track_timeout_s()
@@ -322,20 +328,30 @@ class MissionRunner:
             remaining = length - along
             hover = self._gps_lost and policy == GpsLossPolicy.HOVER
             if not hover:
-                chi_cmd = wrap_pi(chi_cmd + out.course_rate_rad_s * dt)
-            v_ref = 0.0 if hover else min(m.speed_m_s, math.sqrt(2 * a_brake * max(remaining, 0.0)))
+                if speed > self.params.min_speed_m_s:
+                    # Anchor on the measured course: a first-order course response with time
+                    # constant ``lead`` then turns at exactly the law's rate chi' (eq. 17).
+                    chi_cmd = wrap_pi(course + out.course_rate_rad_s * lead)
+                else:
+                    chi_cmd = wrap_pi(chi_cmd + out.course_rate_rad_s * dt)
+            profile = 0.0 if hover else min(
+                m.speed_m_s, math.sqrt(2 * a_brake * max(remaining, 0.0))
+            )
+            v_prev = v_cmd
+            v_cmd = max(v_cmd - a_brake * 2 * dt, min(v_cmd + a_accel * dt, profile))
+            a_ref = (v_cmd - v_prev) / dt
             alt_err = m.altitude_m - tel.rel_alt
             yaw_deg = math.degrees(chi_cmd)
             if m.control == ControlMode.VELOCITY:
                 vd = max(-1.0, min(1.0, -1.0 * alt_err))
-                vn, ve = v_ref * math.cos(chi_cmd), v_ref * math.sin(chi_cmd)
+                vn, ve = v_cmd * math.cos(chi_cmd), v_cmd * math.sin(chi_cmd)
                 await d.set_velocity_ned(vn, ve, vd, yaw_deg)
                 self._setpoint = {"sp_vn": vn, "sp_ve": ve, "sp_vd": vd, "sp_yaw": yaw_deg}
             else:
                 heading = math.radians(tel.yaw_deg)
                 v_fwd = tel.vn * math.cos(heading) + tel.ve * math.sin(heading)
                 roll = 0.0 if hover else out.tilt_rad
-                pitch = loops.pitch(v_ref, v_fwd, dt, self.params.tilt_max_rad)
+                pitch = loops.pitch(v_cmd, a_ref, v_fwd, dt, self.params.tilt_max_rad)
                 thrust = loops.thrust(alt_err, -tel.vd, roll, pitch, dt)
                 await d.set_attitude(math.degrees(roll), math.degrees(pitch), yaw_deg, thrust)
                 self._setpoint = {

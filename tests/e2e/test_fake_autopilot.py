@@ -101,7 +101,7 @@ async def test_offboard_needs_a_setpoint_first(card, drone: Drone):
     await card.wait_until_ready()
     with pytest.raises(OffboardError) as err:
         await drone.offboard.start()
-    assert err.value.result.result == OffboardResult.NO_SETPOINT_SET
+    assert err.value.result == OffboardResult.NO_SETPOINT_SET
 
 
 async def test_setpoint_loss_triggers_failsafe(card, drone: Drone):
@@ -132,10 +132,10 @@ async def test_params_round_trip_and_refusals(drone: Drone):
     assert await p.get_param_int("EKF2_NOAID_TOUT") == 7_000_000
     with pytest.raises(ParamError) as err:
         await p.get_param_float("NO_SUCH_PARAM")
-    assert err.value.result.result == ParamResult.DOES_NOT_EXIST
+    assert err.value.result == ParamResult.DOES_NOT_EXIST
     with pytest.raises(ParamError) as err:
         await p.get_param_int("MIS_TAKEOFF_ALT")  # a REAL32 read as int
-    assert err.value.result.result == ParamResult.WRONG_TYPE
+    assert err.value.result == ParamResult.WRONG_TYPE
     with pytest.raises(ParamError):
         await p.set_param_float("MPC_TILTMAX_AIR", 120.0)  # out of range
     assert await p.get_param_float("MPC_TILTMAX_AIR") == pytest.approx(45.0)
@@ -165,7 +165,7 @@ async def test_gps_failure_injection_is_visible(card, drone: Drone):
     # Arming is refused without GPS, with PX4's wording.
     with pytest.raises(ActionError) as err:
         await drone.action.arm()
-    assert err.value.result.result == ActionResult.COMMAND_DENIED
+    assert err.value.result == ActionResult.COMMAND_DENIED
     await drone.wait_until(lambda: drone.saw_status("Arming denied"), 2.0, "refusal text")
     await drone.inject_gps_failure(FailureType.OK)
     await drone.wait_until_ready(timeout_s=15.0)
@@ -175,12 +175,12 @@ async def test_wrong_commands_are_refused(card, drone: Drone):
     await card.wait_until_ready()
     with pytest.raises(ActionError) as err:
         await drone.action.takeoff()  # disarmed
-    assert err.value.result.result == ActionResult.COMMAND_DENIED
+    assert err.value.result == ActionResult.COMMAND_DENIED
     assert drone.saw_status("Takeoff denied")
     await _airborne(card, drone)
     with pytest.raises(ActionError) as err:
         await drone.action.disarm()  # in the air
-    assert err.value.result.result == ActionResult.COMMAND_DENIED
+    assert err.value.result == ActionResult.COMMAND_DENIED
     assert drone.tel.armed
     await card.land()
     await card.wait_until_disarmed()
