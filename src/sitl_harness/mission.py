@@ -21,7 +21,7 @@ from fake_autopilot.launcher import LaunchedAutopilot, LaunchError, LaunchOption
 from .drone import Drone
 from .metrics import FlightMetrics, compute_metrics
 from .records import RunRecorder
-from .runner import ExitStatus, MissionResult, MissionRunner, Progress, Stage
+from .runner import ExitStatus, MissionHooks, MissionResult, MissionRunner, Progress, Stage
 from .scenario import Scenario
 
 
@@ -35,6 +35,8 @@ class FlightOptions:
     run_dir: Path | None = None
     progress: Callable[[Progress], None] | None = None
     extra_params: dict[str, float] = field(default_factory=dict)
+    # Builds the runner's hooks (e.g. stage-relative GPS faults); None = no hooks.
+    hooks: Callable[[Scenario, Drone, RunRecorder], MissionHooks] | None = None
 
 
 @dataclass
@@ -100,7 +102,8 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
         url = opts.connect_url
     speed_hint = opts.sim_speed if ap else 1.0
     drone = Drone(speed_hint, on_status=lambda t, text: rec.event(t, "status", text=text))
-    runner = MissionRunner(sc, drone, url, rec, opts.progress)
+    hooks = opts.hooks(sc, drone, rec) if opts.hooks else None
+    runner = MissionRunner(sc, drone, url, rec, opts.progress, hooks)
     try:
         result = await runner.run()
     finally:

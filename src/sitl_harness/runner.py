@@ -115,6 +115,20 @@ class AttitudeLoops:
         return max(0.05, min(1.0, self.hover_thrust * (1.0 + acc / G) / tilt))
 
 
+class MissionHooks:
+    """Extension points the runner calls (the default does nothing): GPS-fault triggers
+    relative to a stage or an along-track fraction plug in here (``sitl_harness.faults``)."""
+
+    def stage_started(self, stage: Stage, t: float) -> None:
+        """Called as each stage begins (sim time ``t``)."""
+
+    def tracking(self, along_fraction: float, t: float) -> None:
+        """Called every control period while tracking, with along-track / |A1A2|."""
+
+    async def close(self) -> None:
+        """Called once when the mission ends (cancel timers, clear faults)."""
+
+
 class MissionRunner:
     """Flies one scenario on an already-constructed ``Drone``."""
 
@@ -125,8 +139,10 @@ class MissionRunner:
         url: str,
         recorder: RunRecorder | None = None,
         progress: Callable[[Progress], None] | None = None,
+        hooks: MissionHooks | None = None,
     ) -> None:
         self.sc = scenario
+        self.hooks = hooks or MissionHooks()
         self.drone = drone
         self.url = url
         self.rec = recorder or RunRecorder(None)
@@ -148,6 +164,7 @@ class MissionRunner:
         self.stage = stage
         self.result.stage_times[stage.value] = [t, math.nan]
         self.rec.event(t, "stage", stage=stage.value)
+        self.hooks.stage_started(stage, t)
         self._report(Progress(stage.value, t))
 
     def _report(self, p: Progress) -> None:
@@ -193,6 +210,8 @@ class MissionRunner:
             await asyncio.shield(self._make_safe())
             raise
         finally:
+            with contextlib.suppress(Exception):
+                await self.hooks.close()
             if self._sampler:
                 self._sampler.cancel()
                 with contextlib.suppress(BaseException):
@@ -326,6 +345,7 @@ class MissionRunner:
             course = math.atan2(tel.ve, tel.vn) if speed > self.params.min_speed_m_s else chi_cmd
             out = guidance_step(self.params, GuidanceInput(cross, along, course, chi_p, speed))
             remaining = length - along
+            self.hooks.tracking(along / length, t)
             hover = self._gps_lost and policy == GpsLossPolicy.HOVER
             if not hover:
                 if speed > self.params.min_speed_m_s:
