@@ -1,0 +1,25 @@
+"""The pytest plugin's flight-card API, as a user's test suite would use it."""
+
+from __future__ import annotations
+
+import pytest
+
+from sitl_harness.geo import GeoPoint, TrackFrame
+
+pytestmark = pytest.mark.sitl
+
+
+async def test_flight_card_reads_like_a_flight(card):
+    await card.wait_until_ready()
+    home = GeoPoint(card.tel.home_lat, card.tel.home_lon)
+    # A 20 m line to the north-east of home.
+    a2 = TrackFrame(home, GeoPoint(home.lat_deg + 1e-3, home.lon_deg)).to_geodetic(14.1, 14.1, 0)
+    a2 = GeoPoint(a2[0], a2[1])
+    await card.arm()
+    await card.takeoff(2.5)
+    runner = await card.track(home, a2, altitude_m=4.0, speed_m_s=3.0, control="velocity")
+    card.assert_within(a2, 0.5)
+    assert runner.result.stage_times["track"][0] > 0
+    await card.land()
+    await card.wait_until_disarmed()
+    card.assert_within(a2, 0.5)
