@@ -186,10 +186,11 @@ class FakeAutopilot:
         if self._truth_w and t + 1e-9 >= self._next_truth:
             self._next_truth = t + 1.0 / self.config.truth_rate_hz
             self._write_truth()
+        send = self.link.send
         for msg in self._outbox:
-            link_send = self.link.send
-            link_send(msg, t)
+            send(msg, t)
         self._outbox.clear()
+        self.link.flush()
 
     def _flush(self) -> None:
         if self._truth_f:

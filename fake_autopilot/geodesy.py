@@ -1,10 +1,40 @@
-"""Local NED <-> WGS84 geodetic about the EKF origin (pymap3d, the same model the harness uses)."""
+"""Local NED <-> WGS84 geodetic about the EKF origin, in plain floats (a few µs a call).
+
+Exact ECEF round trip: geodetic -> ECEF -> rotation into the origin's NED; back with the
+rotation transposed and an iterated latitude (converges to < 1e-12 rad in 4 iterations near
+the surface). Checked against pymap3d (the harness's WGS84 library) in the unit tests.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
-import pymap3d
+A = 6378137.0  # WGS84 semi-major axis, m
+F = 1.0 / 298.257223563
+E2 = F * (2.0 - F)
+
+
+def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    s, c = math.sin(lat), math.cos(lat)
+    n = A / math.sqrt(1.0 - E2 * s * s)
+    return (n + alt_m) * c * math.cos(lon), (n + alt_m) * c * math.sin(lon), (n * (1 - E2) + alt_m) * s
+
+
+def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:
+    lon = math.atan2(y, x)
+    p = math.hypot(x, y)
+    lat = math.atan2(z, p * (1.0 - E2))
+    for _ in range(4):
+        s = math.sin(lat)
+        n = A / math.sqrt(1.0 - E2 * s * s)
+        h = p / math.cos(lat) - n
+        lat = math.atan2(z, p * (1.0 - E2 * n / (n + h)))
+    s = math.sin(lat)
+    n = A / math.sqrt(1.0 - E2 * s * s)
+    h = p / math.cos(lat) - n
+    return math.degrees(lat), math.degrees(lon), h
 
 
 @dataclass(frozen=True)
@@ -12,9 +42,29 @@ class GeoOrigin:
     lat_deg: float
     lon_deg: float
     alt_m: float  # AMSL (the ellipsoid is taken as the geoid: no undulation model)
+    _rot: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _ecef: tuple[float, float, float] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        lat, lon = math.radians(self.lat_deg), math.radians(self.lon_deg)
+        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        object.__setattr__(self, "_rot", (sl, cl, so, co))
+        object.__setattr__(self, "_ecef", geodetic_to_ecef(self.lat_deg, self.lon_deg, self.alt_m))
 
     def to_geodetic(self, n: float, e: float, d: float) -> tuple[float, float, float]:
-        return pymap3d.ned2geodetic(n, e, d, self.lat_deg, self.lon_deg, self.alt_m)
+        sl, cl, so, co = self._rot
+        x0, y0, z0 = self._ecef
+        u = -d
+        x = x0 - sl * co * n - so * e + cl * co * u
+        y = y0 - sl * so * n + co * e + cl * so * u
+        z = z0 + cl * n + sl * u
+        return ecef_to_geodetic(x, y, z)
 
     def to_ned(self, lat: float, lon: float, alt: float) -> tuple[float, float, float]:
-        return pymap3d.geodetic2ned(lat, lon, alt, self.lat_deg, self.lon_deg, self.alt_m)
+        sl, cl, so, co = self._rot
+        x, y, z = geodetic_to_ecef(lat, lon, alt)
+        dx, dy, dz = x - self._ecef[0], y - self._ecef[1], z - self._ecef[2]
+        n = -sl * co * dx - sl * so * dy + cl * dz
+        e = -so * dx + co * dy
+        u = cl * co * dx + cl * so * dy + sl * dz
+        return n, e, -u

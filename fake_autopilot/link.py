@@ -21,6 +21,7 @@ from typing import Any, BinaryIO
 from .mavlink import mav
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+MAX_DATAGRAM = 1400  # bytes: below a typical MTU, so a datagram never fragments
 
 
 class LinkError(ValueError):
@@ -130,6 +131,8 @@ class MavlinkLink:
         self._delayed_out: list[tuple[float, int, bytes]] = []
         self._delayed_in: list[tuple[float, int, bytes]] = []
         self._seq = 0
+        self._batch: list[bytes] = []
+        self._batch_len = 0
         self.sent = 0
         self.received = 0
         self.dropped = 0
@@ -168,14 +171,29 @@ class MavlinkLink:
         return max(0.0, d)
 
     def _sendto(self, frame: bytes) -> None:
+        """Queue a frame for the next datagram (``flush`` sends them)."""
         if self.peer is None:
             return
+        if self._batch_len + len(frame) > MAX_DATAGRAM:
+            self.flush()
+        self._batch.append(frame)
+        self._batch_len += len(frame)
+
+    def flush(self) -> None:
+        """Send the queued frames as one datagram: a syscall costs far more than a frame, and
+        MAVSDK (like pymavlink) parses every frame in a datagram."""
+        if not self._batch:
+            return
+        data = b"".join(self._batch)
+        n = len(self._batch)
+        self._batch.clear()
+        self._batch_len = 0
         try:
-            self.sock.sendto(frame, self.peer)
-            self.sent += 1
+            self.sock.sendto(data, self.peer)
+            self.sent += n
         except (BlockingIOError, ConnectionRefusedError, OSError):
             # Nobody listening yet (ICMP refused) or buffer full: UDP semantics, drop it.
-            self.send_errors += 1
+            self.send_errors += n
 
     # -- receiving ----------------------------------------------------------------------------
     def receive(self, t_sim: float) -> list[Any]:
@@ -222,6 +240,7 @@ class MavlinkLink:
         return msgs
 
     def close(self) -> None:
+        self.flush()
         self.sock.close()
         if self.tlog:
             self.tlog.close()

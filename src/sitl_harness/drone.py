@@ -224,9 +224,11 @@ class Drone:
             raise VehicleError(str(e)) from None
 
     async def wait_until_ready(self, timeout_s: float = 30.0) -> None:
-        """Like PX4's mavsdk_tests: health_all_ok, then is_armable."""
+        """Like PX4's mavsdk_tests: health_all_ok, then is_armable; then home is known."""
         await self.wait_until(lambda: self.tel.health_all_ok, timeout_s, "health_all_ok")
         await self.wait_until(lambda: self.tel.armable, timeout_s, "is_armable")
+        # The runner needs home's altitude; the home stream can lag the health flag.
+        await self.wait_until(lambda: math.isfinite(self.tel.home_alt), timeout_s, "home position")
 
     # -- actions -------------------------------------------------------------------------------
     async def _do(self, what: str, coro) -> Any:
