@@ -58,33 +58,71 @@ def _param(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}") from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """One-line errors, exit code 2 (no usage dump)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="fake-autopilot",
         description="A PX4-compatible MAVLink quadrotor with 6-DOF dynamics, for MAVSDK and "
         "any MAVLink client. Sim time runs --speed times wall time.",
     )
-    p.add_argument("--connect", default="udpout:127.0.0.1:14540",
-                   help="udpout:HOST:PORT (send to a listening GCS; PX4 SITL convention) or "
-                   "udpin:HOST:PORT (listen; port 0 = any free port). Default: %(default)s")
-    p.add_argument("--home", type=_home, default=PX4_SITL_HOME, metavar="LAT,LON,ALT_AMSL",
-                   help="start/home position (default: PX4 SITL's 47.397742,8.545594,488)")
+    p.add_argument(
+        "--connect",
+        default="udpout:127.0.0.1:14540",
+        help="udpout:HOST:PORT (send to a listening GCS; PX4 SITL convention) or "
+        "udpin:HOST:PORT (listen; port 0 = any free port). Default: %(default)s",
+    )
+    p.add_argument(
+        "--home",
+        type=_home,
+        default=PX4_SITL_HOME,
+        metavar="LAT,LON,ALT_AMSL",
+        help="start/home position (default: PX4 SITL's 47.397742,8.545594,488)",
+    )
     p.add_argument("--speed", type=_speed, default=1.0, help="sim speed factor (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random source")
     p.add_argument("--params", type=Path, metavar="FILE", help="parameter file (NAME VALUE lines)")
-    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
-                   help="set one parameter (repeatable)")
+    p.add_argument(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set one parameter (repeatable)",
+    )
     p.add_argument("--truth-log", type=Path, metavar="CSV", help="write ground truth here")
     p.add_argument("--tlog", type=Path, metavar="FILE", help="record every MAVLink frame (.tlog)")
-    p.add_argument("--faults", type=Path, metavar="JSON",
-                   help="GPS fault timeline: a JSON list of {kind, at_s, duration_s, ...}")
+    p.add_argument(
+        "--faults",
+        type=Path,
+        metavar="JSON",
+        help="GPS fault timeline: a JSON list of {kind, at_s, duration_s, ...}",
+    )
     p.add_argument("--allow-remote", action="store_true", help="allow a non-loopback address")
-    p.add_argument("--exit-after-gcs-loss", type=float, default=0.0, metavar="S",
-                   help="exit after S wall seconds without a GCS heartbeat (0 = never)")
-    p.add_argument("--ready-json", action="store_true",
-                   help="print one JSON line {ready, port, pid} to stdout when listening")
-    p.add_argument("--log-level", default="warning",
-                   choices=["debug", "info", "warning", "error"], help="log level")
+    p.add_argument(
+        "--exit-after-gcs-loss",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="exit after S wall seconds without a GCS heartbeat (0 = never)",
+    )
+    p.add_argument(
+        "--ready-json",
+        action="store_true",
+        help="print one JSON line {ready, port, pid} to stdout when listening",
+    )
+    p.add_argument(
+        "--log-level",
+        default="warning",
+        choices=["debug", "info", "warning", "error"],
+        help="log level",
+    )
     return p
 
 
@@ -122,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fake-autopilot: error: {e}", file=sys.stderr)
         return 2
 
-    def _stop(signum, frame):  # noqa: ARG001
+    def _stop(signum, frame):
         ap.stop()
 
     signal.signal(signal.SIGINT, _stop)

@@ -16,7 +16,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, ClassVar, TextIO
 
 from . import commander as cmdr
 from . import modes
@@ -170,9 +170,11 @@ class FakeAutopilot:
         setpoint = c.update(sim.dt)
         sim.step(setpoint, c.armed)
         self.clock.advance()
-        for t_ev, ev in sim.gps_events:
-            self._status(cmdr.WARNING if ev == "reset" else cmdr.INFO,
-                         "EKF: position reset to GPS" if ev == "reset" else "EKF: GPS fusion resumed")
+        for _t, ev in sim.gps_events:
+            self._status(
+                cmdr.WARNING if ev == "reset" else cmdr.INFO,
+                "EKF: position reset to GPS" if ev == "reset" else "EKF: GPS fusion resumed",
+            )
         sim.gps_events.clear()
         t = sim.t
         wall = time.monotonic()
@@ -207,9 +209,11 @@ class FakeAutopilot:
         fix = sim.gps.last_output
         self._truth_w.writerow((
             f"{sim.t:.3f}", f"{lat:.9f}", f"{lon:.9f}", f"{alt:.3f}",
-            f"{s.pn:.4f}", f"{s.pe:.4f}", f"{s.pd:.4f}", f"{s.vn:.4f}", f"{s.ve:.4f}", f"{s.vd:.4f}",
+            f"{s.pn:.4f}", f"{s.pe:.4f}", f"{s.pd:.4f}",
+            f"{s.vn:.4f}", f"{s.ve:.4f}", f"{s.vd:.4f}",
             f"{roll:.5f}", f"{pitch:.5f}", f"{yaw:.5f}",
-            f"{e.pn:.4f}", f"{e.pe:.4f}", f"{e.pd:.4f}", f"{e.vn:.4f}", f"{e.ve:.4f}", f"{e.vd:.4f}",
+            f"{e.pn:.4f}", f"{e.pe:.4f}", f"{e.pd:.4f}",
+            f"{e.vn:.4f}", f"{e.ve:.4f}", f"{e.vd:.4f}",
             f"{elat:.9f}", f"{elon:.9f}",
             fix.fix_type if fix else 0, fix.satellites if fix else 0, f"{e.eph:.3f}",
             int(e.global_valid(sim.t)), int(c.armed), modes.name(c.mode), c.landed_state,
@@ -344,7 +348,9 @@ class FakeAutopilot:
         if cmd == CMD_SET_MESSAGE_INTERVAL:
             if not (_finite(p[0]) and _finite(p[1])):
                 return cmdr.DENIED
-            return cmdr.ACCEPTED if self.telemetry.set_interval(int(p[0]), p[1]) else cmdr.UNSUPPORTED
+            return (
+                cmdr.ACCEPTED if self.telemetry.set_interval(int(p[0]), p[1]) else cmdr.UNSUPPORTED
+            )
         if cmd == CMD_INJECT_FAILURE:
             return self._inject_failure(p)
         if cmd == CMD_FLIGHTTERMINATION:
@@ -438,7 +444,8 @@ class FakeAutopilot:
         est = self.sim.est
         if frame == mav.MAV_FRAME_LOCAL_OFFSET_NED:
             pos = tuple(
-                NAN if math.isnan(v) else v + o for v, o in zip(pos, (est.pn, est.pe, est.pd))
+                NAN if math.isnan(v) else v + o
+                for v, o in zip(pos, (est.pn, est.pe, est.pd), strict=True)
             )
         kind = (
             "position" if not math.isnan(pos[0]) or not math.isnan(pos[2]) else
@@ -463,7 +470,10 @@ class FakeAutopilot:
         m = msg.type_mask
         lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
         c = self.commander
-        if msg.coordinate_frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+        if msg.coordinate_frame in (
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        ):
             home_amsl = self.origin.alt_m - (c.home_ned[2] if c.home_ned else 0.0)
             alt = home_amsl + msg.alt
         else:  # AMSL (terrain frames are taken as AMSL: flat world)
@@ -488,7 +498,11 @@ class FakeAutopilot:
         else:
             rates = [
                 0.0 if (m & b or not _finite(v)) else v
-                for b, v in ((1, msg.body_roll_rate), (2, msg.body_pitch_rate), (4, msg.body_yaw_rate))
+                for b, v in (
+                    (1, msg.body_roll_rate),
+                    (2, msg.body_pitch_rate),
+                    (4, msg.body_yaw_rate),
+                )
             ]
             sp = RateSetpoint(rates[0], rates[1], rates[2], thrust)
             kind = "rate"
@@ -563,7 +577,7 @@ class FakeAutopilot:
                 )
             )
 
-    _handlers = {
+    _handlers: ClassVar[dict[int, Any]] = {
         mav.MAVLINK_MSG_ID_COMMAND_LONG: _on_command,
         mav.MAVLINK_MSG_ID_COMMAND_INT: _on_command,
         mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _on_position_target_local,

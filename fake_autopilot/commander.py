@@ -155,8 +155,7 @@ class Commander:
 
     def offboard_fresh(self) -> bool:
         return (
-            self.offboard is not None
-            and self.t - self.offboard.t <= self.params["COM_OF_LOSS_T"]
+            self.offboard is not None and self.t - self.offboard.t <= self.params["COM_OF_LOSS_T"]
         )
 
     def prearm_failure(self) -> str | None:
@@ -300,7 +299,9 @@ class Commander:
         if self.blind or (self.mode == modes.ALTCTL):
             # No horizontal position: level flight; hold or descend on the barometer.
             if self.mode == modes.ALTCTL:
-                return TrajectorySetpoint((NAN, NAN, c.d), (NAN, NAN, 0.0), (0.0, 0.0, NAN), yaw, NAN)
+                return TrajectorySetpoint(
+                    (NAN, NAN, c.d), (NAN, NAN, 0.0), (0.0, 0.0, NAN), yaw, NAN
+                )
             return TrajectorySetpoint(
                 (NAN, NAN, NAN), (NAN, NAN, p["MPC_LAND_SPEED"]), (0.0, 0.0, NAN), yaw, NAN
             )
@@ -389,8 +390,8 @@ class Commander:
                 self._ground_since = None
         if self.in_air:
             landing = self.mode == modes.LAND or self.blind
-            self.landed_state = LANDING if landing else (
-                TAKING_OFF if self.mode == modes.TAKEOFF else IN_AIR
+            self.landed_state = (
+                LANDING if landing else (TAKING_OFF if self.mode == modes.TAKEOFF else IN_AIR)
             )
         else:
             self.landed_state = TAKING_OFF if self.mode == modes.TAKEOFF else ON_GROUND
@@ -426,11 +427,15 @@ class Commander:
                 self._set_mode(modes.HOLD)
         # Position loss (dead-reckoning timeout).
         pos_ok = self.local_position_ok()
-        needs_pos = self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF) or (
-            self.mode == modes.OFFBOARD
-            and self.offboard is not None
-            and self.offboard.kind in ("position", "velocity")
-        ) or (self.mode == modes.LAND and not self.blind)
+        needs_pos = (
+            self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF)
+            or (
+                self.mode == modes.OFFBOARD
+                and self.offboard is not None
+                and self.offboard.kind in ("position", "velocity")
+            )
+            or (self.mode == modes.LAND and not self.blind)
+        )
         if not pos_ok and not self._pos_lost and self.in_air and needs_pos:
             self._pos_lost = True
             act = int(p["COM_POSCTL_NAVL"])

@@ -19,7 +19,11 @@ def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[floa
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
     s, c = math.sin(lat), math.cos(lat)
     n = A / math.sqrt(1.0 - E2 * s * s)
-    return (n + alt_m) * c * math.cos(lon), (n + alt_m) * c * math.sin(lon), (n * (1 - E2) + alt_m) * s
+    return (
+        (n + alt_m) * c * math.cos(lon),
+        (n + alt_m) * c * math.sin(lon),
+        (n * (1 - E2) + alt_m) * s,
+    )
 
 
 def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:

@@ -123,7 +123,7 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
         stderr=err,
         stdin=subprocess.DEVNULL,
         env=env,
-        preexec_fn=_die_with_parent,  # noqa: PLW1509 - no threads touched before exec
+        preexec_fn=_die_with_parent,
         text=True,
     )
     err.close()

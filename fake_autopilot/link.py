@@ -12,7 +12,6 @@ import heapq
 import random
 import socket
 import struct
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -126,7 +125,9 @@ class MavlinkLink:
                 self.peer = (endpoint.host, endpoint.port)
         except OSError as e:
             self.sock.close()
-            raise LinkError(f"cannot open {endpoint.mode}:{endpoint.host}:{endpoint.port}: {e.strerror}")
+            raise LinkError(
+                f"cannot open {endpoint.mode}:{endpoint.host}:{endpoint.port}: {e.strerror}"
+            ) from None
         self.sock.setblocking(False)
         self._delayed_out: list[tuple[float, int, bytes]] = []
         self._delayed_in: list[tuple[float, int, bytes]] = []
@@ -210,9 +211,11 @@ class MavlinkLink:
                 self.peer = addr
             f = self.faults
             if f.active:
-                lost = f.in_outage(t_sim) or (
-                    f.loss_pct and self.rng.random() * 100.0 < f.loss_pct
-                ) or (f.uplink_loss_pct and self.rng.random() * 100.0 < f.uplink_loss_pct)
+                lost = (
+                    f.in_outage(t_sim)
+                    or (f.loss_pct and self.rng.random() * 100.0 < f.loss_pct)
+                    or (f.uplink_loss_pct and self.rng.random() * 100.0 < f.uplink_loss_pct)
+                )
                 if lost:
                     self.dropped += 1
                     continue

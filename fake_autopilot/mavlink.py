@@ -8,6 +8,6 @@ import os
 
 os.environ["MAVLINK20"] = "1"
 
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
+from pymavlink.dialects.v20 import common as mav
 
 __all__ = ["mav"]

@@ -45,11 +45,11 @@ HEARTBEAT_MIN_WALL_HZ = 2.0  # keeps MAVSDK's 3 s wall-clock heartbeat timeout h
 
 
 def _i32(x: float) -> int:
-    return max(-(2**31), min(2**31 - 1, int(round(x))))
+    return max(-(2**31), min(2**31 - 1, round(x)))
 
 
 def _i16(x: float) -> int:
-    return max(-32768, min(32767, int(round(x))))
+    return max(-32768, min(32767, round(x)))
 
 
 class Telemetry:
@@ -137,7 +137,12 @@ class Telemetry:
             base |= 16
         status = 3 if not c.armed else (5 if c.failsafe or c.blind else 4)
         return mav.MAVLink_heartbeat_message(
-            mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, modes.custom_mode(c.mode), status, 3
+            mav.MAV_TYPE_QUADROTOR,
+            mav.MAV_AUTOPILOT_PX4,
+            base,
+            modes.custom_mode(c.mode),
+            status,
+            3,
         )
 
     def health_bits(self) -> int:

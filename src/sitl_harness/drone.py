@@ -82,7 +82,9 @@ class StreamRates:
 class Drone:
     """Connect, wait until ready, arm, take off, fly offboard, land: the flight-card mechanics."""
 
-    def __init__(self, speed_hint: float = 1.0, on_status: Callable[[float, str], None] | None = None):
+    def __init__(
+        self, speed_hint: float = 1.0, on_status: Callable[[float, str], None] | None = None
+    ):
         self.clock = SimClockView(speed_hint)
         self.tel = TelemetryCache()
         self.url = ""
@@ -148,7 +150,10 @@ class Drone:
 
         def on_pos(p):
             c.lat, c.lon, c.alt_amsl, c.rel_alt = (
-                p.latitude_deg, p.longitude_deg, p.absolute_altitude_m, p.relative_altitude_m
+                p.latitude_deg,
+                p.longitude_deg,
+                p.absolute_altitude_m,
+                p.relative_altitude_m,
             )
             c.position_t = now()
 
@@ -165,7 +170,11 @@ class Drone:
             c.gps_fix, c.gps_sats = int(g.fix_type), g.num_satellites
 
         def on_home(h):
-            c.home_lat, c.home_lon, c.home_alt = h.latitude_deg, h.longitude_deg, h.absolute_altitude_m
+            c.home_lat, c.home_lon, c.home_alt = (
+                h.latitude_deg,
+                h.longitude_deg,
+                h.absolute_altitude_m,
+            )
 
         def on_text(s):
             c.status_texts.append((now(), s.text))
@@ -173,7 +182,11 @@ class Drone:
                 self._on_status(now(), s.text)
 
         def on_truth(g):
-            c.truth_lat, c.truth_lon, c.truth_alt = g.latitude_deg, g.longitude_deg, g.absolute_altitude_m
+            c.truth_lat, c.truth_lon, c.truth_alt = (
+                g.latitude_deg,
+                g.longitude_deg,
+                g.absolute_altitude_m,
+            )
 
         streams = [
             (t.subscribe_attitude_euler(), on_att),
@@ -246,7 +259,10 @@ class Drone:
         await self.wait_until(lambda: self.tel.armed, timeout_s, "armed")
 
     async def takeoff(
-        self, alt_m: float | None = None, timeout_s: float = 30.0, tol_m: float = 0.3,
+        self,
+        alt_m: float | None = None,
+        timeout_s: float = 30.0,
+        tol_m: float = 0.3,
         target: float | None = None,
     ) -> None:
         """Take off (to ``alt_m`` if given, else MIS_TAKEOFF_ALT) and wait for Hold there."""
@@ -257,8 +273,11 @@ class Drone:
             target = await self._do("get_takeoff_altitude", self.action.get_takeoff_altitude())
         await self._do("takeoff", self.action.takeoff())
         await self.wait_until(
-            lambda: self.tel.in_air and abs(self.tel.rel_alt - target) < tol_m
-            and self.tel.flight_mode == FlightMode.HOLD,
+            lambda: (
+                self.tel.in_air
+                and abs(self.tel.rel_alt - target) < tol_m
+                and self.tel.flight_mode == FlightMode.HOLD
+            ),
             timeout_s,
             f"takeoff to {target:g} m",
         )
@@ -304,7 +323,9 @@ class Drone:
 
     # -- failure injection ---------------------------------------------------------------------
     async def inject_gps_failure(self, failure_type: FailureType) -> None:
-        await self._do("inject GPS failure", self.failure.inject(FailureUnit.SENSOR_GPS, failure_type, 0))
+        await self._do(
+            "inject GPS failure", self.failure.inject(FailureUnit.SENSOR_GPS, failure_type, 0)
+        )
 
     # -- helpers -------------------------------------------------------------------------------
     async def system_info(self) -> Any:

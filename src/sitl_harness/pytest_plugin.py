@@ -43,13 +43,25 @@ class SitlConfig:
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     g = parser.getgroup("sitl", "sitl-harness: fly against a (fake) autopilot")
-    g.addoption("--sitl-speed", type=float, default=20.0,
-                help="sim speed factor of the bundled fake autopilot (default 20)")
-    g.addoption("--sitl-seed", type=int, default=None,
-                help="seed for every fake autopilot (default: each scenario's own)")
-    g.addoption("--sitl-connect", default=None, metavar="URL",
-                help="fly an external MAVLink system (e.g. PX4 SITL: udpin://0.0.0.0:14540) "
-                "instead of launching the fake autopilot")
+    g.addoption(
+        "--sitl-speed",
+        type=float,
+        default=20.0,
+        help="sim speed factor of the bundled fake autopilot (default 20)",
+    )
+    g.addoption(
+        "--sitl-seed",
+        type=int,
+        default=None,
+        help="seed for every fake autopilot (default: each scenario's own)",
+    )
+    g.addoption(
+        "--sitl-connect",
+        default=None,
+        metavar="URL",
+        help="fly an external MAVLink system (e.g. PX4 SITL: udpin://0.0.0.0:14540) "
+        "instead of launching the fake autopilot",
+    )
     g.addoption("--sitl-runs", type=Path, default=None, metavar="DIR",
                 help="keep each flight's run directory under DIR")  # fmt: skip
 

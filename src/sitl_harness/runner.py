@@ -25,7 +25,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from .drone import Drone, VehicleError
 from .geo import wrap_pi
-from .guidance import GuidanceInput, GuidanceOutput, guidance_step
+from .guidance import GuidanceInput, guidance_step
 from .records import RunRecorder
 from .scenario import ControlMode, GpsLossPolicy, Scenario
 
@@ -220,8 +220,13 @@ class MissionRunner:
             if self.stage is not None and self.stage.value in self.result.stage_times:
                 self.result.stage_times[self.stage.value][1] = t
             self.result.achieved_speed = d.clock.achieved_speed()
-            self.rec.event(t, "end", status=self.result.status.value, reason=self.result.reason,
-                           stage=self.result.stage.value if self.result.stage else None)
+            self.rec.event(
+                t,
+                "end",
+                status=self.result.status.value,
+                reason=self.result.reason,
+                stage=self.result.stage.value if self.result.stage else None,
+            )
         return self.result
 
     async def _make_safe(self) -> None:
@@ -324,9 +329,10 @@ class MissionRunner:
             if t > deadline:
                 raise MissionError(Stage.TRACK, f"A2 not reached within {sc.track_timeout_s():g} s")
             if tel.flight_mode != FlightMode.OFFBOARD:
+                mode = tel.flight_mode.name if tel.flight_mode else "?"
                 raise MissionError(
                     Stage.TRACK,
-                    f"vehicle left offboard (now {tel.flight_mode.name if tel.flight_mode else '?'})",
+                    f"vehicle left offboard (now {mode})",
                     ExitStatus.FAILSAFE,
                 )
             gps_ok = self._gps_ok()
@@ -336,7 +342,9 @@ class MissionRunner:
                 self.result.gps_transitions.append((t, word))
                 self.rec.event(t, "gps", state=word, policy=policy.value)
                 if self._gps_lost and policy == GpsLossPolicy.ABORT:
-                    raise MissionError(Stage.TRACK, "GPS lost (policy: abort)", ExitStatus.GPS_ABORT)
+                    raise MissionError(
+                        Stage.TRACK, "GPS lost (policy: abort)", ExitStatus.GPS_ABORT
+                    )
                 if self._gps_lost and policy == GpsLossPolicy.LAND:
                     raise MissionError(Stage.TRACK, "GPS lost (policy: land)", ExitStatus.GPS_LAND)
             n, e, _ = fr.to_ned(tel.lat, tel.lon, 0.0)
@@ -354,8 +362,8 @@ class MissionRunner:
                     chi_cmd = wrap_pi(course + out.course_rate_rad_s * lead)
                 else:
                     chi_cmd = wrap_pi(chi_cmd + out.course_rate_rad_s * dt)
-            profile = 0.0 if hover else min(
-                m.speed_m_s, math.sqrt(2 * a_brake * max(remaining, 0.0))
+            profile = (
+                0.0 if hover else min(m.speed_m_s, math.sqrt(2 * a_brake * max(remaining, 0.0)))
             )
             v_prev = v_cmd
             v_cmd = max(v_cmd - a_brake * 2 * dt, min(v_cmd + a_accel * dt, profile))

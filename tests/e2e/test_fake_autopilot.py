@@ -148,7 +148,7 @@ async def test_params_round_trip_and_refusals(drone: Drone):
 async def test_gps_failure_injection_is_visible(card, drone: Drone):
     await card.wait_until_ready()
     # SYS_FAILURE_EN gates injection as in PX4 (0 by default).
-    with pytest.raises(Exception, match="DENIED|DISABLED"):
+    with pytest.raises(Exception, match=r"DENIED|DISABLED"):
         await drone.inject_gps_failure(FailureType.OFF)
     await drone.param.set_param_int("SYS_FAILURE_EN", 1)
     await drone.clock.sleep(0.5)

@@ -37,4 +37,4 @@ def test_same_seed_same_trajectory():
 def test_other_seed_other_trajectory():
     a, b = _fly(7), _fly(8)
     assert a != b
-    assert max(math.hypot(x[0] - y[0], x[1] - y[1]) for x, y in zip(a, b)) > 1e-3
+    assert max(math.hypot(x[0] - y[0], x[1] - y[1]) for x, y in zip(a, b, strict=True)) > 1e-3

@@ -19,4 +19,6 @@ def test_round_trip_matches_pymap3d(lat0, lon0, alt0, ned):
     assert alt == pytest.approx(ralt, abs=1e-6)
     back = o.to_ned(lat, lon, alt)
     assert back == pytest.approx(ned, abs=1e-6)
-    assert o.to_ned(rlat, rlon, ralt) == pytest.approx(pymap3d.geodetic2ned(rlat, rlon, ralt, lat0, lon0, alt0), abs=1e-6)
+    assert o.to_ned(rlat, rlon, ralt) == pytest.approx(
+        pymap3d.geodetic2ned(rlat, rlon, ralt, lat0, lon0, alt0), abs=1e-6
+    )

@@ -1,0 +1,108 @@
+"""The fake-autopilot process itself: bad arguments, ports, signals, readiness."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from fake_autopilot.launcher import LaunchError, LaunchOptions, launch
+
+FAKE = [sys.executable, "-m", "fake_autopilot"]
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*FAKE, *args], capture_output=True, text=True, timeout=30)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--home", "91,8,400"], "latitude 91.0 outside [-90, 90]"),
+        (["--home", "47,181,400"], "longitude 181.0 outside [-180, 180]"),
+        (["--home", "nan,8,400"], "must be finite"),
+        (["--home", "47,8"], "expected LAT,LON,ALT_AMSL"),
+        (["--home", "a,b,c"], "not numbers"),
+        (["--speed", "0"], "speed factor must be in"),
+        (["--speed", "fast"], "not a number"),
+        (["--connect", "tcp:1.2.3.4:5"], "expected udpout:HOST:PORT"),
+        (["--connect", "udpout:10.0.0.7:14540"], "not on loopback"),
+        (["--connect", "udpout:127.0.0.1:99999"], "out of range"),
+        (["--param", "NO_SUCH=1"], "unknown parameter 'NO_SUCH'"),
+        (["--param", "MPC_TILTMAX_AIR=120"], "outside [20.0, 89.0]"),
+        (["--param", "SYS_FAILURE_EN=0.5"], "integer parameter"),
+        (["--no-such-flag"], "unrecognized arguments"),
+    ],
+)
+def test_bad_arguments_one_line_exit_2(args, words):
+    r = _run(*args)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert words in lines[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_params_file_errors_name_the_line(tmp_path):
+    f = tmp_path / "bad.params"
+    f.write_text("# comment\nMIS_TAKEOFF_ALT 3\nCOM_OF_LOSS_T banana\n")
+    r = _run("--params", str(f))
+    assert r.returncode == 2
+    assert f"{f}:3: COM_OF_LOSS_T: not a number" in r.stderr
+
+
+def test_port_in_use_is_a_clear_error():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        r = _run("--connect", f"udpin:127.0.0.1:{port}")
+    assert r.returncode == 2
+    assert f"cannot open udpin:127.0.0.1:{port}" in r.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_clean_exit_on_signal(sig, tmp_path):
+    truth = tmp_path / "truth.csv"
+    p = subprocess.Popen(
+        [*FAKE, "--connect", "udpin:127.0.0.1:0", "--ready-json", "--speed", "10",
+         "--truth-log", str(truth)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    ready = json.loads(p.stdout.readline())
+    assert ready["ready"] and ready["port"] > 0
+    time.sleep(0.5)
+    p.send_signal(sig)
+    assert p.wait(10) == 0
+    assert "Traceback" not in p.stderr.read()
+    rows = truth.read_text().splitlines()
+    assert rows[0].startswith("t,lat,lon,alt") and len(rows) > 10
+
+
+def test_launcher_reports_the_process_error():
+    with pytest.raises(LaunchError, match="outside"):
+        launch(LaunchOptions(params={"MPC_TILTMAX_AIR": 150.0}))
+
+
+def test_launcher_child_dies_with_parent(tmp_path):
+    code = (
+        "from fake_autopilot.launcher import launch, LaunchOptions; import os, sys;"
+        "ap = launch(LaunchOptions()); print(ap.pid, flush=True); os._exit(0)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    pid = int(out.stdout.strip())
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().split()[2] == "Z":
+                    break
+        except FileNotFoundError:
+            break
+        time.sleep(0.05)
+    else:
+        pytest.fail(f"fake autopilot {pid} outlived its parent")
