@@ -60,7 +60,7 @@ class Simulation:
         self.gps = GpsSensor(self._gps_config(), self.rng)
         self.est = Estimator(EstimatorConfig(), self.rng)
         self.est.reset_to(self.truth.pn, self.truth.pe, self.truth.pd)
-        self.limits = ControlLimits()
+        self.limits = ControlLimits.for_vehicle(self.vehicle)
         self.control = ControlCascade(self.vehicle, self.limits, ControlGains())
         self.apply_params()
         self.est_q = (1.0, 0.0, 0.0, 0.0)
@@ -109,8 +109,11 @@ class Simulation:
         s, e, q = self.truth, self.est, self.est_q
         return Estimate(e.pn, e.pe, e.pd, e.vn, e.ve, e.vd, q[0], q[1], q[2], q[3], s.p, s.q, s.r)
 
-    def step(self, setpoint, armed: bool) -> None:
-        """Advance one ``dt``: control (on the estimate) -> physics -> sensors -> estimator."""
+    def step(self, setpoint, armed: bool, landed: bool = False) -> None:
+        """Advance one ``dt``: control (on the estimate) -> physics -> sensors -> estimator.
+
+        ``landed`` (the commander's land detector) lets the cascade idle on the ground and run
+        PX4's takeoff ramp when a climb is commanded."""
         dt = self.dt
         s = self.truth
         if setpoint is None or not armed:
@@ -119,7 +122,7 @@ class Simulation:
         elif setpoint == "idle":
             self.motor_cmd = self.control.idle()
         else:
-            self.motor_cmd = self.control.update(dt, self.estimate(), setpoint)
+            self.motor_cmd = self.control.update(dt, self.estimate(), setpoint, landed)
         vn0, ve0, vd0 = s.vn, s.ve, s.vd
         self.wind_ned = self.wind.step(dt)
         self.dynamics.step(dt, self.motor_cmd, self.wind_ned)
