@@ -131,9 +131,8 @@ class GpsSensor:
             out = self._pending.popleft()[1]
         if out is not None:
             self.last_output = out
-        elif f is not None and f.kind in (GpsFaultKind.OFF, GpsFaultKind.INTERMITTENT):
-            if self._is_off(t):
-                self.last_output = None
+        elif self._is_off(t):
+            self.last_output = None
         return out
 
     def _is_off(self, t: float) -> bool:
