@@ -163,8 +163,9 @@ class GpsSensor:
         elif f.kind == GpsFaultKind.DRIFT:
             b = math.radians(f.drift_bearing_deg)
             self.fault_offset = [f.drift_m_s * age * math.cos(b), f.drift_m_s * age * math.sin(b)]
-            fix = replace(fix, vn=fix.vn + f.drift_m_s * math.cos(b),
-                          ve=fix.ve + f.drift_m_s * math.sin(b))
+            fix = replace(
+                fix, vn=fix.vn + f.drift_m_s * math.cos(b), ve=fix.ve + f.drift_m_s * math.sin(b)
+            )
         elif f.kind == GpsFaultKind.DEGRADED:
             grow = f.eph_growth_m_s * age
             sats = max(3, self.config.satellites - int(age))
