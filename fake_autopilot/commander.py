@@ -144,6 +144,10 @@ class Commander:
             home_d = self.home_ned[2] if self.home_ned else est.pd
             self.target = (est.pn, est.pe, home_d - self.params["MIS_TAKEOFF_ALT"])
 
+    @property
+    def _rtl_landing(self) -> bool:
+        return self.mode == modes.RTL and self._rtl_phase == "land"
+
     def set_home_here(self) -> None:
         est = self.sim.est
         self.home_ned = (est.pn, est.pe, est.pd)
@@ -338,10 +342,15 @@ class Commander:
                     self._rtl_phase = "return"
             elif self._rtl_phase == "return":
                 c.step(dt, home[0], home[1], c.d, self._cruise(), up, dn)
-                if math.hypot(est.pn - home[0], est.pe - home[1]) < p["NAV_ACC_RAD"]:
+                at_home = (c.n, c.e) == (home[0], home[1])
+                if at_home and math.hypot(est.pn - home[0], est.pe - home[1]) < 0.2:
                     self._rtl_phase = "land"
-                    self.status(INFO, "RTL: landing")
-                    self._set_mode(modes.LAND)
+                    self.status(INFO, "RTL: landing at home")
+            elif self._rtl_phase == "land":
+                # Like PX4, RTL descends onto home itself (mode stays Return until landed).
+                return TrajectorySetpoint(
+                    (home[0], home[1], NAN), (0.0, 0.0, p["MPC_LAND_SPEED"]), (NAN,) * 3, yaw, NAN
+                )
             return c.setpoint(yaw)
         if self.mode == modes.OFFBOARD and self.offboard is not None:
             return self._offboard_setpoint()
@@ -377,7 +386,7 @@ class Commander:
                 self.status(INFO, "Takeoff detected")
                 self.mode_changed()
         else:
-            descending_cmd = self.mode == modes.LAND or self.blind
+            descending_cmd = self.mode == modes.LAND or self.blind or self._rtl_landing
             settled = truth.on_ground and abs(truth.vd) < 0.3
             if settled and (descending_cmd or self.mode in (modes.HOLD, modes.OFFBOARD)):
                 if self._ground_since is None:
@@ -389,7 +398,7 @@ class Commander:
             else:
                 self._ground_since = None
         if self.in_air:
-            landing = self.mode == modes.LAND or self.blind
+            landing = self.mode == modes.LAND or self.blind or self._rtl_landing
             self.landed_state = (
                 LANDING if landing else (TAKING_OFF if self.mode == modes.TAKEOFF else IN_AIR)
             )
