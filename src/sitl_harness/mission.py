@@ -4,6 +4,7 @@ run the mission, score it from ground truth and from what the runner saw, write 
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import math
 import platform
@@ -104,14 +105,20 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
     drone = Drone(speed_hint, on_status=lambda t, text: rec.event(t, "status", text=text))
     hooks = opts.hooks(sc, drone, rec) if opts.hooks else None
     runner = MissionRunner(sc, drone, url, rec, opts.progress, hooks)
+    cancelled = False
     try:
         result = await runner.run()
+    except asyncio.CancelledError:
+        result, cancelled = runner.result, True
     finally:
         await drone.close()
         if ap:
             ap.stop()
         rec.close()
-    return _finish(sc, opts, rec, result, ap, time.monotonic() - wall0)
+    outcome = _finish(sc, opts, rec, result, ap, time.monotonic() - wall0)
+    if cancelled:
+        raise asyncio.CancelledError
+    return outcome
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:

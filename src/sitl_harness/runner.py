@@ -230,19 +230,23 @@ class MissionRunner:
         return self.result
 
     async def _make_safe(self) -> None:
-        """Offboard stopped, then land (or nothing if the vehicle is on the ground)."""
+        """Offboard stopped, then land and wait until down and disarmed (bounded by the land
+        timeout); nothing to do if the vehicle is on the ground."""
         d = self.drone
         if d.system is None:
             return
         with contextlib.suppress(Exception):
             if await d.offboard.is_active():
                 await d.offboard.stop()
-        if d.tel.in_air:
-            with contextlib.suppress(Exception):
-                await d.action.land()
-                self.rec.event(d.clock.now(), "safe", action="land")
-                if self.result.status == ExitStatus.GPS_LAND:
-                    await d.wait_until(lambda: not d.tel.armed, self.sc.timeouts.land_s, "disarm")
+        if not d.tel.in_air:
+            return
+        t = d.clock.now()
+        try:
+            await d.action.land()
+            self.rec.event(t, "safe", action="land")
+            await d.wait_until(lambda: not d.tel.armed, self.sc.timeouts.land_s, "safe landing")
+        except Exception as e:  # the vehicle may refuse or be gone; say so, never hide it
+            self.rec.event(d.clock.now(), "safe_failed", reason=str(e))
 
     # -- stages --------------------------------------------------------------------------------
     def start_point(self) -> tuple[float, float]:

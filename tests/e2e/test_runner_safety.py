@@ -1,0 +1,63 @@
+"""The runner names the failing stage and leaves the vehicle safe, with its records written."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import json
+
+import pytest
+
+from sitl_harness.mission import FlightOptions, fly
+from sitl_harness.runner import ExitStatus, Stage
+from sitl_harness.scenario import find_scenarios, load_scenario
+
+pytestmark = pytest.mark.sitl
+
+
+def _truth(run_dir):
+    with open(run_dir / "truth.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _scenario(**overrides):
+    return load_scenario(find_scenarios()["flight_test_3"]).with_overrides(**overrides)
+
+
+async def test_stage_timeout_names_the_stage_and_lands(tmp_path, sitl_config):
+    sc = _scenario(**{"timeouts.climb_s": 0.5})
+    out = await fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
+    assert out.result.status == ExitStatus.STAGE_FAILED
+    assert out.result.stage == Stage.CLIMB
+    assert "climb" in out.result.reason and "0.5 s" in out.result.reason
+    last = _truth(tmp_path)[-1]
+    assert last["armed"] == "0" and abs(float(last["d"])) < 0.05, "not landed and disarmed"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["outcome"] == "stage_failed" and summary["failed_stage"] == "climb"
+    events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert any(e["kind"] == "safe" and e["action"] == "land" for e in events)
+
+
+async def test_cancel_mid_track_lands_and_keeps_records(tmp_path, sitl_config):
+    sc = _scenario()
+    task = asyncio.ensure_future(
+        fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
+    )
+    events = tmp_path / "events.jsonl"
+    for _ in range(600):
+        await asyncio.sleep(0.02)
+        if events.exists() and '"stage": "track"' in events.read_text():
+            break
+    else:
+        pytest.fail("tracking never started")
+    await asyncio.sleep(0.1)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["outcome"] == "cancelled" and summary["failed_stage"] == "track"
+    rows = _truth(tmp_path)
+    assert rows[-1]["armed"] == "0" and abs(float(rows[-1]["d"])) < 0.05
+    assert any(r["mode"] == "Land" for r in rows), "the runner did not command a landing"
+    with open(tmp_path / "telemetry.csv", newline="") as f:
+        assert any(r["stage"] == "track" for r in csv.DictReader(f))
