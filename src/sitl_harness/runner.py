@@ -28,6 +28,7 @@ from .geo import wrap_pi
 from .guidance import GuidanceInput, guidance_step
 from .records import RunRecorder
 from .scenario import ControlMode, GpsLossPolicy, Scenario
+from .simclock import SimTimeout
 
 G = 9.80665
 
@@ -55,6 +56,7 @@ class ExitStatus(StrEnum):
     GPS_LAND = "gps_land"  # landed early by the GPS-loss policy
     GPS_ABORT = "gps_abort"  # aborted by the GPS-loss policy
     CANCELLED = "cancelled"
+    HARNESS_ERROR = "harness_error"  # a bug or an unexpected exception in the harness
 
 
 class MissionError(RuntimeError):
@@ -203,6 +205,15 @@ class MissionRunner:
             self.result.stage = None
         except MissionError as e:
             self.result.status, self.result.stage, self.result.reason = e.status, e.stage, e.reason
+            await self._make_safe()
+        except (VehicleError, SimTimeout) as e:  # a wait outside a stage wrapper (e.g. tracking)
+            self.result.status, self.result.stage = ExitStatus.STAGE_FAILED, self.stage
+            self.result.reason = f"{self.stage.value if self.stage else '?'}: {e}"
+            await self._make_safe()
+        except Exception as e:  # never let a harness bug leave the vehicle flying
+            self.result.status, self.result.stage = ExitStatus.HARNESS_ERROR, self.stage
+            self.result.reason = f"{type(e).__name__}: {e}"
+            self.rec.event(self.drone.clock.now(), "harness_error", error=repr(e))
             await self._make_safe()
         except asyncio.CancelledError:
             self.result.status, self.result.stage = ExitStatus.CANCELLED, self.stage

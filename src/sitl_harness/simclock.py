@@ -20,9 +20,14 @@ class SimTimeout(TimeoutError):
     """A wait ran past its sim-time budget."""
 
 
+class ClockStalled(SimTimeout):
+    """No timestamp arrived for ``stall_wall_s`` of wall time: the vehicle or link is gone."""
+
+
 @dataclass
 class SimClockView:
     speed_hint: float = 1.0
+    stall_wall_s: float = 3.0  # MAVSDK's own heartbeat timeout
     _samples: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
     _first: tuple[float, float] | None = None
 
@@ -70,11 +75,16 @@ class SimClockView:
     async def sleep(self, sim_seconds: float) -> None:
         await self.sleep_until(self.now() + sim_seconds)
 
+    def _check_stall(self) -> None:
+        if self._samples and time.monotonic() - self._samples[-1][0] > self.stall_wall_s:
+            raise ClockStalled(f"no timestamp from the vehicle for {self.stall_wall_s:g} s (wall)")
+
     async def sleep_until(self, sim_t: float) -> None:
         while True:
             left = sim_t - self.now()
             if left <= 0:
                 return
+            self._check_stall()
             await asyncio.sleep(min(self.wall_for(left), 0.2))
 
     async def wait_for(
@@ -84,6 +94,7 @@ class SimClockView:
         deadline = self.now() + timeout_s
         wall_deadline = time.monotonic() + self.wall_for(timeout_s) * 3 + 5.0
         while not predicate():
+            self._check_stall()
             if self.now() >= deadline or time.monotonic() > wall_deadline:
                 raise SimTimeout(f"{what}: not within {timeout_s:g} s (sim)")
             await asyncio.sleep(max(0.002, min(self.wall_for(poll_s), 0.1)))

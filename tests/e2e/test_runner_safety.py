@@ -61,3 +61,38 @@ async def test_cancel_mid_track_lands_and_keeps_records(tmp_path, sitl_config):
     assert any(r["mode"] == "Land" for r in rows), "the runner did not command a landing"
     with open(tmp_path / "telemetry.csv", newline="") as f:
         assert any(r["stage"] == "track" for r in csv.DictReader(f))
+
+
+async def test_vehicle_gone_mid_track_is_a_stage_failure_not_a_hang(tmp_path, sitl_config):
+    """Kill the fake autopilot while tracking: the runner reports the stage, it does not hang."""
+    import os
+    import signal
+
+    sc = _scenario()
+    task = asyncio.ensure_future(
+        fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
+    )
+    events = tmp_path / "events.jsonl"
+    for _ in range(600):
+        await asyncio.sleep(0.02)
+        if events.exists() and '"stage": "track"' in events.read_text():
+            break
+    pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
+    mine = []
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().split(b"\0")
+            with open(f"/proc/{pid}/stat") as f:
+                ppid = int(f.read().split()[3])
+        except OSError:
+            continue
+        if ppid == os.getpid() and b"fake_autopilot" in cmd:
+            mine.append(pid)
+    assert len(mine) == 1, mine
+    os.kill(mine[0], signal.SIGKILL)
+    out = await asyncio.wait_for(task, 30.0)
+    assert out.result.status == ExitStatus.STAGE_FAILED
+    assert out.result.stage == Stage.TRACK
+    assert "no timestamp from the vehicle" in out.result.reason
+    assert json.loads((tmp_path / "summary.json").read_text())["outcome"] == "stage_failed"
