@@ -2,7 +2,7 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-SPEED ?= 20
+SPEED ?= 10
 
 .PHONY: paper test lint bench clean
 

@@ -55,6 +55,14 @@ class FlightOutcome:
         return self.result.ok
 
 
+# MAVSDK re-sends the last offboard setpoint every 0.05 s of *wall* time. At speed factor S
+# that is every 0.05 S s of sim time; above S = 10 it no longer keeps setpoints fresh within
+# half of PX4's COM_OF_LOSS_T (1 s), so a short stall of the runner's process becomes a real
+# offboard loss in sim time.
+MAVSDK_RESEND_WALL_S = 0.05
+SAFE_SPEED_FACTOR = 10.0
+
+
 def sim_params(sc: Scenario) -> dict[str, float]:
     """The fake autopilot's parameters a scenario's ``[environment]`` sets."""
     env = sc.environment
@@ -102,6 +110,13 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
     else:
         url = opts.connect_url
     speed_hint = opts.sim_speed if ap else 1.0
+    if ap and opts.sim_speed > SAFE_SPEED_FACTOR:
+        rec.event(
+            0.0,
+            "warning",
+            text=f"sim speed {opts.sim_speed:g}x > {SAFE_SPEED_FACTOR:g}x: MAVSDK's wall-clock "
+            "setpoint re-send no longer covers a runner stall",
+        )
     drone = Drone(speed_hint, on_status=lambda t, text: rec.event(t, "status", text=text))
     hooks = opts.hooks(sc, drone, rec) if opts.hooks else None
     runner = MissionRunner(sc, drone, url, rec, opts.progress, hooks)

@@ -46,8 +46,10 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     g.addoption(
         "--sitl-speed",
         type=float,
-        default=20.0,
-        help="sim speed factor of the bundled fake autopilot (default 20)",
+        default=10.0,
+        help="sim speed factor of the bundled fake autopilot (default 10: MAVSDK re-sends "
+        "offboard setpoints at 20 Hz of wall time, which keeps them fresh within "
+        "COM_OF_LOSS_T = 1 s of sim time up to 10x)",
     )
     g.addoption(
         "--sitl-seed",
