@@ -50,7 +50,7 @@ async def test_sleep_and_wait_are_in_sim_seconds():
         t0 = time.monotonic()
         await c.sleep(2.0)  # 2 sim s at 20x = 100 ms of wall
         assert 0.08 < time.monotonic() - t0 < 0.5
-        with pytest.raises(SimTimeout, match="never: not within 0.4 s"):
+        with pytest.raises(SimTimeout, match=r"never: not within 0\.4 s"):
             await c.wait_for(lambda: False, 0.4, "never")
         flag = time.monotonic() + 0.02
         await c.wait_for(lambda: time.monotonic() > flag, 5.0, "soon")

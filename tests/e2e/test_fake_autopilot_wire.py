@@ -1,0 +1,158 @@
+"""The fake autopilot on the wire, with pymavlink as the client (as MAVProxy or any GCS)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import socket
+import struct
+import time
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mav
+
+from fake_autopilot.launcher import LaunchOptions, launch
+
+NAN = float("nan")
+SPEED = 10.0
+
+
+class Gcs:
+    """A minimal ground station: sysid 245 / compid 190, like MAVSDK."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(0.05)
+        self.addr = ("127.0.0.1", port)
+        self.mav = mav.MAVLink(None, srcSystem=245, srcComponent=190)
+        self.mav.robust_parsing = True
+        self.pending: list = []
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+
+    def heartbeat(self) -> None:
+        self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+
+    def recv(self, wall_s: float = 2.0, kind: str | None = None, pred=lambda m: True) -> list:
+        """Every message until ``kind`` matching ``pred`` arrives (it is last), or timeout.
+        Frames after it in the same datagram are kept for the next call."""
+        out, end = [], time.monotonic() + wall_s
+        while time.monotonic() < end:
+            if not self.pending:
+                try:
+                    data = self.sock.recv(65535)
+                except TimeoutError:
+                    self.heartbeat()
+                    continue
+                self.pending.extend(self.mav.parse_buffer(data) or [])
+            while self.pending:
+                m = self.pending.pop(0)
+                out.append(m)
+                if kind and m.get_type() == kind and pred(m):
+                    return out
+        if kind:
+            raise AssertionError(f"no {kind} within {wall_s} s")
+        return out
+
+    def command(self, cmd: int, *params: float, wall_s: float = 2.0):
+        p = [*params, *([NAN] * (7 - len(params)))]
+        self.send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        return self.recv(wall_s, "COMMAND_ACK", lambda m: m.command == cmd)[-1]
+
+
+@pytest.fixture
+def gcs():
+    with launch(LaunchOptions(speed=SPEED, seed=3)) as ap:
+        g = Gcs(ap.port)
+        g.heartbeat()
+        g.recv(3.0, "HEARTBEAT")
+        yield g
+        g.sock.close()
+
+
+def test_heartbeat_identity(gcs):
+    hb = gcs.recv(2.0, "HEARTBEAT")[-1]
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    assert hb.autopilot == mav.MAV_AUTOPILOT_PX4 and hb.type == mav.MAV_TYPE_QUADROTOR
+    assert hb.base_mode & 1 and not hb.base_mode & 128
+    assert hb.custom_mode == 0x03040000  # AUTO.LOITER (Hold)
+    assert hb.system_status == mav.MAV_STATE_STANDBY
+    assert hb.get_msgbuf()[0] == 0xFD, "MAVLink 2 framing"
+
+
+def test_ack_rules_nan_params_and_idempotent_duplicates(gcs):
+    gcs.recv(3.0, "GPS_RAW_INT", lambda m: m.fix_type >= 3)
+    gcs.recv(3.0, "HOME_POSITION")
+    for _ in range(2):  # MAVSDK's retries are byte-identical: both must be ACCEPTED
+        ack = gcs.command(400, 1.0)  # arm, p2..p7 NaN
+        assert ack.result == mav.MAV_RESULT_ACCEPTED
+        assert (ack.target_system, ack.target_component) == (245, 190)
+        assert ack.get_srcComponent() == 1
+    hb = gcs.recv(1.0, "HEARTBEAT", lambda m: m.base_mode & 128)[-1]
+    assert hb.system_status == mav.MAV_STATE_ACTIVE
+    assert gcs.command(22).result == mav.MAV_RESULT_ACCEPTED  # takeoff, all NaN
+    assert gcs.command(22).result == mav.MAV_RESULT_ACCEPTED  # duplicate
+    hb = gcs.recv(2.0, "HEARTBEAT", lambda m: m.custom_mode == 0x02040000)[-1]
+    assert hb.custom_mode == 0x02040000  # AUTO.TAKEOFF, announced at once
+    assert gcs.command(400, NAN).result == mav.MAV_RESULT_DENIED  # NaN where a value is needed
+    assert gcs.command(31337).result == mav.MAV_RESULT_UNSUPPORTED
+
+
+def test_request_message_and_interval_in_sim_time(gcs):
+    ack_seen = gcs.command(512, 148)  # REQUEST_MESSAGE AUTOPILOT_VERSION
+    assert ack_seen.result == mav.MAV_RESULT_ACCEPTED
+    av = gcs.recv(1.0, "AUTOPILOT_VERSION")[-1]
+    assert av.capabilities & mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert av.get_srcComponent() == 1
+    assert gcs.command(512, 9999).result == mav.MAV_RESULT_UNSUPPORTED
+    # ATTITUDE at 25 Hz of sim time: 40 ms apart in time_boot_ms, whatever the speed factor.
+    assert gcs.command(511, mav.MAVLINK_MSG_ID_ATTITUDE, 40_000).result == 0
+    gcs.recv(0.3)
+    stamps = [m.time_boot_ms for m in gcs.recv(1.0) if m.get_type() == "ATTITUDE"]
+    gaps = [b - a for a, b in itertools.pairwise(stamps)]
+    assert len(gaps) > 10
+    assert sorted(gaps)[len(gaps) // 2] == pytest.approx(40, abs=4)
+    assert gcs.command(511, mav.MAVLINK_MSG_ID_ATTITUDE, -1).result == 0  # off
+    gcs.recv(0.2)
+    assert not [m for m in gcs.recv(0.5) if m.get_type() == "ATTITUDE"]
+
+
+def test_param_protocol(gcs):
+    gcs.send(mav.MAVLink_param_request_list_message(1, 1))
+    values = [m for m in gcs.recv(2.0) if m.get_type() == "PARAM_VALUE"]
+    count = values[0].param_count
+    assert len({v.param_index for v in values}) == count >= 30
+    # INT32 set: bytewise encoding, echoed bit-identical, and re-broadcast once more.
+    wire = struct.unpack("<f", struct.pack("<i", 1))[0]
+    gcs.send(mav.MAVLink_param_set_message(1, 1, b"SYS_FAILURE_EN", wire, mav.MAV_PARAM_TYPE_INT32))
+    echoes = [
+        m for m in gcs.recv(1.0) if m.get_type() == "PARAM_VALUE" and m.param_id == "SYS_FAILURE_EN"
+    ]
+    assert len(echoes) >= 2, "PX4 re-broadcasts a changed parameter"
+    for e in echoes:
+        assert e.param_type == mav.MAV_PARAM_TYPE_INT32
+        assert struct.unpack("<i", struct.pack("<f", e.param_value))[0] == 1
+    gcs.send(mav.MAVLink_param_request_read_message(1, 1, b"NOT_A_PARAM", -1))
+    err = gcs.recv(1.0, "PARAM_ERROR")[-1]
+    assert err.error == mav.MAV_PARAM_ERROR_DOES_NOT_EXIST
+    gcs.send(
+        mav.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 3.5, mav.MAV_PARAM_TYPE_REAL32)
+    )
+    v = gcs.recv(1.0, "PARAM_VALUE", lambda m: m.param_id == "MIS_TAKEOFF_ALT")[-1]
+    assert v.param_value == pytest.approx(3.5) and v.param_type == mav.MAV_PARAM_TYPE_REAL32
+
+
+def test_global_position_and_sim_timestamps(gcs):
+    first = [m for m in gcs.recv(0.3) if m.get_type() == "GLOBAL_POSITION_INT"][-1]
+    t0 = time.monotonic()
+    time.sleep(0.5)
+    later = [m for m in gcs.recv(0.2) if m.get_type() == "GLOBAL_POSITION_INT"][-1]
+    wall = time.monotonic() - t0
+    assert abs(first.lat * 1e-7 - 47.397742) < 1e-5
+    sim_s = (later.time_boot_ms - first.time_boot_ms) / 1000.0
+    assert sim_s / wall == pytest.approx(SPEED, rel=0.25), "time_boot_ms must run in sim time"
+    assert math.isfinite(later.relative_alt)
