@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fake_autopilot.mixer import QuadXMixer
+from fake_autopilot.rotation import euler_to_quat, quat_to_euler, quat_yaw, wrap_pi
 from fake_autopilot.vehicle import GRAVITY_M_S2, QuadParams
 
 NAN = math.nan
@@ -47,11 +48,6 @@ _sqrt = math.sqrt
 
 def _nan3() -> tuple[float, float, float]:
     return (NAN, NAN, NAN)
-
-
-def wrap_pi(angle: float) -> float:
-    """Wrap an angle to [−π, π)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # ============================================================== configuration
@@ -300,32 +296,6 @@ class RateSetpoint:
 
 
 # ================================================================ quaternions
-def quat_yaw(qw: float, qx: float, qy: float, qz: float) -> float:
-    """Heading of a body → NED quaternion, rad."""
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-
-
-def quat_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """(roll, pitch, yaw), ZYX, rad."""
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    sp = 2.0 * (qw * qy - qz * qx)
-    pitch = math.asin(min(1.0, max(-1.0, sp)))
-    return roll, pitch, quat_yaw(qw, qx, qy, qz)
-
-
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """Body → NED quaternion from ZYX Euler angles (rad)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
 def _dcm_to_quat(
     r11: float,
     r12: float,

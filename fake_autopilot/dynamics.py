@@ -43,6 +43,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from fake_autopilot.rotation import quat_tilt, quat_to_euler
 from fake_autopilot.vehicle import GRAVITY_M_S2, QuadParams
 
 _G = GRAVITY_M_S2
@@ -108,34 +109,6 @@ class RigidBodyState:
     def tilt_rad(self) -> float:
         """Angle between body z and world down, rad."""
         return quat_tilt(self.qx, self.qy)
-
-
-def quat_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) of a body→NED quaternion, ZYX convention."""
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    sp = 2.0 * (qw * qy - qz * qx)
-    pitch = math.asin(sp if -1.0 < sp < 1.0 else math.copysign(1.0, sp))
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return roll, pitch, yaw
-
-
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """Body→NED quaternion (qw, qx, qy, qz) from ZYX Euler angles."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
-def quat_tilt(qx: float, qy: float) -> float:
-    """Tilt angle (body z vs world down) of a unit quaternion, rad."""
-    c = 1.0 - 2.0 * (qx * qx + qy * qy)
-    return math.acos(c if -1.0 < c < 1.0 else math.copysign(1.0, c))
 
 
 class QuadrotorDynamics:

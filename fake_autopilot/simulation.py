@@ -14,30 +14,10 @@ from .dynamics import QuadrotorDynamics
 from .estimator import Estimator, EstimatorConfig
 from .geodesy import GeoOrigin
 from .params import ParamTable
+from .rotation import euler_to_quat, quat_to_euler
 from .sensors import GpsConfig, GpsSensor
 from .vehicle import QuadParams
 from .wind import WindConfig, WindModel
-
-
-def quat_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """ZYX Euler angles (roll, pitch, yaw) in radians."""
-    roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
-    sp = max(-1.0, min(1.0, 2 * (qw * qy - qz * qx)))
-    pitch = math.asin(sp)
-    yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-    return roll, pitch, yaw
-
-
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 @dataclass

@@ -8,8 +8,9 @@ import random
 import pytest
 
 from fake_autopilot.battery import Battery
-from fake_autopilot.dynamics import QuadrotorDynamics, RigidBodyState, euler_to_quat
+from fake_autopilot.dynamics import QuadrotorDynamics, RigidBodyState
 from fake_autopilot.mixer import QuadXMixer
+from fake_autopilot.rotation import euler_to_quat
 from fake_autopilot.vehicle import GRAVITY_M_S2, QuadParams
 from fake_autopilot.wind import WindConfig, WindModel
 
