@@ -20,6 +20,16 @@ def _truth(run_dir):
         return list(csv.DictReader(f))
 
 
+async def _until_tracking(run_dir, wall_s: float = 12.0) -> None:
+    """Wait (wall time) until the runner's events say tracking began."""
+    events = run_dir / "events.jsonl"
+    for _ in range(int(wall_s / 0.02)):
+        await asyncio.sleep(0.02)
+        if events.exists() and '"stage": "track"' in events.read_text():
+            return
+    pytest.fail("tracking never started")
+
+
 def _scenario(**overrides):
     return load_scenario(find_scenarios()["flight_test_3"]).with_overrides(**overrides)
 
@@ -43,13 +53,7 @@ async def test_cancel_mid_track_lands_and_keeps_records(tmp_path, sitl_config):
     task = asyncio.ensure_future(
         fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
     )
-    events = tmp_path / "events.jsonl"
-    for _ in range(600):
-        await asyncio.sleep(0.02)
-        if events.exists() and '"stage": "track"' in events.read_text():
-            break
-    else:
-        pytest.fail("tracking never started")
+    await _until_tracking(tmp_path)
     await asyncio.sleep(0.1)
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
@@ -72,11 +76,7 @@ async def test_vehicle_gone_mid_track_is_a_stage_failure_not_a_hang(tmp_path, si
     task = asyncio.ensure_future(
         fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
     )
-    events = tmp_path / "events.jsonl"
-    for _ in range(600):
-        await asyncio.sleep(0.02)
-        if events.exists() and '"stage": "track"' in events.read_text():
-            break
+    await _until_tracking(tmp_path)
     pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
     mine = []
     for pid in pids:
