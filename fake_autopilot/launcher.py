@@ -20,7 +20,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 
 class LaunchError(RuntimeError):
@@ -50,8 +50,12 @@ class LaunchOptions:
 class LaunchedAutopilot:
     process: subprocess.Popen
     port: int
-    stderr_path: Path
+    stderr: IO[str]  # an unlinked temp file: nothing is left behind, even if we are killed
     faults_path: Path | None = None
+
+    def stderr_text(self) -> str:
+        self.stderr.seek(0)
+        return self.stderr.read()
 
     @property
     def mavsdk_url(self) -> str:
@@ -74,10 +78,10 @@ class LaunchedAutopilot:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-        for path in (self.stderr_path, self.faults_path):
-            if path:
-                with contextlib.suppress(OSError):
-                    path.unlink()
+        self.stderr.close()
+        if self.faults_path:
+            with contextlib.suppress(OSError):
+                self.faults_path.unlink()
         return p.returncode
 
     def __enter__(self) -> LaunchedAutopilot:
@@ -114,8 +118,7 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
         with os.fdopen(fd, "w") as f:
             json.dump(opts.faults, f)
         faults_path = Path(name)
-    fd, err_name = tempfile.mkstemp(prefix="fake-ap-", suffix=".stderr")
-    err = os.fdopen(fd, "w")
+    err = tempfile.TemporaryFile("w+")  # noqa: SIM115 - owned by the handle, closed in stop()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         command_line(opts, faults_path),
@@ -126,8 +129,7 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
         preexec_fn=_die_with_parent,
         text=True,
     )
-    err.close()
-    handle = LaunchedAutopilot(proc, 0, Path(err_name), faults_path)
+    handle = LaunchedAutopilot(proc, 0, err, faults_path)
     sel = selectors.DefaultSelector()
     sel.register(proc.stdout, selectors.EVENT_READ)
     deadline = time.monotonic() + timeout_s
@@ -141,7 +143,7 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
             line = proc.stdout.readline()
             if not line:
                 proc.wait(5)
-                msg = Path(err_name).read_text().strip().splitlines()
+                msg = handle.stderr_text().strip().splitlines()
                 raise LaunchError(msg[-1] if msg else f"fake autopilot exited ({proc.returncode})")
             with contextlib.suppress(json.JSONDecodeError):
                 info = json.loads(line)
