@@ -24,6 +24,7 @@ bench: $(BIN)/sitl-harness
 	$(BIN)/python bench/bench_physics.py
 	$(BIN)/python bench/bench_speed.py
 	$(BIN)/python bench/bench_five_flights.py
+	$(BIN)/python bench/bench_soak.py --runs 240 --workers 3
 
 clean:
 	rm -rf $(VENV) runs

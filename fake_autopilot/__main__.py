@@ -13,6 +13,7 @@ from pathlib import Path
 from .autopilot import PX4_SITL_HOME, AutopilotConfig, FakeAutopilot
 from .link import LinkError
 from .params import ParamError
+from .sensors import FaultError
 
 
 class UsageError(Exception):
@@ -156,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="fake-autopilot: %(message)s")
     try:
         ap = FakeAutopilot(config_from_args(args))
-    except (LinkError, ParamError, UsageError, OSError) as e:
+    except (LinkError, ParamError, FaultError, UsageError, OSError) as e:
         print(f"fake-autopilot: error: {e}", file=sys.stderr)
         return 2
 

@@ -24,10 +24,10 @@ from .clock import SimClock
 from .commander import Commander, OffboardSetpoint
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .geodesy import GeoOrigin
-from .link import Endpoint, LinkFaults, MavlinkLink, TlogWriter
+from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
 from .mavlink import mav
 from .params import INT32, ParamError, ParamTable
-from .sensors import GpsFault, GpsFaultKind
+from .sensors import GpsFault, GpsFaultKind, TimelineEntry, parse_timeline
 from .simulation import Simulation, quat_to_euler
 from .telemetry import Telemetry
 
@@ -56,12 +56,28 @@ TRUTH_COLUMNS = (
     "t", "lat", "lon", "alt", "n", "e", "d", "vn", "ve", "vd", "roll", "pitch", "yaw",
     "est_n", "est_e", "est_d", "est_vn", "est_ve", "est_vd", "est_lat", "est_lon",
     "gps_fix", "gps_sats", "eph", "pos_valid", "armed", "mode", "landed_state",
-    "wind_n", "wind_e", "battery_pct",
+    "wind_n", "wind_e", "battery_pct", "gps_fault", "link_fault",
 )  # fmt: skip
+
+
+_EKF_SEVERITY = {"lost": cmdr.WARNING, "invalid": cmdr.CRITICAL, "reset": cmdr.WARNING}
 
 
 def _finite(x: float) -> bool:
     return x is not None and math.isfinite(x)
+
+
+def _link_window(entry: TimelineEntry) -> LinkWindow:
+    k = entry.knobs
+    return LinkWindow(
+        entry.at_s,
+        entry.end_s,
+        outage=entry.kind == "link_outage",
+        loss_pct=k.get("loss_pct", 0.0),
+        uplink_loss_pct=k.get("uplink_loss_pct", 0.0),
+        latency_s=k.get("latency_s", 0.0),
+        jitter_s=k.get("jitter_s", 0.0),
+    )
 
 
 @dataclass
@@ -78,7 +94,8 @@ class AutopilotConfig:
     allow_remote: bool = False
     physics_hz: float = 250.0
     exit_after_gcs_loss_s: float = 0.0  # wall seconds; 0 = never (a launcher sets it)
-    faults: list[dict[str, Any]] = field(default_factory=list)  # sim-time GPS fault timeline
+    # Sim-time fault timeline: [{kind, at_s, duration_s, knobs...}] (sensors.parse_timeline)
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
 
 class FakeAutopilot:
@@ -101,7 +118,16 @@ class FakeAutopilot:
         self.telemetry = Telemetry(self)
         self.clock = SimClock(speed=config.speed, dt=self.sim.dt)
         self.epoch0 = time.time()
+        # The timeline is validated before any file is opened (sensors.FaultError).
+        timeline = parse_timeline(config.faults)
         tlog = TlogWriter(config.tlog, self.epoch0) if config.tlog else None
+        self._link_windows = [_link_window(e) for e in timeline if e.is_link]
+        self._gps_timeline: list[TimelineEntry] = sorted(
+            (e for e in timeline if not e.is_link), key=lambda e: e.at_s
+        )
+        self._gps_active: list[tuple[TimelineEntry, GpsFault]] = []
+        self._gps_commanded: GpsFault | None = None
+        self._next_timeline_s = self._gps_timeline[0].at_s if self._gps_timeline else math.inf
         self.link = MavlinkLink(self.endpoint, 1, 1, random.Random(config.seed + 1), None, tlog)
         self.link.faults = self._link_faults()
         self.params.on_change(self._param_changed)
@@ -109,8 +135,6 @@ class FakeAutopilot:
         self._hb_now = False
         self._outbox: list[Any] = []
         self._rebroadcast: list[tuple[float, str]] = []
-        self._pending_failures: list[tuple[float, GpsFault | None, str]] = []
-        self._timeline = sorted(config.faults, key=lambda f: float(f.get("at_s", 0.0)))
         self._truth_f: TextIO | None = None
         self._truth_w: Any = None
         self._next_truth = 0.0
@@ -166,16 +190,16 @@ class FakeAutopilot:
     # -- one step ------------------------------------------------------------------------------
     def _step(self) -> None:
         sim, c = self.sim, self.commander
-        self._run_timeline()
+        if sim.t + 1e-9 >= self._next_timeline_s:
+            self._run_timeline()
         setpoint = c.update(sim.dt)
-        sim.step(setpoint, c.armed)
+        sim.step(setpoint, c.armed, landed=not c.in_air)
         self.clock.advance()
-        for _t, ev in sim.gps_events:
-            self._status(
-                cmdr.WARNING if ev == "reset" else cmdr.INFO,
-                "EKF: position reset to GPS" if ev == "reset" else "EKF: GPS fusion resumed",
-            )
-        sim.gps_events.clear()
+        sim.gps_events.clear()  # the estimator queues its transitions (with texts) itself
+        if sim.est.events:
+            for _t, kind, text in sim.est.events:
+                self._status(_EKF_SEVERITY.get(kind, cmdr.INFO), text)
+            sim.est.events.clear()
         t = sim.t
         wall = time.monotonic()
         if self._hb_now:
@@ -218,6 +242,7 @@ class FakeAutopilot:
             fix.fix_type if fix else 0, fix.satellites if fix else 0, f"{e.eph:.3f}",
             int(e.global_valid(sim.t)), int(c.armed), modes.name(c.mode), c.landed_state,
             f"{sim.wind_ned[0]:.3f}", f"{sim.wind_ned[1]:.3f}", f"{sim.battery.remaining_pct:.2f}",
+            sim.gps.fault.kind.value if sim.gps.fault else "", self.link.faults.describe(sim.t),
         ))  # fmt: skip
 
     def _gcs_gone(self) -> bool:
@@ -236,43 +261,66 @@ class FakeAutopilot:
 
     def _link_faults(self) -> LinkFaults:
         p = self.params
+        outages = []
+        if p["SIM_LINK_OUT_AT"] >= 0 and p["SIM_LINK_OUT_S"] > 0:
+            outages.append((p["SIM_LINK_OUT_AT"], p["SIM_LINK_OUT_AT"] + p["SIM_LINK_OUT_S"]))
         return LinkFaults(
-            p["SIM_LINK_LOSS"], p["SIM_LINK_ULOSS"], p["SIM_LINK_LAT"], p["SIM_LINK_JIT"]
+            p["SIM_LINK_LOSS"],
+            p["SIM_LINK_ULOSS"],
+            p["SIM_LINK_LAT"],
+            p["SIM_LINK_JIT"],
+            outages,
+            list(self._link_windows),
         )
 
     def _param_changed(self, name: str, value: float) -> None:
         self.sim.apply_params()
         if name.startswith("SIM_LINK"):
-            outages = self.link.faults.outages
             self.link.faults = self._link_faults()
-            self.link.faults.outages = outages
-        # PX4 re-broadcasts changed params shortly after the update (protocol note §9/§10).
-        self._rebroadcast.append((self.sim.t + 0.02, name))
+            if name.startswith("SIM_LINK_OUT") and self.link.faults.outages:
+                a, b = self.link.faults.outages[0]
+                self.commander.events.append((self.sim.t, f"link outage {a:g}-{b:g} s (param)"))
+        # PX4 re-broadcasts changed params shortly after the update (protocol note §9/§10);
+        # at least 10 ms of wall time later, or MAVSDK (which runs in wall time) may take it
+        # for the echo and its Failure plugin never sees SYS_FAILURE_EN change.
+        self._rebroadcast.append((self.sim.t + max(0.02, 0.01 * self.clock.speed), name))
 
-    # -- GPS fault timeline (sim time) ---------------------------------------------------------
+    # -- fault timeline (sim time) -------------------------------------------------------------
     def _run_timeline(self) -> None:
+        """Start and end timeline GPS faults that are due. Overlapping faults stack: the latest
+        started is in force; when it ends the one below it is in force again."""
         t = self.sim.t
-        while self._timeline and float(self._timeline[0].get("at_s", 0.0)) <= t:
-            spec = dict(self._timeline.pop(0))
-            kind = GpsFaultKind(spec.pop("kind"))
-            spec.pop("at_s", None)
-            duration = float(spec.pop("duration_s", 0.0))
-            self.set_gps_fault(GpsFault(kind, t, **spec), source="timeline")
-            if duration > 0:
-                self._timeline.append({"kind": "clear", "at_s": t + duration})
-                self._timeline.sort(key=lambda f: float(f.get("at_s", 0.0)))
-        while self._timeline and self._timeline[0].get("kind") == "clear":
-            if float(self._timeline[0]["at_s"]) > t:
-                break
-            self._timeline.pop(0)
-            self.set_gps_fault(None, source="timeline")
+        changed = False
+        while self._gps_timeline and self._gps_timeline[0].at_s <= t + 1e-9:
+            entry = self._gps_timeline.pop(0)
+            self._gps_active.append((entry, entry.gps_fault()))
+            changed = True
+        ended = [a for a in self._gps_active if a[0].end_s <= t + 1e-9]
+        for a in ended:
+            self._gps_active.remove(a)
+            changed = True
+        if changed:
+            self._apply_gps_fault("timeline")
+        ends = [a[0].end_s for a in self._gps_active]
+        starts = [self._gps_timeline[0].at_s] if self._gps_timeline else []
+        self._next_timeline_s = min(ends + starts, default=math.inf)
 
-    def set_gps_fault(self, fault: GpsFault | None, source: str) -> None:
+    def _apply_gps_fault(self, source: str) -> None:
+        """Put the fault in force: a commanded one (MAV_CMD_INJECT_FAILURE), else the timeline's
+        latest active one, else none."""
+        fault = self._gps_commanded or (self._gps_active[-1][1] if self._gps_active else None)
+        if fault is self.sim.gps.fault:
+            return
         self.sim.gps.set_fault(fault)
         if fault is None:
             self._status(cmdr.INFO, f"GPS fault cleared ({source})")
         else:
             self._status(cmdr.WARNING, f"GPS fault injected: {fault.kind.value} ({source})")
+
+    def set_gps_fault(self, fault: GpsFault | None, source: str = "command") -> None:
+        """Inject (or with None clear) a commanded GPS fault; it overrides the timeline."""
+        self._gps_commanded = fault
+        self._apply_gps_fault(source)
 
     # -- message dispatch ----------------------------------------------------------------------
     def _handle(self, msg: Any) -> None:
@@ -426,8 +474,24 @@ class FakeAutopilot:
         pr = self.params
         if kind == GpsFaultKind.JUMP and pr["SIM_GPS_DRIFT"] > 0:
             kind = GpsFaultKind.DRIFT
-        fault = GpsFault(kind, self.sim.t, jump_m=pr["SIM_GPS_JUMP"], drift_m_s=pr["SIM_GPS_DRIFT"])
-        self.set_gps_fault(fault, source="MAV_CMD_INJECT_FAILURE")
+        knobs = {
+            GpsFaultKind.JUMP: {
+                "jump_m": pr["SIM_GPS_JUMP"],
+                "jump_bearing_deg": pr["SIM_GPS_BEAR"],
+            },
+            GpsFaultKind.DRIFT: {
+                "drift_m_s": pr["SIM_GPS_DRIFT"],
+                "drift_bearing_deg": pr["SIM_GPS_BEAR"],
+            },
+            GpsFaultKind.DEGRADED: {"eph_growth_m_s": pr["SIM_GPS_EPH_RT"]},
+            GpsFaultKind.INTERMITTENT: {
+                "period_s": pr["SIM_GPS_PERIOD"],
+                "duty": pr["SIM_GPS_DUTY"],
+            },
+            GpsFaultKind.SLOW: {"rate_hz": pr["SIM_GPS_SLOW_HZ"]},
+            GpsFaultKind.DELAYED: {"delay_s": pr["SIM_GPS_DELAY"]},
+        }.get(kind, {})
+        self.set_gps_fault(GpsFault.from_spec(kind, self.sim.t, **knobs), "MAV_CMD_INJECT_FAILURE")
         return cmdr.ACCEPTED
 
     # -- offboard setpoints --------------------------------------------------------------------

@@ -111,6 +111,8 @@ class Commander:
     _rtl_phase: str = ""
     _offboard_lost: bool = False
     _pos_lost: bool = False
+    _descend_only: bool = False  # COM_POSCTL_NAVL = 2: stay blind until on the ground
+    _pos_invalid_since: float | None = None  # for COM_POS_FS_DELAY
     _bat_warned: bool = False
     _takeoff_started: float = 0.0
     events: list[tuple[float, str]] = field(default_factory=list)
@@ -421,7 +423,8 @@ class Commander:
 
     def _failsafes(self) -> None:
         if not self.armed:
-            self._pos_lost = False
+            self._pos_lost = self._descend_only = self.failsafe = False
+            self._pos_invalid_since = None
             return
         p, t = self.params, self.t
         # Offboard setpoint loss.
@@ -431,10 +434,16 @@ class Commander:
             if act == 4 or not self.local_position_ok():
                 self.status(CRITICAL, "Failsafe: offboard signal lost, landing")
                 self._set_mode(modes.LAND)
+                if not self.local_position_ok():  # no position to land on: descend level
+                    self.blind = True
+                    self._pos_lost = True
             else:
                 self.status(CRITICAL, "Failsafe: offboard signal lost, holding")
                 self._set_mode(modes.HOLD)
-        # Position loss (dead-reckoning timeout).
+        # Position loss (the estimator's dead-reckoning timeout, EKF2_NOAID_TOUT), after
+        # COM_POS_FS_DELAY (PX4 <= 1.13), then as PX4's COM_POSCTL_NAVL: 0 hold altitude
+        # (Altitude mode, level, on the barometer), 1 land (descend level until the position
+        # is back, then land on it), 2 descend (level, to the ground, whatever happens).
         pos_ok = self.local_position_ok()
         needs_pos = (
             self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF)
@@ -445,8 +454,17 @@ class Commander:
             )
             or (self.mode == modes.LAND and not self.blind)
         )
-        if not pos_ok and not self._pos_lost and self.in_air and needs_pos:
+        if pos_ok:
+            self._pos_invalid_since = None
+        elif self._pos_invalid_since is None:
+            self._pos_invalid_since = t
+        delayed = (
+            self._pos_invalid_since is not None
+            and t - self._pos_invalid_since >= p["COM_POS_FS_DELAY"]
+        )
+        if not pos_ok and delayed and not self._pos_lost and self.in_air and needs_pos:
             self._pos_lost = True
+            self.failsafe = True
             act = int(p["COM_POSCTL_NAVL"])
             if act == 0:
                 self.status(CRITICAL, "Failsafe: no position estimate, holding altitude")
@@ -457,10 +475,12 @@ class Commander:
                 self.status(CRITICAL, f"Failsafe: no position estimate, {word}")
                 self._set_mode(modes.LAND)
                 self.blind = True
+                self._descend_only = act == 2
         elif pos_ok and self._pos_lost:
             self._pos_lost = False
+            self.failsafe = False
             self.status(INFO, "Position estimate recovered")
-            if self.mode == modes.LAND and self.blind:
+            if self.mode == modes.LAND and self.blind and not self._descend_only:
                 self.blind = False
                 self._enter(modes.LAND)
         # Battery.

@@ -54,23 +54,70 @@ class Endpoint:
         return cls(mode, host, port)
 
 
+@dataclass(frozen=True)
+class LinkWindow:
+    """A timed link fault, sim seconds ``[start_s, end_s)``: a full outage, or extra loss,
+    latency and jitter on top of the steady values."""
+
+    start_s: float
+    end_s: float
+    outage: bool = False
+    loss_pct: float = 0.0
+    uplink_loss_pct: float = 0.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+
+    def covers(self, t: float) -> bool:
+        return self.start_s <= t < self.end_s
+
+
 @dataclass
 class LinkFaults:
-    """Link degradation, both directions. Outages are (start_s, end_s) windows of sim time."""
+    """Link degradation, both directions: steady loss (percent), uplink-only loss, latency and
+    jitter (uniform +-), outage windows ``(start_s, end_s)`` of sim time, and timed
+    ``LinkWindow`` degradations. Every random draw comes from the link's seeded generator."""
 
     loss_pct: float = 0.0
     uplink_loss_pct: float = 0.0
     latency_s: float = 0.0
     jitter_s: float = 0.0
     outages: list[tuple[float, float]] = field(default_factory=list)
+    windows: list[LinkWindow] = field(default_factory=list)
 
     def in_outage(self, t: float) -> bool:
-        return any(a <= t < b for a, b in self.outages)
+        return any(a <= t < b for a, b in self.outages) or any(
+            w.outage and w.covers(t) for w in self.windows
+        )
+
+    def at(self, t: float) -> tuple[bool, float, float, float, float]:
+        """``(outage, loss_pct, uplink_loss_pct, latency_s, jitter_s)`` in force at ``t``."""
+        loss, uloss, lat, jit = self.loss_pct, self.uplink_loss_pct, self.latency_s, self.jitter_s
+        outage = any(a <= t < b for a, b in self.outages)
+        for w in self.windows:
+            if w.covers(t):
+                outage = outage or w.outage
+                loss = max(loss, w.loss_pct)
+                uloss = max(uloss, w.uplink_loss_pct)
+                lat = max(lat, w.latency_s)
+                jit = max(jit, w.jitter_s)
+        return outage, loss, uloss, lat, jit
+
+    def describe(self, t: float) -> str:
+        """What is in force at ``t``, for the truth log: "", "outage" or "degraded"."""
+        outage, loss, uloss, lat, jit = self.at(t)
+        if outage:
+            return "outage"
+        return "degraded" if (loss or uloss or lat or jit) else ""
 
     @property
     def active(self) -> bool:
         return bool(
-            self.loss_pct or self.uplink_loss_pct or self.latency_s or self.jitter_s or self.outages
+            self.loss_pct
+            or self.uplink_loss_pct
+            or self.latency_s
+            or self.jitter_s
+            or self.outages
+            or self.windows
         )
 
 
@@ -156,19 +203,19 @@ class MavlinkLink:
     def _out(self, frame: bytes, t_sim: float) -> None:
         f = self.faults
         if f.active:
-            if f.in_outage(t_sim) or (f.loss_pct and self.rng.random() * 100.0 < f.loss_pct):
+            outage, loss, _, lat, jit = f.at(t_sim)
+            if outage or (loss and self.rng.random() * 100.0 < loss):
                 self.dropped += 1
                 return
-            delay = self._delay()
+            delay = self._delay(lat, jit)
             if delay > 0:
                 self._seq += 1
                 heapq.heappush(self._delayed_out, (t_sim + delay, self._seq, frame))
                 return
         self._sendto(frame)
 
-    def _delay(self) -> float:
-        f = self.faults
-        d = f.latency_s + (self.rng.uniform(-f.jitter_s, f.jitter_s) if f.jitter_s else 0.0)
+    def _delay(self, latency_s: float, jitter_s: float) -> float:
+        d = latency_s + (self.rng.uniform(-jitter_s, jitter_s) if jitter_s else 0.0)
         return max(0.0, d)
 
     def _sendto(self, frame: bytes) -> None:
@@ -211,15 +258,16 @@ class MavlinkLink:
                 self.peer = addr
             f = self.faults
             if f.active:
+                outage, loss, uloss, lat, jit = f.at(t_sim)
                 lost = (
-                    f.in_outage(t_sim)
-                    or (f.loss_pct and self.rng.random() * 100.0 < f.loss_pct)
-                    or (f.uplink_loss_pct and self.rng.random() * 100.0 < f.uplink_loss_pct)
+                    outage
+                    or (loss and self.rng.random() * 100.0 < loss)
+                    or (uloss and self.rng.random() * 100.0 < uloss)
                 )
                 if lost:
                     self.dropped += 1
                     continue
-                delay = self._delay()
+                delay = self._delay(lat, jit)
                 if delay > 0:
                     self._seq += 1
                     heapq.heappush(self._delayed_in, (t_sim + delay, self._seq, data))

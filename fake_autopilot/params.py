@@ -77,6 +77,16 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _f("SIM_LINK_LAT", 0.0, 0.0, 5.0, "Link added latency, s (both ways)"),
     _f("SIM_LINK_JIT", 0.0, 0.0, 5.0, "Link latency jitter (uniform +-), s"),
     _f("SIM_LINK_ULOSS", 0.0, 0.0, 100.0, "Extra uplink (GCS->vehicle) loss, percent"),
+    # GPS fault knobs read by MAV_CMD_INJECT_FAILURE (unit GPS), and link outage windows
+    _f("SIM_GPS_BEAR", 90.0, -360.0, 360.0, "Bearing of a GPS jump/drift fault, deg from north"),
+    _f("SIM_GPS_EPH_RT", 1.0, 0.0, 100.0, "GPS 'garbage' (degraded): eph growth, m/s"),
+    _f("SIM_GPS_PERIOD", 2.0, 0.05, 600.0, "GPS 'intermittent': on/off period, s"),
+    _f("SIM_GPS_DUTY", 0.5, 0.0, 1.0, "GPS 'intermittent': fraction of the period on"),
+    _f("SIM_GPS_SLOW_HZ", 1.0, 0.05, 20.0, "GPS 'slow': output rate, Hz"),
+    _f("SIM_GPS_DELAY", 1.0, 0.0, 10.0, "GPS 'delayed': extra latency, s"),
+    _f("SIM_LINK_OUT_AT", -1.0, -1.0, 1e6, "Link outage start, sim s (<0 none)"),
+    _f("SIM_LINK_OUT_S", 0.0, 0.0, 3600.0, "Link outage duration, s (from SIM_LINK_OUT_AT)"),
+    _i("COM_POS_FS_DELAY", 1, 0, 100, "Position-loss failsafe delay after invalid, s"),
 )
 
 

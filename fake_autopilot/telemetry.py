@@ -149,7 +149,7 @@ class Telemetry:
         ap = self.ap
         health = PRESENT & ~GPS_BIT & ~PREARM
         gps = ap.sim.gps.last_output
-        if gps is not None and gps.fix_type >= 3 and ap.sim.est.global_valid(ap.sim.t):
+        if gps is not None and gps.fix_type >= 3 and ap.sim.est.gps_ok(ap.sim.t):
             health |= GPS_BIT
         if ap.commander.armed or ap.commander.prearm_failure() is None:
             health |= PREARM

@@ -20,6 +20,7 @@ import numpy as np
 from fake_autopilot.launcher import LaunchedAutopilot, LaunchError, LaunchOptions, launch
 
 from .drone import Drone
+from .faults import ScenarioFaults, plan_faults, timeline_entries
 from .metrics import FlightMetrics, compute_metrics
 from .records import RunRecorder
 from .runner import ExitStatus, MissionHooks, MissionResult, MissionRunner, Progress, Stage
@@ -78,11 +79,7 @@ def sim_params(sc: Scenario) -> dict[str, float]:
 
 def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> LaunchOptions:
     seed = sc.environment.seed if opts.seed is None else opts.seed
-    timeline = [
-        {"kind": f.kind, "at_s": f.at_s, "duration_s": f.duration_s, **f.params}
-        for f in sc.faults
-        if f.at_s is not None
-    ]
+    timeline = timeline_entries(sc)  # the at_s faults; the fake runs them in sim time
     return LaunchOptions(
         speed=opts.sim_speed,
         seed=seed,
@@ -95,7 +92,9 @@ def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> 
 
 
 async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
-    """Fly ``sc``; never raises for a mission failure (see ``outcome.result``)."""
+    """Fly ``sc``; never raises for a mission failure (see ``outcome.result``). A fault the
+    fault engine cannot fire raises ``ScenarioError`` before anything is launched."""
+    plan_faults(sc)
     wall0 = time.monotonic()
     rec = RunRecorder(opts.run_dir)
     ap: LaunchedAutopilot | None = None
@@ -118,7 +117,13 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
             "setpoint re-send no longer covers a runner stall",
         )
     drone = Drone(speed_hint, on_status=lambda t, text: rec.event(t, "status", text=text))
-    hooks = opts.hooks(sc, drone, rec) if opts.hooks else None
+    if opts.hooks:
+        hooks = opts.hooks(sc, drone, rec)
+    elif any(f.at_s is None or ap is None for f in sc.faults):
+        # Stage/along-track faults (and, on an external vehicle, timed ones) go through MAVSDK.
+        hooks = ScenarioFaults(sc, drone, rec, timed=ap is None)
+    else:
+        hooks = None
     runner = MissionRunner(sc, drone, url, rec, opts.progress, hooks)
     cancelled = False
     try:

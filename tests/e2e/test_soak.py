@@ -1,0 +1,329 @@
+"""The soak command end to end: a real CI soak (20 missions, 2 workers), an interrupted soak
+resumed without redoing or losing runs, bad inputs, and the matrix/criteria/report pieces.
+
+Every soak here runs as its own process (``python -m sitl_harness.soak``), as a user runs it.
+The big campaign is ``@pytest.mark.soak`` (deselected by default; ``pytest -m soak``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl_harness.soak import (
+    Criteria,
+    SoakError,
+    build_report,
+    load_matrix,
+    main,
+    parse_duration,
+    plan,
+    render_report,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+CI_MATRIX = REPO / "scenarios" / "soak" / "ci.toml"
+pytestmark = pytest.mark.sitl
+
+
+def _soak(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "sitl_harness.soak", *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
+
+
+def _results(out: Path) -> list[dict]:
+    path = out / "results.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def _processes_mentioning(text: str) -> list[str]:
+    """Command lines of live processes that mention ``text`` (our run directories)."""
+    found = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            found.append(cmd)
+    return found
+
+
+# -- the CI soak ------------------------------------------------------------------------------
+
+
+def test_ci_soak_20_missions_2_workers(tmp_path):
+    out = tmp_path / "ci"
+    p = _soak(str(CI_MATRIX), "--workers", "2", "--out", str(out))
+    stdout, stderr = p.communicate(timeout=400)
+    res = _results(out)
+    failed = [(r["run_id"], r["cell_key"], r["reasons"]) for r in res if r["status"] != "pass"]
+    assert p.returncode == 0, f"exit {p.returncode}; failed: {failed}\n{stderr[-2000:]}"
+    assert len(res) == 20 and len({r["run_id"] for r in res}) == 20
+    assert not failed
+    # A run lost to harness starvation (machine load) is flown again once, and says so.
+    for r in res:
+        if r.get("starvation_retries"):
+            assert r["first_attempt"]["reasons"][0].startswith("harness: offboard setpoints")
+    # Every mission flew its own fake autopilot on its own port, and left nothing behind.
+    assert len({r["fake_port"] for r in res}) == 20
+    assert not any(r.get("leaks") for r in res)
+    assert _processes_mentioning(str(out)) == []
+    # Progress went to stderr as runs finished; the report to stdout and report.md; plots.
+    assert "[soak] 20/20 done" in stderr
+    assert "Soak ci: 20/20 passed" in stdout
+    md = (out / "report.md").read_text()
+    assert "| cell | runs | pass |" in md and "no leak" in md
+    for png in ("pass_rate.png", "cross_track_vs_duration.png", "recovery.png"):
+        assert (out / "plots" / png).stat().st_size > 5000
+    # Faulted runs carry the measured fault window and the metrics of the report.
+    off = [r for r in res if r["fault"] == "off"]
+    assert off and all(abs(r["metrics"]["fault_s"] - 5.0) < 0.5 for r in off)
+    assert all(r["metrics"]["xt_fault_max_m"] <= r["metrics"]["bound_m"] for r in off)
+    assert all(r["metrics"]["recover_s"] is not None for r in off)
+    outage = [r for r in res if r["fault"] == "link_outage"]
+    assert outage and all(r["outcome"] == "failsafe" for r in outage)  # explained: link loss
+    assert all(r["failsafe_explained"] == "link loss" for r in outage)
+    man = json.loads((out / "soak.json").read_text())
+    assert man["runs"] == 20 and man["seed"] == 0
+
+
+# -- interrupted, then resumed ---------------------------------------------------------------
+
+SMALL = """
+[soak]
+name = "small"
+sim_speed = 10.0
+workers = 2
+run_timeout_s = 90.0
+seeds = 2
+
+[matrix]
+scenario = ["soak/lines/line40_velocity"]
+fault = ["none", "off"]
+onset = ["along:0.3"]
+duration_s = [3.0]
+policy = ["continue", "hover"]
+"""
+
+
+def test_interrupted_soak_resumes_without_redoing_or_losing_runs(tmp_path):
+    matrix = tmp_path / "small.toml"
+    matrix.write_text(SMALL)
+    out = tmp_path / "out"
+    p = _soak(str(matrix), "--out", str(out), "--seed", "5")
+    try:
+        deadline = time.monotonic() + 120
+        while len(_results(out)) < 3:
+            assert p.poll() is None, p.communicate()[1][-2000:]
+            assert time.monotonic() < deadline, "no results"
+            time.sleep(0.1)
+        p.send_signal(signal.SIGINT)
+        _, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, stderr[-2000:]
+    assert "continue with --resume" in stderr
+    first = (out / "results.jsonl").read_bytes()
+    done = _results(out)
+    assert 3 <= len(done) < 8
+    assert _processes_mentioning(str(out)) == [], "workers or fake autopilots left running"
+    # A kill while a line was being written leaves a torn tail: it must be cut, not trusted.
+    with open(out / "results.jsonl", "ab") as f:
+        f.write(b'{"run_id": "r000007", "status": "pa')
+    p2 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume")
+    stdout, stderr = p2.communicate(timeout=300)
+    assert p2.returncode in (0, 1), stderr[-2000:]
+    after = (out / "results.jsonl").read_bytes()
+    assert after.startswith(first), "a finished run was lost or rewritten"
+    res = _results(out)
+    ids = [r["run_id"] for r in res]
+    assert sorted(ids) == [f"r{k:06d}" for k in range(8)], ids  # each run exactly once
+    assert [r["run_id"] for r in res[: len(done)]] == [r["run_id"] for r in done]
+    assert "Soak small:" in stdout and "8 runs" in stdout
+    # Resuming again has nothing left to fly: it only reports.
+    p3 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume")
+    p3.communicate(timeout=60)
+    assert p3.returncode in (0, 1) and len(_results(out)) == 8
+    # A resume with another seed (another soak) is refused.
+    p4 = _soak(str(matrix), "--out", str(out), "--seed", "6", "--resume")
+    _, err4 = p4.communicate(timeout=60)
+    assert p4.returncode == 2 and "--seed 5" in err4
+
+
+# -- bad inputs ----------------------------------------------------------------------------------
+
+
+def _bad_matrix(tmp_path: Path, text: str) -> str:
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    return str(p)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["/nonexistent/m.toml"], "cannot read the matrix file"),
+        (["@bad:[soak"], "invalid TOML"),
+        (["@bad:[soak]\nname='x'\n[matrix]\nscenario=['soak/lines/line40_velocity']\nfoo=1"],
+         "matrix.foo: unknown key"),
+        (["@bad:[matrix]\nscenario=['no_such_scenario']"], "unknown scenario"),
+        (["@bad:[matrix]\nscenario=['soak/lines/line40_velocity']\nfault=['warp']"],
+         "unknown kind 'warp'"),
+        (["@bad:[matrix]\nscenario=['soak/lines/line40_velocity']\nonset=['along:2']"],
+         "out of range"),
+        (["@bad:[matrix]\nscenario=['soak/lines/line40_velocity']\nfault=['jump']\n"
+          "[fault_knobs]\njump={jump_m=-3}"], "jump_m: must be in"),
+        (["@bad:[matrix]\nscenario=['soak/lines/line40_velocity']\n[params]\nNO_SUCH=1"],
+         "unknown parameter"),
+        (["@ci", "--runs", "0"], "--runs must be in"),
+        (["@ci", "--runs", "5", "--duration", "1h"], "not allowed with argument"),
+        (["@ci", "--duration", "2 weeks"], "bad duration"),
+        (["@ci", "--workers", "many"], "--workers must be an integer"),
+        (["@ci", "--resume"], "--resume needs --out"),
+        (["@ci", "--resume", "--out", "@tmp/none"], "nothing to resume"),
+        (["@ci", "--out", "@tmp/full"], "exists and is not empty"),
+        (["@ci", "--replay", "17"], "expected a run id"),
+        (["@ci", "--sim-speed", "1000"], "sim speed must be in"),
+    ],
+)  # fmt: skip
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("x")
+    argv = []
+    for a in args:
+        if a.startswith("@bad:"):
+            a = _bad_matrix(tmp_path, a[5:])
+        elif a == "@ci":
+            a = str(CI_MATRIX)
+        elif a.startswith("@tmp/"):
+            a = str(tmp_path / a[5:])
+        argv.append(a)
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sitl-harness soak: error: "), err
+    assert message in lines[0]
+    assert "Traceback" not in err
+
+
+# -- the pieces, without flying --------------------------------------------------------------
+
+
+def test_matrix_cells_plan_and_seeds():
+    m = load_matrix(CI_MATRIX)
+    assert len(m.cells) == 20 and m.full_runs == 20 and m.sim_speed == 10.0
+    keys = [c.key for c in m.cells]
+    assert len(set(keys)) == 20
+    assert sum(c.fault == "none" for c in m.cells) == 4  # one baseline per scenario x policy
+    runs = list(plan(m, 7, 45))
+    assert [r.run_id for r in runs[:3]] == ["r000000", "r000001", "r000002"]
+    assert {r.seed for r in runs[:20]} == {7} and {r.seed for r in runs[20:40]} == {8}
+    assert runs[21].cell == runs[1].cell and runs[40].seed == 9
+    assert {r.cell.index for r in runs[:20]} == set(range(20))  # a full pass visits every cell
+
+
+def test_duration_parsing():
+    assert parse_duration("2h") == 7200 and parse_duration("90m") == 5400
+    assert parse_duration("1h30m") == 5400 and parse_duration("45s") == 45
+    assert parse_duration("600") == 600
+    for bad in ("", "h", "-5", "3d", "1x"):
+        with pytest.raises(Exception, match="duration"):
+            parse_duration(bad)
+
+
+def test_criteria_bound_is_set_by_policy_and_duration():
+    c = Criteria()
+    assert c.bound_m("continue", 0.0) == 1.0 and c.bound_m("continue", 10.0) == 3.5
+    assert c.bound_m("land", 5.0) == pytest.approx(3.0)
+    assert Criteria.from_dict(c.to_dict()) == c
+
+
+def test_matrix_criteria_override(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text(
+        "[matrix]\nscenario=['soak/lines/line40_velocity']\nfault=['off']\n"
+        "[criteria]\nmax_touchdown_m_s=0.9\ncross_track={hover=[0.5, 0.1]}\n"
+    )
+    m = load_matrix(p)
+    assert m.criteria.max_touchdown_m_s == 0.9
+    assert m.criteria.bound_m("hover", 5.0) == pytest.approx(1.0)
+    assert m.criteria.bound_m("continue", 5.0) == pytest.approx(2.25)  # default kept
+    with pytest.raises(SoakError, match=r"cross_track\.sideways: unknown policy"):
+        p.write_text(
+            "[matrix]\nscenario=['soak/lines/line40_velocity']\n"
+            "[criteria]\ncross_track={sideways=[1, 1]}\n"
+        )
+        load_matrix(p)
+
+
+def test_report_from_results_file(tmp_path):
+    """The report reads results.jsonl (streaming) and lists every failure with its seed and
+    the command that flies it again."""
+    m = load_matrix(CI_MATRIX)
+    out = tmp_path / "out"
+    out.mkdir()
+    recs = []
+    for k, spec in enumerate(plan(m, 3, 6)):
+        ok = k != 4
+        recs.append({
+            "run_id": spec.run_id, "k": k, "seed": spec.seed, **spec.cell.to_dict(),
+            "status": "pass" if ok else "fail",
+            "reasons": [] if ok else ["cross-track 3.00 m during the fault > bound 2.25 m"],
+            "failsafes": [], "outcome": "completed",
+            "metrics": {"xt_fault_max_m": 0.1 * k, "recover_s": 1.0, "final_error_m": 0.05},
+            "worker_wall_s": 3.0, "cpu_s": 2.5, "worker_maxrss_kb": 60000,
+        })  # fmt: skip
+    (out / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs) + '{"torn')
+    rep = build_report(out, m, 3)
+    assert rep["totals"] == {
+        "runs": 6, "passed": 5, "failed_runs": 1, "crashes": 0, "hangs": 0, "leaks": 0,
+        "starvation_reflown": 0,
+    }  # fmt: skip
+    text = render_report(rep, "text")
+    assert "Soak ci: 5/6 passed" in text
+    assert f"r000004 (seed 3, {recs[4]['cell_key']}): fail: cross-track" in text
+    assert "--seed 3 --replay r000004" in text
+    md = render_report(rep, "markdown")
+    assert md.startswith("# Soak ci: 5/6 passed") and "| cell | runs | pass |" in md
+    assert json.loads(render_report(rep, "json"))["totals"]["passed"] == 5
+
+
+# -- the big campaign (not in CI) ---------------------------------------------------------------
+
+
+@pytest.mark.soak
+def test_big_dropout_soak(tmp_path):
+    """200 missions of the big GPS-dropout matrix (``pytest -m soak``; bench/bench_soak.py
+    times it)."""
+    out = tmp_path / "big"
+    p = _soak(str(REPO / "scenarios/soak/dropout.toml"), "--runs", "200", "--out", str(out))
+    _, stderr = p.communicate(timeout=3 * 3600)
+    assert p.returncode in (0, 1), stderr[-2000:]
+    res = _results(out)
+    assert len(res) == 200
+    assert not [r for r in res if r["status"] in ("crash", "hang")]
+    assert not [r for r in res if r.get("leaks")]
+    rep = build_report(out, load_matrix(REPO / "scenarios/soak/dropout.toml"), 0)
+    assert rep["resources"]["ok"], rep["resources"]
