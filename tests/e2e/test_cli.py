@@ -1,0 +1,582 @@
+"""``sitl-harness`` end to end: the real console script, the real fake-autopilot process, real
+UDP, real MAVSDK (no mocks). Every flight runs at sim speed 10, the project's default: above
+it MAVSDK's wall-clock setpoint re-send can let the offboard-loss failsafe fire (see README).
+
+What is checked: ``fly`` at the paper's coordinates and its run directory (tlog decoded with
+pymavlink, the merged table against the flight's duration and its own metrics, the PNGs decoded,
+the GeoJSON against RFC 7946); ``scenario run --all`` and ``report``; every bad input (one line,
+exit 2, no traceback, nothing launched, nothing written); an unreachable ``--connect`` and a port
+in use; an external vehicle through the tlog relay; SIGKILL and SIGTERM mid-track; the live
+progress on a terminal.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import pty
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+from pymavlink import mavutil
+
+from sitl_harness.cli import battery_range_m
+from sitl_harness.export import TABLE_COLUMNS
+from sitl_harness.geo import GeoPoint, TrackFrame
+from sitl_harness.scenario import find_scenarios
+
+pytestmark = pytest.mark.sitl
+
+_SCRIPT = Path(sys.executable).with_name("sitl-harness")
+CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "sitl_harness.cli"]
+A1 = "10.250546006300228,105.96175657854099"  # Table I's A1, as printed
+A2 = "10.2503975401149,105.961759260749"  # Table I test 3's A2
+TAG_VAR = "SITL_CLI_TEST_TAG"
+GCS_SYSID = 245  # MAVSDK as a ground station
+
+
+def run_cli(*args: str, cwd: Path, timeout: float = 120.0, tag: str | None = None):
+    env = dict(os.environ, **({TAG_VAR: tag} if tag else {}))
+    return subprocess.run([*CLI, *args], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=timeout)  # fmt: skip
+
+
+def tagged_processes(tag: str) -> list[int]:
+    """Live processes (zombies have no environ) started with ``tag`` in their environment."""
+    needle = f"{TAG_VAR}={tag}".encode()
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if needle in (d / "environ").read_bytes():
+                    pids.append(int(d.name))
+            except OSError:
+                continue
+    return pids
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # reaped or a zombie: gone
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def read_tlog(path: Path) -> list:
+    m = mavutil.mavlink_connection(str(path), dialect="common")
+    msgs = []
+    while (msg := m.recv_match()) is not None:
+        msgs.append(msg)
+    return msgs
+
+
+def read_table(path: Path) -> tuple[list[str], dict[str, np.ndarray], list[str]]:
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        rows = list(reader)
+    cols: dict[str, np.ndarray] = {}
+    for i, key in enumerate(header):
+        if key in ("stage", "mode"):
+            continue
+        cols[key] = np.array([float(r[i]) if r[i] else math.nan for r in rows])
+    return header, cols, [r[header.index("stage")] for r in rows]
+
+
+# --- fly at the paper's coordinates -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("fly")
+    t0 = time.monotonic()
+    proc = run_cli("fly", "--from", A1, "--to", A2, "--sim-speed", "10", "--seed", "3",
+                   "--out", "run", "--json", cwd=cwd)  # fmt: skip
+    wall = time.monotonic() - t0
+    return proc, cwd / "run", wall
+
+
+def test_fly_at_the_paper_coordinates(flown):
+    proc, _, wall = flown
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""  # not a terminal: no progress; MAVSDK's log is in the run dir
+    out = json.loads(proc.stdout)
+    assert out["outcome"] == "completed" and out["ok"] and out["exit_code"] == 0
+    assert out["run_dir"] == "run"
+    m = out["metrics_truth"]
+    assert m["final_error_m"] < 0.3  # came to rest on A2
+    assert m["cross_track_max_m"] < 0.3
+    assert wall < 30.0
+
+
+def test_summary_holds_what_the_issue_lists(flown):
+    _, run, _ = flown
+    s = json.loads((run / "summary.json").read_text())
+    assert s["scenario"] == "fly" and s["seed"] == 3
+    p = s["parameters"]
+    assert p["paper"]["a1"] == [float(x) for x in A1.split(",")]
+    assert p["mission"]["altitude_m"] == 5.0 and p["mission"]["speed_m_s"] == 2.0
+    assert p["guidance"]["variant"] == "soft_landing"
+    assert {"python", "mavsdk", "pymavlink", "sitl-harness"} <= set(s["versions"])
+    assert s["metrics_truth"] and s["metrics_seen"]
+    order = ["connect", "ready", "arm", "takeoff", "climb", "offboard", "track", "hold", "land"]
+    st = s["stage_times"]
+    assert all(name in st for name in order)
+    assert [st[n][0] for n in order] == sorted(st[n][0] for n in order)
+    assert s["outcome"] == "completed" and s["reason"] == "mission completed"
+    assert s["tlog"] == "fake autopilot" and s["command"][:2] == ["sitl-harness", "fly"]
+    assert set(s["files"].values()) == {"table.csv", "track.geojson", "track.png",
+                                        "cross_track.png", "attitude.png"}  # fmt: skip
+    assert not list(run.glob("*.tmp*"))
+
+
+def test_tlog_decodes_with_pymavlink_both_ways(flown):
+    _, run, _ = flown
+    msgs = read_tlog(run / "flight.tlog")
+    kinds = Counter(m.get_type() for m in msgs)
+    assert kinds["GLOBAL_POSITION_INT"] > 100
+    assert kinds["SET_POSITION_TARGET_LOCAL_NED"] > 100  # the velocity setpoints while tracking
+    hb = {m.get_srcSystem() for m in msgs if m.get_type() == "HEARTBEAT"}
+    assert {1, GCS_SYSID} <= hb  # the vehicle's and MAVSDK's: both directions recorded
+    stamps = [m._timestamp for m in msgs]
+    assert stamps == sorted(stamps) and abs(stamps[0] - time.time()) < 3600
+
+
+def test_table_columns_rows_and_values(flown):
+    _, run, _ = flown
+    header, cols, stages = read_table(run / "table.csv")
+    assert header == list(TABLE_COLUMNS)
+    s = json.loads((run / "summary.json").read_text())
+    st = s["stage_times"]
+    t = cols["t"]
+    # One row per control period (20 Hz) from the first sample after connecting to the end.
+    duration = t[-1] - t[0]
+    assert abs(t[0] - st["connect"][1]) < 0.3 and abs(t[-1] - st["disarm"][1]) < 0.3
+    assert abs(len(t) - 1 - 20.0 * duration) <= 0.02 * len(t) + 3
+    track = np.array([x == "track" for x in stages])
+    assert abs(track.sum() - 20.0 * (st["track"][1] - st["track"][0])) <= 3
+    assert s["table_rows"] == len(t)
+    # Truth and estimate on every row; the law's internals and the setpoint while tracking.
+    for key in ("true_lat", "true_n", "true_roll_deg", "est_lat", "est_n", "est_vn", "eph",
+                "gps_fix", "gps_sats"):  # fmt: skip
+        assert np.isfinite(cols[key]).all(), key
+    assert np.nanmax(np.abs(cols["truth_dt"])) <= 0.011
+    # (the sampler runs on its own phase: the law's first output lands within two periods)
+    stepped = track & (t >= st["track"][0] + 2 * 0.05)
+    assert stepped.sum() >= track.sum() - 2
+    for key in ("l", "a", "e", "N", "N_d", "s", "u", "delta_deg", "sp_vn", "sp_ve", "sp_yaw_deg"):
+        assert np.isfinite(cols[key][stepped]).all(), key
+        assert np.isnan(cols[key][~track]).all(), key
+    assert (cols["gps_fix"] >= 3).all() and (cols["gps_lost"] == 0).all()
+    assert (cols["fault_active"] == 0).all()
+    # The table's truth agrees with the metrics computed independently from truth.csv.
+    xt = np.abs(cols["true_cross_m"][track])
+    assert xt.max() <= s["metrics_truth"]["cross_track_max_m"] + 5e-3
+    assert xt.max() >= 0.5 * s["metrics_truth"]["cross_track_max_m"]
+    # Estimate and truth describe the same flight (GPS noise is 2 cm).
+    assert np.nanmax(np.abs(cols["true_n"] - cols["est_n"])) < 0.3
+
+
+def test_plots_are_real_images(flown):
+    _, run, _ = flown
+    for name in ("track.png", "cross_track.png", "attitude.png"):
+        path = run / name
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        img = imread(path)
+        assert img.shape[0] >= 300 and img.shape[1] >= 600, name
+        assert float(np.std(img[..., :3])) > 0.05, f"{name} is blank"
+
+
+def test_geojson_is_valid_and_ends_at_a2(flown):
+    _, run, _ = flown
+    doc = json.loads((run / "track.geojson").read_text())
+    assert doc["type"] == "FeatureCollection"
+    by_role: dict[str, list] = {}
+    for f in doc["features"]:
+        assert f["type"] == "Feature" and isinstance(f["properties"], dict)
+        g = f["geometry"]
+        assert g["type"] in ("Point", "LineString")
+        pos = [g["coordinates"]] if g["type"] == "Point" else g["coordinates"]
+        assert g["type"] == "Point" or len(pos) >= 2
+        for p in pos:
+            assert 2 <= len(p) <= 3 and -180 <= p[0] <= 180 and -90 <= p[1] <= 90
+        by_role.setdefault(f["properties"]["role"], []).append(f)
+    assert set(by_role) >= {"planned", "waypoint", "flown_truth", "flown_estimate", "stage"}
+    lat2, lon2 = (float(x) for x in A2.split(","))
+    frame = TrackFrame(GeoPoint(*(float(x) for x in A1.split(","))), GeoPoint(lat2, lon2))
+    lon, lat, _alt = by_role["flown_truth"][0]["geometry"]["coordinates"][-1]
+    n, e, _ = frame.to_ned(lat, lon, 0.0)
+    n2, e2 = frame.a2_ne
+    assert math.hypot(n - n2, e - e2) < 0.5  # landed on A2
+
+
+# --- scenario run --all and report --------------------------------------------------------------
+
+
+def test_scenario_run_all_prints_table_i_and_report_reads_the_runs(tmp_path: Path):
+    names = list(find_scenarios())
+    assert {f"flight_test_{i}" for i in range(1, 6)} <= set(names)
+    proc = run_cli("scenario", "run", "--all", "--sim-speed", "10", "--out", "runs/paper",
+                   cwd=tmp_path, timeout=300)  # fmt: skip
+    summaries = {n: json.loads((tmp_path / "runs/paper" / n / "summary.json").read_text())
+                 for n in names}  # fmt: skip
+    for i in range(1, 6):
+        s = summaries[f"flight_test_{i}"]
+        assert s["outcome"] == "completed", (s["failed_stage"], s["reason"])
+    assert proc.returncode == (0 if all(s["ok"] for s in summaries.values()) else 1), proc.stderr
+    # The Table I comparison comes last, one row per flight.
+    out = proc.stdout
+    table = out[out.index("Table I (paper) beside this run") :]
+    for n in names:
+        assert n in table.split("Run diagnostics")[0]
+    assert "printed D 16.791 m does not follow" in table  # the test-3 flag of the report
+    # Attitude-controlled flights send attitude setpoints.
+    kinds = Counter(
+        m.get_type() for m in read_tlog(tmp_path / "runs/paper/flight_test_1/flight.tlog")
+    )
+    assert kinds["SET_ATTITUDE_TARGET"] > 100 and kinds["HEARTBEAT"] > 10
+    # report: the same numbers, in each format; a parent directory stands for its runs.
+    rep = run_cli("report", "runs/paper", "--format", "json", cwd=tmp_path)
+    assert rep.returncode == 0, rep.stderr
+    data = json.loads(rep.stdout)
+    rows = {r["name"]: r for r in data["rows"]}
+    assert set(rows) == set(names)
+    for n in names:
+        assert rows[n]["run"] == summaries[n]["metrics_truth"]
+    md = run_cli("report", "runs/paper/flight_test_2", "runs/paper/flight_test_4",
+                 "--format", "markdown", cwd=tmp_path)  # fmt: skip
+    assert md.returncode == 0 and md.stdout.startswith("## Table I")
+    assert md.stdout.count("| flight_test_") == 4  # two rows in each of the two tables
+    txt = run_cli("report", "runs/paper/flight_test_3", cwd=tmp_path)
+    assert txt.returncode == 0 and "flight_test_3" in txt.stdout
+
+
+# --- bad input ----------------------------------------------------------------------------------
+
+LONG_A2 = "10.35,105.96"  # 11 km south of A1: beyond the battery
+BAD_INPUTS = [
+    (["fly", "--from", "90.5,105.96", "--to", A2], "latitude 90.5 is outside [-90, 90]"),
+    (["fly", "--from", A1, "--to", "-91,105.96"], "latitude -91 is outside [-90, 90]"),
+    (["fly", "--from", A1, "--to", "10.25,180.01"], "longitude 180.01 is outside [-180, 180]"),
+    (["fly", "--from", "10.25,-181", "--to", A2], "longitude -181 is outside [-180, 180]"),
+    (["fly", "--from", "nan,105.96", "--to", A2], "latitude must be finite, got 'nan'"),
+    (["fly", "--from", A1, "--to", "10.25,inf"], "longitude must be finite, got 'inf'"),
+    (["fly", "--from", A1, "--to", "-inf,1"], "latitude must be finite, got '-inf'"),
+    (["fly", "--from", "north,east", "--to", A2], "latitude is not a number: 'north'"),
+    (["fly", "--from", "10.25", "--to", A2], "expected LAT,LON in decimal degrees, got '10.25'"),
+    (["fly", "--from", "10.25,105.96,5", "--to", A2], "expected LAT,LON"),
+    (["fly", "--from", "10.25;105.96", "--to", A2], "expected LAT,LON"),
+    (["fly", "--from", "10.25,", "--to", A2], "expected LAT,LON"),
+    (["fly", "--from", A1, "--to", A1], "--from and --to are the same point"),
+    (["fly", "--from", A1, "--to", "10.2505461,105.9617566"],
+     "the line must be at least 1 m long"),
+    (["fly", "--from", A1, "--to", LONG_A2], f"longer than the {battery_range_m(2.0, 5.0):.0f} m "
+     "the vehicle can fly on its battery at 2 m/s and 5 m"),
+    (["fly", "--from", A1, "--to", A2, "--alt", "0"], "altitude must be > 0 and <= 120 m"),
+    (["fly", "--from", A1, "--to", A2, "--alt", "-5"], "altitude must be > 0 and <= 120 m"),
+    (["fly", "--from", A1, "--to", A2, "--alt", "121"], "altitude must be > 0 and <= 120 m"),
+    (["fly", "--from", A1, "--to", A2, "--alt", "nan"], "altitude must be finite"),
+    (["fly", "--from", A1, "--to", A2, "--speed-mps", "0"], "speed must be > 0 and <= 12 m/s"),
+    (["fly", "--from", A1, "--to", A2, "--speed-mps", "-2"], "speed must be > 0 and <= 12 m/s"),
+    (["fly", "--from", A1, "--to", A2, "--speed-mps", "12.5"], "the vehicle's limit"),
+    (["fly", "--from", A1, "--to", A2, "--sim-speed", "0"], "sim speed must be in [0.05, 200]"),
+    (["fly", "--from", A1, "--to", A2, "--seed", "-1"], "seed must be in [0, 2^63)"),
+    (["fly", "--from", A1, "--to", A2, "--wind", "3"], "expected VN,VE[,GUST] in m/s"),
+    (["fly", "--from", A1, "--to", A2, "--control", "rate"], "invalid choice: 'rate'"),
+    (["fly", "--from", A1, "--to", A2, "--connect", "14540"], "--connect 14540: malformed URL"),
+    (["fly", "--from", A1, "--to", A2, "--connect", "http://x:1"], "unknown scheme 'http'"),
+    (["fly", "--from", A1, "--to", A2, "--connect", "udpin://0.0.0.0:14540", "--wind", "1,0"],
+     "--wind only applies to the bundled fake autopilot"),
+    (["fly", "--to", A2], "the following arguments are required: --from"),
+    (["scenario", "run", "no_such_scenario"], "no_such_scenario: unknown scenario; known"),
+    (["scenario", "run", "{bad_toml}"], "bad.toml: invalid TOML"),
+    (["scenario", "run", "{bad_schema}"], "bad_schema.toml: mission.speed_m_s: must be > 0"),
+    (["scenario", "run", "{bad_fault}"], "bad_fault.toml: faults[0].kind: unknown fault kind"),
+    (["scenario", "run", "{missing}.toml"], "no such scenario file"),
+    (["scenario", "run"], "give one or more scenario names or files, or --all"),
+    (["scenario", "run", "flight_test_1", "--all"], "give scenario names or --all, not both"),
+    (["scenario", "run", "flight_test_1", "--speed-mps", "6"], "guidance.delta_rad_s: reaching"),
+    (["scenario", "run", "flight_test_1", "--speed-mps", "12"], "omega_rad_s: must be < omega_max"),
+    (["scenario", "run", "flight_test_1", "--out", "{a_file}"], "exists and is not a directory"),
+    (["report", "{tmp}"], "not a run directory"),
+    (["report", "/no/such/run"], "/no/such/run: no such run directory"),
+    (["frobnicate"], "invalid choice: 'frobnicate'"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("argv, message", BAD_INPUTS, ids=[" ".join(a[:5]) for a, _ in BAD_INPUTS])
+def test_bad_input_one_line_exit_2_nothing_started(argv, message, tmp_path: Path):
+    (tmp_path / "bad.toml").write_text("[scenario\nname = 'x'\n")
+    good = (Path(__file__).resolve().parents[2] / "scenarios" / "flight_test_1.toml").read_text()
+    (tmp_path / "bad_schema.toml").write_text(good.replace("speed_m_s = 2.0", "speed_m_s = -1.0"))
+    fault = '\n[[faults]]\nkind = "bogus"\nat_s = 5.0\nduration_s = 1.0\n'
+    (tmp_path / "bad_fault.toml").write_text(good + fault)
+    (tmp_path / "a_file").write_text("")
+    subs = {"{bad_toml}": str(tmp_path / "bad.toml"),
+            "{bad_schema}": str(tmp_path / "bad_schema.toml"),
+            "{bad_fault}": str(tmp_path / "bad_fault.toml"),
+            "{missing}": str(tmp_path / "missing"), "{tmp}": str(tmp_path),
+            "{a_file}": str(tmp_path / "a_file")}  # fmt: skip
+    args = [subs.get(a, a.replace("{missing}", subs["{missing}"])) for a in argv]
+    before = set(tmp_path.iterdir())
+    tag = uuid.uuid4().hex
+    t0 = time.monotonic()
+    proc = run_cli(*args, cwd=tmp_path, tag=tag, timeout=30)
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("sitl-harness: error: ")
+    assert message in lines[0], lines[0]
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert time.monotonic() - t0 < 10.0  # nothing was waited for
+    assert set(tmp_path.iterdir()) == before  # no run directory, nothing written
+    assert tagged_processes(tag) == []  # no fake autopilot left behind
+
+
+def test_unreachable_connect_times_out_naming_the_url(tmp_path: Path):
+    # A bound socket that never answers: datagrams are swallowed, no ICMP shortcut.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        url = f"udpout://127.0.0.1:{silent.getsockname()[1]}"
+        tag = uuid.uuid4().hex
+        t0 = time.monotonic()
+        proc = run_cli("fly", "--from", A1, "--to", A2, "--connect", url,
+                       "--connect-timeout", "1", cwd=tmp_path, tag=tag)  # fmt: skip
+        wall = time.monotonic() - t0
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr
+    assert lines[0] == (
+        f"sitl-harness: error: --connect {url}: timed out: no MAVLink autopilot answered within "
+        "5 s (is the vehicle running and sending to this address?)"
+    )
+    assert 4.5 < wall < 15.0  # MAVSDK's discovery floor is 5 wall seconds
+    assert list(tmp_path.iterdir()) == []  # the aborted run directory was removed
+    assert tagged_processes(tag) == []
+
+
+@pytest.mark.parametrize("relay", [True, False], ids=["relay", "no-relay"])
+def test_port_in_use(relay: bool, tmp_path: Path):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("0.0.0.0", 0))
+        port = holder.getsockname()[1]
+        extra = [] if relay else ["--no-relay"]
+        proc = run_cli("fly", "--from", A1, "--to", A2, "--connect", f"udpin://0.0.0.0:{port}",
+                       *extra, cwd=tmp_path, timeout=30)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        f"sitl-harness: error: --connect udpin://0.0.0.0:{port}: port {port} is already in use "
+        "(another ground station, harness or PX4 instance?)"
+    ]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failed_mission_exits_1_naming_stage_and_reason(tmp_path: Path):
+    good = (Path(__file__).resolve().parents[2] / "scenarios" / "flight_test_3.toml").read_text()
+    assert "track_s = 0.0" in good
+    (tmp_path / "short.toml").write_text(good.replace("track_s = 0.0", "track_s = 1.0"))
+    proc = run_cli("scenario", "run", "short.toml", "--sim-speed", "10", "--out", "runs",
+                   "--quiet", "--no-plots", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 1 and proc.stdout == ""
+    assert proc.stderr.splitlines() == [
+        "sitl-harness: flight_test_3: mission failed at stage track: A2 not reached within 1 s",
+        "sitl-harness: 1 of 1 missions failed: flight_test_3",
+    ]
+    s = json.loads((tmp_path / "runs/flight_test_3/summary.json").read_text())
+    assert (s["outcome"], s["failed_stage"]) == ("stage_failed", "track")
+    assert s["files"]["table"] == "table.csv"  # a failed flight is recorded like any other
+
+
+# --- an external vehicle ------------------------------------------------------------------------
+
+
+def test_external_vehicle_px4_sitl_style_through_the_tlog_relay(tmp_path: Path):
+    """The fake autopilot started on its own and sending to a GCS port, as PX4 SITL does
+    (udpout to 14540); the harness listens there (``--connect udpin://``)."""
+    port = free_udp_port()
+    vehicle = subprocess.Popen(
+        [sys.executable, "-m", "fake_autopilot", "--connect", f"udpout:127.0.0.1:{port}",
+         "--speed", "10", "--home", f"{A1},0", "--exit-after-gcs-loss", "20"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        proc = run_cli("fly", "--from", A1, "--to", A2, "--connect", f"udpin://127.0.0.1:{port}",
+                       "--out", "ext", "--quiet", "--no-plots", cwd=tmp_path)  # fmt: skip
+    finally:
+        vehicle.terminate()
+        vehicle.wait(10)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "" and proc.stderr == ""  # --quiet
+    run = tmp_path / "ext"
+    s = json.loads((run / "summary.json").read_text())
+    assert s["ok"] and s["tlog"] == "relay" and s["connect_url"] == f"udpin://127.0.0.1:{port}"
+    assert not (run / "truth.csv").exists()  # no ground truth from an external vehicle
+    msgs = read_tlog(run / "flight.tlog")
+    kinds = Counter(m.get_type() for m in msgs)
+    assert kinds["GLOBAL_POSITION_INT"] > 100 and kinds["SET_POSITION_TARGET_LOCAL_NED"] > 100
+    assert {1, GCS_SYSID} <= {m.get_srcSystem() for m in msgs if m.get_type() == "HEARTBEAT"}
+    header, cols, _ = read_table(run / "table.csv")
+    assert header == list(TABLE_COLUMNS)
+    assert np.isnan(cols["true_lat"]).all() and np.isfinite(cols["est_lat"]).all()
+    assert s["metrics_seen"]["final_error_m"] < 0.3
+    # Without ground truth, the report scores what the runner saw.
+    rep = run_cli("report", "ext", "--format", "json", cwd=tmp_path)
+    assert rep.returncode == 0 and json.loads(rep.stdout)["rows"][0]["run"] == s["metrics_seen"]
+
+
+# --- killed, terminated -------------------------------------------------------------------------
+
+
+def _start_and_wait_for_track(cwd: Path, run: str, speed: str):
+    proc = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", speed,
+                             "--out", run], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    events = cwd / run / "events.jsonl"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if events.exists() and '"stage": "track"' in events.read_text():
+            break
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.02)
+    else:
+        proc.kill()
+        pytest.fail("tracking never started")
+    time.sleep(0.3)  # a few sim seconds into the track
+    children = []
+    for task in Path(f"/proc/{proc.pid}/task").iterdir():
+        children += [int(x) for x in (task / "children").read_text().split()]
+    return proc, children
+
+
+def test_sigkill_mid_track_leaves_a_readable_tlog_and_table(tmp_path: Path):
+    proc, children = _start_and_wait_for_track(tmp_path, "killed", "10")
+    assert children, "the fake autopilot runs as a child of the CLI"
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=10)
+    deadline = time.monotonic() + 5
+    while any(alive(c) for c in children) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(c) for c in children), "the fake autopilot outlived its parent"
+    run = tmp_path / "killed"
+    msgs = read_tlog(run / "flight.tlog")
+    kinds = Counter(m.get_type() for m in msgs)
+    assert kinds["HEARTBEAT"] and kinds["GLOBAL_POSITION_INT"] and kinds[
+        "SET_POSITION_TARGET_LOCAL_NED"
+    ]  # fmt: skip
+    with open(run / "telemetry.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) > 100 and rows[-1]["stage"] == "track"
+    assert all(r["t"] and r["lat"] for r in rows)  # every row complete
+    with open(run / "truth.csv", newline="") as f:
+        assert len(list(csv.reader(f))) > 100
+    s = json.loads((run / "summary.json").read_text())
+    assert s["outcome"] == "running" and s["parameters"]["paper"]["a2"]
+    # The end products can be rebuilt from what the kill left.
+    exp = run_cli("export", "killed", cwd=tmp_path)
+    assert exp.returncode == 0, exp.stderr
+    header, cols, stages = read_table(run / "table.csv")
+    assert header == list(TABLE_COLUMNS) and len(cols["t"]) == len(rows)
+    assert stages[-1] == "track" and np.isfinite(cols["true_lat"]).all()
+    assert imread(run / "track.png").shape[0] > 100
+    rep = run_cli("report", "killed", cwd=tmp_path)
+    assert rep.returncode == 0 and "incomplete run (killed mid-flight?)" in rep.stdout
+
+
+def test_sigterm_mid_track_makes_safe_and_exits_130(tmp_path: Path):
+    proc, children = _start_and_wait_for_track(tmp_path, "term", "10")
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, (out, err)
+    assert err.splitlines() == ["sitl-harness: interrupted; partial records in term"]
+    events = [json.loads(x) for x in (tmp_path / "term/events.jsonl").read_text().splitlines()]
+    assert {"kind": "safe", "action": "land"}.items() <= next(
+        e for e in events if e["kind"] == "safe"
+    ).items()
+    assert events[-1]["kind"] == "end" and events[-1]["status"] == "cancelled"
+    s = json.loads((tmp_path / "term/summary.json").read_text())
+    assert s["outcome"] == "cancelled" and s["failed_stage"] == "track"
+    assert s["files"]["table"] == "table.csv" and s["command"][:2] == ["sitl-harness", "fly"]
+    # Left safe: the fake's last ground truth (written until it is stopped, after the runner
+    # has returned) is on the ground and disarmed.
+    with open(tmp_path / "term/truth.csv", newline="") as f:
+        last = list(csv.DictReader(f))[-1]
+    assert last["armed"] == "0" and abs(float(last["alt"])) < 0.3, last
+    assert (tmp_path / "term/table.csv").is_file()
+    assert not any(alive(c) for c in children)
+
+
+# --- help and progress --------------------------------------------------------------------------
+
+
+def test_help_on_every_command(tmp_path: Path):
+    commands = [[], ["fly"], ["scenario"], ["scenario", "list"], ["scenario", "run"], ["report"],
+                ["export"]]  # fmt: skip
+    procs = [subprocess.Popen([*CLI, *c, "--help"], cwd=tmp_path, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for c in commands]  # fmt: skip
+    for c, p in zip(commands, procs, strict=True):
+        out, err = p.communicate(timeout=30)
+        assert p.returncode == 0 and err == "", (c, err)
+        assert out.startswith("usage: sitl-harness" + "".join(f" {w}" for w in c)), out
+    fly_help = subprocess.run([*CLI, "fly", "--help"], capture_output=True, text=True).stdout
+    for opt in ("--from", "--to", "--alt", "--speed-mps", "--law", "--control", "--sim-speed",
+                "--seed", "--wind", "--connect", "--out", "--quiet", "--json"):  # fmt: skip
+        assert opt in fly_help
+
+
+def test_scenario_list(tmp_path: Path):
+    proc = run_cli("scenario", "list", "--json", cwd=tmp_path)
+    assert proc.returncode == 0
+    items = {i["name"]: i for i in json.loads(proc.stdout)}
+    assert set(items) == set(find_scenarios())
+    assert items["flight_test_3"]["length_m"] == pytest.approx(16.424, abs=1e-3)
+    text = run_cli("scenario", "list", cwd=tmp_path).stdout
+    assert all(name in text for name in items)
+
+
+def test_live_progress_on_a_terminal(tmp_path: Path):
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
+                             "--out", "tty", "--no-plots"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=slave)  # fmt: skip
+    os.close(slave)
+    buf = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not chunk:
+            break
+        buf += chunk
+    os.close(master)
+    out = proc.stdout.read().decode()
+    proc.wait(30)
+    assert proc.returncode == 0
+    frames = [f.strip() for f in buf.decode().split("\r") if f.strip()]
+    stages = {f.split()[1] for f in frames}
+    assert {"connect", "takeoff", "track", "land"} <= stages
+    tracking = [f for f in frames if "along" in f]
+    assert tracking, frames
+    # stage, along-track %, cross-track, achieved sim speed
+    assert all("%" in f and "xt " in f and " m" in f and " x" in f for f in tracking)
+    pct = [float(f.split("along")[1].split("%")[0]) for f in tracking]
+    assert pct == sorted(pct) and pct[-1] > 50
+    assert out.startswith("fly: completed")  # the summary on stdout, not mixed with progress

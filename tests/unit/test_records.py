@@ -1,0 +1,377 @@
+"""Flight records, the tlog relay, the end-of-run exports and the CLI's input parsers.
+
+Real files, real sockets, real pymavlink decoding; no flight (those are in tests/e2e/test_cli.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from fake_autopilot.battery import Battery
+from fake_autopilot.vehicle import QuadParams
+from sitl_harness import cli
+from sitl_harness.export import (
+    TABLE_COLUMNS,
+    merge_table,
+    read_csv,
+    stage_times_from_events,
+    write_geojson,
+    write_table,
+)
+from sitl_harness.mission import line_scenario
+from sitl_harness.records import (
+    RUN_FILES,
+    TELEMETRY_COLUMNS,
+    RelayError,
+    RunRecorder,
+    TlogFile,
+    TlogRelay,
+    clear_run_files,
+    split_mavlink_frames,
+)
+
+A1 = (10.250546006300228, 105.96175657854099)
+A2 = (10.2503975401149, 105.961759260749)
+
+
+def _frames(n: int, sysid: int = 1) -> list[bytes]:
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    out = []
+    for i in range(n):
+        msg = (
+            mav.heartbeat_encode(2, 12, 0, i, 3)
+            if i % 2 == 0
+            else mav.global_position_int_encode(i, 102505460, 1059617566, 5000, 5000, 0, 0, 0, 0)
+        )
+        out.append(msg.pack(mav))
+    return out
+
+
+def _read_tlog(path: Path) -> list:
+    m = mavutil.mavlink_connection(str(path), dialect="common")
+    msgs = []
+    while (msg := m.recv_match()) is not None:
+        msgs.append(msg)
+    return msgs
+
+
+# --- framing and tlog ---------------------------------------------------------------------------
+
+
+def test_split_frames_recovers_each_frame_of_a_datagram():
+    frames = _frames(5)
+    assert split_mavlink_frames(b"".join(frames)) == frames
+    # Junk before a frame is skipped; a truncated tail is kept, not silently lost.
+    assert split_mavlink_frames(b"\x00\x01" + frames[0]) == [frames[0]]
+    assert split_mavlink_frames(frames[0] + frames[1][:5]) == [frames[0], frames[1][:5]]
+
+
+def test_split_frames_handles_mavlink1_and_signed_v2():
+    v1 = bytes([0xFE, 2, 0, 1, 1, 0, 7, 7, 0xAA, 0xBB])  # len 2: 6 header + 2 payload + 2 crc
+    signed = bytes([0xFD, 1, 0x01, 0, 0, 1, 1, 0, 0, 0, 9]) + b"\x00\x00" + b"S" * 13
+    assert split_mavlink_frames(v1 + signed) == [v1, signed]
+
+
+def test_tlog_file_is_read_by_pymavlink_with_its_timestamps(tmp_path: Path):
+    path = tmp_path / "x.tlog"
+    tlog = TlogFile(path)
+    frames = _frames(4)
+    tlog.write_datagram(frames[0] + frames[1], t_unix=1_700_000_000.25)
+    tlog.write_datagram(frames[2], t_unix=1_700_000_001.5)
+    tlog.flush()
+    msgs = _read_tlog(path)  # readable while still open: flushed
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "GLOBAL_POSITION_INT", "HEARTBEAT"]
+    assert msgs[0]._timestamp == pytest.approx(1_700_000_000.25, abs=1e-6)
+    assert msgs[2]._timestamp == pytest.approx(1_700_000_001.5, abs=1e-6)
+    tlog.close()
+
+
+# --- the recorder -------------------------------------------------------------------------------
+
+
+def test_recorder_rows_and_events_are_on_disk_before_close(tmp_path: Path):
+    rec = RunRecorder(tmp_path / "run")
+    rec.sample({"t": 1.0, "stage": "track", "lat": 10.25, "l": math.nan, "unknown": 3})
+    rec.sample({"t": 1.05, "stage": "track", "lat": 10.2500001})
+    rec.event(1.0, "stage", stage="track")
+    # Not closed: what a kill would leave behind.
+    with open(tmp_path / "run" / "telemetry.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == list(TELEMETRY_COLUMNS)
+    assert [r["t"] for r in rows] == ["1", "1.05"]
+    assert rows[0]["l"] == "" and rows[0]["lat"] == "10.25"
+    events = (tmp_path / "run" / "events.jsonl").read_text().splitlines()
+    assert json.loads(events[0]) == {"t": 1.0, "kind": "stage", "stage": "track"}
+    rec.write_summary({"outcome": "running"})
+    assert json.loads((tmp_path / "run" / "summary.json").read_text()) == {"outcome": "running"}
+    assert not list((tmp_path / "run").glob("*.tmp"))
+    rec.close()
+
+
+def test_recorder_without_a_directory_records_nothing():
+    rec = RunRecorder(None)
+    rec.sample({"t": 0.0})
+    rec.event(0.0, "stage")
+    rec.write_summary({})
+    rec.close()
+    assert rec.rows == 1 and rec.truth_path is None and rec.tlog_path is None
+
+
+def test_clear_run_files_removes_only_run_files(tmp_path: Path):
+    for name in [*RUN_FILES, "notes.txt"]:
+        (tmp_path / name).write_text("x")
+    clear_run_files(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+# --- the relay ----------------------------------------------------------------------------------
+
+
+def _udp() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(2.0)
+    return s
+
+
+def test_relay_forwards_both_ways_and_records_everything(tmp_path: Path):
+    tlog = tmp_path / "flight.tlog"
+    relay = TlogRelay("udpin", "127.0.0.1", 0, tlog)
+    vehicle, gcs = _udp(), _udp()
+    try:
+        relay_port = int(relay.mavsdk_url.rsplit(":", 1)[1])
+        up, down = _frames(2, sysid=1), _frames(2, sysid=245)
+        vehicle.sendto(up[0], ("127.0.0.1", relay.listen_port))  # learn the vehicle
+        time.sleep(0.2)
+        gcs.sendto(down[0] + down[1], ("127.0.0.1", relay_port))  # learn the GCS, forward
+        assert vehicle.recvfrom(2048)[0] == down[0] + down[1]
+        vehicle.sendto(up[1], ("127.0.0.1", relay.listen_port))
+        assert gcs.recvfrom(2048)[0] == up[1]
+    finally:
+        relay.close()
+        vehicle.close()
+        gcs.close()
+    msgs = _read_tlog(tlog)
+    assert len(msgs) == 4  # the vehicle's first datagram is recorded though nobody got it
+    assert {m.get_srcSystem() for m in msgs} == {1, 245}
+
+
+def test_relay_reports_a_port_in_use():
+    holder = _udp()
+    try:
+        with pytest.raises(RelayError, match="already in use"):
+            TlogRelay("udpin", "127.0.0.1", holder.getsockname()[1], None)
+    finally:
+        holder.close()
+
+
+# --- exports ------------------------------------------------------------------------------------
+
+
+def test_read_csv_skips_a_line_cut_short_by_a_kill(tmp_path: Path):
+    p = tmp_path / "t.csv"
+    p.write_text("t,stage,x\n0.0,ready,1\n0.05,track,\n0.1,tr")
+    cols = read_csv(p)
+    assert cols["t"].tolist() == [0.0, 0.05]
+    assert list(cols["stage"]) == ["ready", "track"]
+    assert cols["x"][0] == 1.0 and math.isnan(cols["x"][1])
+
+
+def _synthetic_run(tmp_path: Path):
+    """A run dir with telemetry at 20 Hz and truth at 50 Hz, offsets known."""
+    sc = line_scenario(A1, A2, "synthetic", faults=[{"kind": "off", "at_s": 2.0,
+                                                     "duration_s": 1.0}])  # fmt: skip
+    fr = sc.frame
+    run = tmp_path / "run"
+    run.mkdir()
+    t_tel = np.arange(0.0, 5.0, 0.05) + 0.013
+    t_truth = np.arange(0.0, 5.2, 0.02)
+    along = lambda t: 2.0 * t  # noqa: E731
+    with open(run / "telemetry.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, TELEMETRY_COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for t in t_tel:
+            n, e = fr.point_at(along(t), 0.5)
+            lat, lon, _ = fr.to_geodetic(n, e, 0.0)
+            w.writerow({"t": t, "stage": "track" if t > 1 else "climb", "lat": lat, "lon": lon,
+                        "alt": 5.0, "rel_alt": 5.0, "n": n, "e": e, "roll_deg": 1.0,
+                        "along_m": along(t), "cross_m": 0.5,
+                        "e_sat": 0.5, "delta_deg": -2.0, "sp_roll": 3.0, "gps_fix": 3})  # fmt: skip
+    with open(run / "truth.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "lat", "lon", "alt", "d", "roll", "pitch", "yaw", "eph", "mode"])
+        for t in t_truth:
+            n, e = fr.point_at(along(t), 0.25)
+            lat, lon, _ = fr.to_geodetic(n, e, 0.0)
+            w.writerow([f"{t:.3f}", f"{lat:.9f}", f"{lon:.9f}", "5.0", "-5.0",
+                        f"{t:.5f}", "0.1", "0", "0.4", "Offboard"])  # fmt: skip
+    return sc, run, t_tel
+
+
+def test_merge_table_pairs_each_sample_with_the_nearest_truth(tmp_path: Path):
+    sc, run, t_tel = _synthetic_run(tmp_path)
+    cols = merge_table(run, sc)
+    assert list(cols) == list(TABLE_COLUMNS)
+    assert len(cols["t"]) == len(t_tel)
+    assert np.nanmax(np.abs(cols["truth_dt"])) <= 0.01 + 1e-9
+    # truth roll is t rad in the file: nearest sample, converted to degrees
+    np.testing.assert_allclose(cols["true_roll_deg"], np.degrees(t_tel + cols["truth_dt"]),
+                               atol=1e-3)  # fmt: skip
+    np.testing.assert_allclose(cols["true_cross_m"], 0.25, atol=2e-3)
+    np.testing.assert_allclose(cols["est_cross_m"], 0.5, atol=2e-3)
+    np.testing.assert_allclose(cols["true_along_m"], 2.0 * (t_tel + cols["truth_dt"]), atol=2e-3)
+    assert (cols["est_d"] == -5.0).all() and (cols["eph"] == 0.4).all()
+    assert (cols["e"] == 0.5).all() and (cols["sp_roll_deg"] == 3.0).all()
+    assert set(cols["mode"]) == {"Offboard"}
+    active = cols["fault_active"] == 1.0
+    assert active.any() and (cols["t"][active] >= 2.0).all() and (cols["t"][active] < 3.0).all()
+    write_table(run / "table.csv", cols)
+    with open(run / "table.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(t_tel) and list(rows[0]) == list(TABLE_COLUMNS)
+
+
+def test_merge_table_without_truth_leaves_truth_columns_empty(tmp_path: Path):
+    sc, run, _ = _synthetic_run(tmp_path)
+    (run / "truth.csv").unlink()
+    cols = merge_table(run, sc)
+    assert np.isnan(cols["true_lat"]).all() and np.isfinite(cols["est_lat"]).all()
+
+
+def test_geojson_is_valid_rfc7946(tmp_path: Path):
+    sc, run, _ = _synthetic_run(tmp_path)
+    cols = merge_table(run, sc)
+    stages = {"climb": [0.0, 1.0], "track": [1.0, 5.0]}
+    write_geojson(run / "track.geojson", sc, cols, stages)
+    doc = json.loads((run / "track.geojson").read_text())
+    _assert_geojson(doc)
+    roles = [f["properties"]["role"] for f in doc["features"]]
+    assert roles.count("planned") == 1 and "flown_truth" in roles and "flown_estimate" in roles
+    planned = next(f for f in doc["features"] if f["properties"]["role"] == "planned")
+    assert planned["geometry"]["coordinates"] == [[A1[1], A1[0]], [A2[1], A2[0]]]
+    assert {f["properties"].get("stage") for f in doc["features"]} >= {"climb", "track"}
+
+
+def _assert_geojson(doc: dict) -> None:
+    """The RFC 7946 rules a map viewer relies on."""
+    assert doc["type"] == "FeatureCollection" and isinstance(doc["features"], list)
+    for f in doc["features"]:
+        assert f["type"] == "Feature" and isinstance(f["properties"], dict)
+        g = f["geometry"]
+        positions = [g["coordinates"]] if g["type"] == "Point" else g["coordinates"]
+        assert g["type"] in ("Point", "LineString")
+        if g["type"] == "LineString":
+            assert len(positions) >= 2
+        for pos in positions:
+            assert 2 <= len(pos) <= 3 and all(isinstance(v, float | int) for v in pos)
+            assert -180 <= pos[0] <= 180 and -90 <= pos[1] <= 90
+
+
+def test_stage_times_from_events_of_a_killed_run():
+    ev = [{"t": 0.0, "kind": "stage", "stage": "connect"}, {"t": 1.0, "kind": "status"},
+          {"t": 2.0, "kind": "stage", "stage": "track"}]  # fmt: skip
+    st = stage_times_from_events(ev)
+    assert st["connect"] == [0.0, 2.0] and st["track"][0] == 2.0 and math.isnan(st["track"][1])
+
+
+# --- CLI input parsing --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "text, lat, lon", [("10.25,105.96", 10.25, 105.96), (" -33.86 , 151.21 ", -33.86, 151.21),
+                       ("90,-180", 90.0, -180.0), ("1e1,2", 10.0, 2.0)],
+)  # fmt: skip
+def test_parse_latlon_accepts(text: str, lat: float, lon: float):
+    assert cli.parse_latlon(text) == (lat, lon)
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [("90.0001,0", "outside [-90, 90]"), ("0,180.5", "outside [-180, 180]"),
+     ("nan,0", "finite"), ("0,-inf", "finite"), ("a,b", "not a number"), ("1", "LAT,LON"),
+     ("1,2,3", "LAT,LON"), ("1,", "LAT,LON"), ("", "LAT,LON"), ("1;2", "LAT,LON")],
+)  # fmt: skip
+def test_parse_latlon_rejects(text: str, fragment: str):
+    with pytest.raises(argparse.ArgumentTypeError, match=fragment.replace("[", r"\[")):
+        cli.parse_latlon(text)
+
+
+def test_negative_values_are_joined_to_their_option():
+    argv = ["fly", "--from", "-33.86,151.21", "--to", "-33.87,151.2", "--wind", "-3,0", "--quiet"]
+    assert cli._join_negative_values(argv) == [
+        "fly", "--from=-33.86,151.21", "--to=-33.87,151.2", "--wind=-3,0", "--quiet"
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "url, ok",
+    [("udpin://0.0.0.0:14540", True), ("udp://:14540", True), ("udpout://127.0.0.1:14580", True),
+     ("tcpout://localhost:5760", True), ("udpin://0.0.0.0:0", False), ("udpin://0.0.0.0", False),
+     ("udpin://0.0.0.0:70000", False), ("http://x:1", False), ("14540", False),
+     ("serial:///dev/no-such-tty:57600", False), ("udpout://:14540", False)],
+)  # fmt: skip
+def test_connect_url_syntax(url: str, ok: bool):
+    if ok:
+        assert cli.parse_connect_url(url).port > 0
+    else:
+        with pytest.raises(cli.UsageError, match="--connect"):
+            cli.parse_connect_url(url)
+
+
+def test_battery_range_follows_the_vehicle_model():
+    p = QuadParams()
+    # Independent estimate: hover endurance from the battery model, less the reserve and the
+    # time off the line, scaled by the power ratio of cruise to hover.
+    bat, hover_s = Battery(p), 0
+    while bat.soc > 0:
+        bat.step(1.0, p.weight_n)
+        hover_s += 1
+    assert 10.5 * 60 < hover_s < 12.5 * 60  # the docstring's ~11.5 min
+    v, alt = 2.0, 5.0
+    cruise = math.hypot(p.weight_n, p.horizontal_drag_n(v))
+    ratio = Battery(p).electrical_power_w(p.weight_n) / Battery(p).electrical_power_w(cruise)
+    off_line = alt / 1.5 + alt / 0.7 + 2.0 + 60.0
+    expect = v * ((1 - cli.BATTERY_RESERVE) * hover_s - off_line) * ratio
+    got = cli.battery_range_m(v, alt)
+    assert got == pytest.approx(expect, rel=0.05)
+    # Higher, windier, or a longer hold: shorter range. Faster: farther (less time hovering).
+    assert cli.battery_range_m(v, 100.0) < got
+    assert cli.battery_range_m(v, alt, wind_m_s=8.0) < got
+    assert cli.battery_range_m(v, alt, hold_s=120.0) < got
+    assert cli.battery_range_m(6.0, alt) > got
+
+
+def test_fly_gains_meet_the_reaching_condition_at_every_speed():
+    for v in (0.1, 0.5, 2.0, 5.0, 8.0, 12.0):
+        omega, delta = cli._fly_gains(v)
+        w_max = 9.80665 * math.tan(math.radians(30.0)) / v
+        assert 0 < omega < w_max and omega + delta <= w_max
+        line_scenario(A1, A2, speed_m_s=v, guidance={"omega_rad_s": omega, "delta_rad_s": delta})
+    assert cli._fly_gains(2.0) == (0.5, 0.6)  # the flight tests' gains where they fit
+
+
+def test_planning_warns_above_the_safe_sim_speed_and_creates_nothing(tmp_path: Path, capsys):
+    def plan(*extra: str, ui: cli.Ui) -> cli.Plan:
+        argv = ["fly", "--from", "10.25,105.96", "--to", "10.2501,105.96", "--out",
+                str(tmp_path / "r"), *extra]  # fmt: skip
+        args = cli.build_parser().parse_args(argv)
+        return cli._common_plan(args, [line_scenario((10.25, 105.96), (10.2501, 105.96))],
+                                ["x"], argv, ui)  # fmt: skip
+
+    assert plan("--sim-speed", "30", ui=cli.Ui()).sim_speed == 30.0
+    assert "warning: sim speed 30x is above 10x" in capsys.readouterr().err
+    assert plan(ui=cli.Ui()).sim_speed == cli.DEFAULT_SIM_SPEED == 10.0
+    plan("--sim-speed", "30", ui=cli.Ui(quiet=True))
+    assert capsys.readouterr().err == ""
+    assert not (tmp_path / "r").exists()  # planning validates, it does not create
