@@ -28,6 +28,8 @@ async def test_discovery_health_and_identity(drone: Drone):
     assert tel.home_ok and math.isfinite(tel.home_lat)
     assert abs(tel.home_lat - 47.397742) < 1e-5 and abs(tel.home_lon - 8.545594) < 1e-5
     assert tel.flight_mode == FlightMode.HOLD and not tel.armed
+    # EXTENDED_SYS_STATE streams at 2 Hz of sim time; the first one may still be on its way.
+    await drone.wait_until(lambda: tel.landed_state is not None, 2.0, "first EXTENDED_SYS_STATE")
     assert tel.landed_state == LandedState.ON_GROUND
     version = await drone.system_info()
     assert version.flight_sw_major == 1
