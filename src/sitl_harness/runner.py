@@ -448,14 +448,44 @@ class MissionRunner:
 
         await d.wait_until(arrived, sc.timeouts.climb_s, "climb to the start point")
 
-    async def _start_offboard(self) -> None:
+    async def _start_offboard(self, lead_in_s: float = 0.5) -> None:
+        """Stream the hover setpoint for ``lead_in_s`` of sim time, then switch to offboard.
+
+        PX4 accepts OFFBOARD only while setpoints are fresh, so on a lossy link one setpoint
+        before ``start()`` is not enough: keep streaming at the control rate and retry a refused
+        start until the stage's timeout."""
         d = self.drone
         yaw = math.degrees(self.frame.bearing_rad)
-        if self.sc.mission.control == ControlMode.ATTITUDE:
-            await d.set_attitude(0.0, 0.0, yaw, self.hover_thrust)
-        else:
-            await d.set_velocity_ned(0.0, 0.0, 0.0, yaw)
-        await d.start_offboard(self.sc.timeouts.offboard_s)
+        dt = 1.0 / self.sc.mission.control_rate_hz
+
+        async def send() -> None:
+            if self.sc.mission.control == ControlMode.ATTITUDE:
+                await d.set_attitude(0.0, 0.0, yaw, self.hover_thrust)
+            else:
+                await d.set_velocity_ned(0.0, 0.0, 0.0, yaw)
+
+        async def stream(seconds: float) -> None:
+            t_end = d.clock.now() + seconds
+            while d.clock.now() < t_end:
+                await send()
+                await d.clock.sleep(dt)
+
+        deadline = d.clock.now() + self.sc.timeouts.offboard_s
+        await stream(lead_in_s)
+        while True:
+            pump = asyncio.ensure_future(stream(self.sc.timeouts.offboard_s))
+            try:
+                await d.start_offboard(max(0.5, deadline - d.clock.now()))
+                return
+            except VehicleError as e:
+                if d.clock.now() + lead_in_s >= deadline:
+                    raise
+                self.rec.event(d.clock.now(), "offboard_retry", reason=str(e))
+            finally:
+                pump.cancel()
+                with contextlib.suppress(BaseException):
+                    await pump
+            await stream(lead_in_s)
 
     async def _hold(self) -> None:
         """Offboard off (PX4 Hold), reposition onto A2, hover ``hold_s``."""
