@@ -55,6 +55,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .cli import _sim_speed  # one parser for --sim-speed (the fake autopilot's range)
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "sitl-harness soak"
 RESULT_PREFIX = "SOAK-RESULT "
@@ -1710,16 +1712,6 @@ def _seed(text: str) -> int:
         raise argparse.ArgumentTypeError(f"seed must be an integer, got {text!r}") from None
     if not 0 <= v < 2**62:
         raise argparse.ArgumentTypeError(f"seed must be >= 0, got {v}")
-    return v
-
-
-def _sim_speed(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"sim speed must be a number, got {text!r}") from None
-    if not (math.isfinite(v) and 0.05 <= v <= 200):
-        raise argparse.ArgumentTypeError(f"sim speed must be in [0.05, 200], got {text}")
     return v
 
 
