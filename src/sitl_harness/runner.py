@@ -591,6 +591,12 @@ class MissionRunner:
             speed = math.hypot(nav_vn, nav_ve)
             course = math.atan2(nav_ve, nav_vn) if speed > self.params.min_speed_m_s else chi_cmd
             out = guidance_step(self.params, GuidanceInput(cross, along, course, chi_p, speed))
+            # Logged as soon as computed, not after the send (which may take a while).
+            self._guidance = {
+                "course_deg": math.degrees(course), "l": out.l, "a": out.a, "e_sat": out.e,
+                "N": out.N, "N_d": out.N_d, "s": out.s, "u": out.u,
+                "delta_deg": math.degrees(out.tilt_rad), "course_rate": out.course_rate_rad_s,
+            }  # fmt: skip
             remaining = length - along
             self.hooks.tracking(along / length, t)
             hover = self._gps_lost and policy == GpsLossPolicy.HOVER
@@ -614,8 +620,8 @@ class MissionRunner:
             if m.control == ControlMode.VELOCITY:
                 vd = max(-1.0, min(1.0, -1.0 * alt_err))
                 vn, ve = vn_cmd, ve_cmd
-                await d.set_velocity_ned(vn, ve, vd, yaw_deg)
                 self._setpoint = {"sp_vn": vn, "sp_ve": ve, "sp_vd": vd, "sp_yaw": yaw_deg}
+                await d.set_velocity_ned(vn, ve, vd, yaw_deg)
             else:
                 heading = math.radians(tel.yaw_deg)
                 v_fwd = nav_vn * math.cos(heading) + nav_ve * math.sin(heading)
@@ -634,16 +640,11 @@ class MissionRunner:
                     roll = hover_roll
                 pitch = loops.pitch(v_cmd, a_ref, v_fwd, dt, self.params.tilt_max_rad)
                 thrust = loops.thrust(alt_err, -tel.vd if watch.fresh else 0.0, roll, pitch, dt)
-                await d.set_attitude(math.degrees(roll), math.degrees(pitch), yaw_deg, thrust)
                 self._setpoint = {
                     "sp_roll": math.degrees(roll), "sp_pitch": math.degrees(pitch),
                     "sp_yaw": yaw_deg, "sp_thrust": thrust,
                 }  # fmt: skip
-            self._guidance = {
-                "course_deg": math.degrees(course), "l": out.l, "a": out.a, "e_sat": out.e,
-                "N": out.N, "N_d": out.N_d, "s": out.s, "u": out.u,
-                "delta_deg": math.degrees(out.tilt_rad), "course_rate": out.course_rate_rad_s,
-            }  # fmt: skip
+                await d.set_attitude(math.degrees(roll), math.degrees(pitch), yaw_deg, thrust)
             if t_next % 0.25 < dt:
                 self._report(Progress(Stage.TRACK.value, t, 100 * along / length, cross))
             if self._gps_lost:

@@ -179,9 +179,12 @@ def test_table_columns_rows_and_values(flown):
                 "gps_fix", "gps_sats"):  # fmt: skip
         assert np.isfinite(cols[key]).all(), key
     assert np.nanmax(np.abs(cols["truth_dt"])) <= 0.011
-    # (the sampler runs on its own phase: the law's first output lands within two periods)
+    # The sampler runs on its own phase and the law's first output is due one period after the
+    # stage starts: every track row from two periods on carries it, to the end of the stage.
+    # (A row sampled late can share a period with the next, so this is checked by time.)
     stepped = track & (t >= st["track"][0] + 2 * 0.05)
-    assert stepped.sum() >= track.sum() - 2
+    assert t[stepped].min() <= st["track"][0] + 3 * 0.05 + 0.02
+    assert t[stepped].max() >= st["track"][1] - 0.05 - 0.02
     for key in ("l", "a", "e", "N", "N_d", "s", "u", "delta_deg", "sp_vn", "sp_ve", "sp_yaw_deg"):
         assert np.isfinite(cols[key][stepped]).all(), key
         assert np.isnan(cols[key][~track]).all(), key
