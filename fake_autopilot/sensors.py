@@ -16,7 +16,8 @@ Fault kinds (issue: GPS dropout), each with its knobs (``GpsFault`` fields, ``FA
 Every fix carries ``t_meas``, the time the estimator *assumes* it was measured: its arrival
 minus the receiver's nominal latency (EKF2_GPS_DELAY), as a real driver stamps fixes on
 reception. So an extra delay is invisible to the estimator, as it is on a real vehicle;
-``t_sample`` is when the fix was really taken (for tests and analysis).
+``t_sample`` is when the fix was really taken (for tests and analysis), ``t_received`` when
+the receiver output it (GPS_RAW_INT's ``time_usec``, as PX4 stamps it).
 """
 
 from __future__ import annotations
@@ -118,6 +119,7 @@ class GpsFix:
     eph_m: float
     epv_m: float
     t_sample: float = math.nan  # when it was really taken
+    t_received: float = math.nan  # when the receiver output it (GPS_RAW_INT.time_usec, as PX4)
 
 
 @dataclass
@@ -194,7 +196,7 @@ class GpsSensor:
             out = self._pending.popleft()[1]
         if out is not None:
             # Stamped on reception, as a driver does: arrival minus the nominal latency.
-            out = replace(out, t_meas=t - c.latency_s)
+            out = replace(out, t_meas=t - c.latency_s, t_received=t)
             self.last_output = out
         elif self._is_off(t):
             self.last_output = None

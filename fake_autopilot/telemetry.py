@@ -225,8 +225,9 @@ class Telemetry:
         lat, lon, alt = s.origin.to_geodetic(fix.n, fix.e, fix.d)
         vel = math.hypot(fix.vn, fix.ve)
         cog = (math.degrees(math.atan2(fix.ve, fix.vn)) % 360.0) if vel > 0.2 else 0.0
+        stamp = int(fix.t_received * 1e6) if math.isfinite(fix.t_received) else self._us
         return mav.MAVLink_gps_raw_int_message(
-            self._us, fix.fix_type, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
+            stamp, fix.fix_type, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
             min(65534, int(fix.eph_m * 100)), min(65534, int(fix.epv_m * 100)),
             min(65534, int(vel * 100)), int(cog * 100) % 36000, fix.satellites,
             _i32(alt * 1000), int(fix.eph_m * 1000), int(fix.epv_m * 1000), 50, 0, 0,

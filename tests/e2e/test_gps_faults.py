@@ -9,6 +9,7 @@ failsafe after ``EKF2_NOAID_TOUT``, and link loss firing the offboard-loss fails
 from __future__ import annotations
 
 import asyncio
+import bisect
 import contextlib
 import csv
 import itertools
@@ -244,60 +245,75 @@ async def test_intermittent_flaps(drone: Drone):
         await gps.close()
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="intermittent in CI: the delayed fault is sometimes not injected (MAVSDK's Failure "
-    "plugin caches SYS_FAILURE_EN; see issue 5 note)",
-)
-async def test_slow_and_delayed_seen_in_flight(drone: Drone):
+def _truth_north(path: Path, ref: GeoPoint):
+    """The fake's truth log as a function: sim time -> metres north of ``ref`` (interpolated)."""
+    with open(path, newline="") as f:
+        rows = [(float(r["t"]), float(r["lat"]), float(r["lon"])) for r in csv.DictReader(f)]
+    ts = [r[0] for r in rows]
+    ns = [_ne(lat, lon, ref)[0] for _, lat, lon in rows]
+
+    def north(t: float) -> float:
+        i = max(1, min(len(ts) - 1, bisect.bisect_left(ts, t)))
+        w = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
+        return ns[i - 1] + w * (ns[i] - ns[i - 1])
+
+    return north
+
+
+async def test_slow_and_delayed_seen_in_flight(tmp_path):
     """In flight north at 2 m/s: 'slow' leaves GPS_RAW_INT repeating one fix for a second,
-    'delayed' makes the raw fix lag the ground truth by the extra delay."""
-    await _airborne(drone)
-    await _enable(drone, SIM_GPS_SLOW_HZ=1.0, SIM_GPS_DELAY=1.0)
-    await drone.telemetry.set_rate_ground_truth(20.0)
-    gps = RawGps(drone)
-    truth: list[tuple[float, float, float]] = []
+    'delayed' makes the raw fix lag the ground truth by the extra delay.
 
-    def on_msg() -> None:
-        if math.isfinite(drone.tel.truth_lat):
-            truth.append((drone.clock.now(), drone.tel.truth_lat, drone.tel.truth_lon))
+    The lag is measured in sim time on both sides: each raw fix against the fake's truth log
+    at the fix's own stamp (GPS_RAW_INT.time_usec, when the receiver output it), so how late
+    the stream reaches Python does not enter."""
+    truth_log = tmp_path / "truth.csv"
+    with launch(LaunchOptions(speed=10.0, truth_log=truth_log)) as ap:
+        drone = Drone(10.0)
+        await drone.connect(ap.mavsdk_url)
+        try:
+            await _airborne(drone)
+            await _enable(drone, SIM_GPS_SLOW_HZ=1.0, SIM_GPS_DELAY=1.0)
+            gps = RawGps(drone)
+            ref = GeoPoint(drone.tel.home_lat, drone.tel.home_lon)
+            try:
+                await drone.set_velocity_ned(2.0, 0.0, 0.0, 0.0)
+                await drone.start_offboard()
+                await _fly_velocity(drone, 2.0, 0.0, 3.0)
+                t_a = drone.clock.now()
+                await _fly_velocity(drone, 2.0, 0.0, 2.0)
+                distinct_live = len({r.latitude_deg for r in gps.between(t_a, t_a + 2.0)})
+                t0 = await _inject(drone, FailureType.SLOW)
+                await _fly_velocity(drone, 2.0, 0.0, 4.0)
+                distinct_slow = len({r.latitude_deg for r in gps.between(t0 + 1.2, t0 + 4.0)})
+                await _inject(drone, FailureType.OK)
+                await _fly_velocity(drone, 2.0, 0.0, 2.0)
+                t_b = drone.clock.now()
+                await _fly_velocity(drone, 2.0, 0.0, 2.0)
+                t1 = await _inject(drone, FailureType.DELAYED)
+                await _fly_velocity(drone, 2.0, 0.0, 4.0)
+                await drone.stop_offboard()
+            finally:
+                await gps.close()
+        finally:
+            await drone.close()
+        north = _truth_north(truth_log, ref)
 
-    drone.add_listener(on_msg)
-    ref = GeoPoint(drone.tel.home_lat, drone.tel.home_lon)
-    try:
-        await drone.set_velocity_ned(2.0, 0.0, 0.0, 0.0)
-        await drone.start_offboard()
-        await _fly_velocity(drone, 2.0, 0.0, 3.0)
-        t_a = drone.clock.now()
-        await _fly_velocity(drone, 2.0, 0.0, 2.0)
-        distinct_live = len({r.latitude_deg for r in gps.between(t_a, t_a + 2.0)})
-        t0 = await _inject(drone, FailureType.SLOW)
-        await _fly_velocity(drone, 2.0, 0.0, 4.0)
-        distinct_slow = len({r.latitude_deg for r in gps.between(t0 + 1.2, t0 + 4.0)})
-        assert distinct_live >= 7 and distinct_slow <= 4, (distinct_live, distinct_slow)
+    assert distinct_live >= 7 and distinct_slow <= 4, (distinct_live, distinct_slow)
 
-        def lag_m(t0_: float, t1_: float) -> float:
-            """Mean distance north the raw fix is behind the ground truth."""
-            lags = []
-            for t, r in [(t, r) for t, r in gps.raw if t0_ <= t < t1_]:
-                near = min(truth, key=lambda x: abs(x[0] - t))
-                lags.append(_ne(near[1], near[2], ref)[0] - _ne(r.latitude_deg, 0, ref)[0])
-            return sum(lags) / len(lags)
+    def lag_m(t0_: float, t1_: float) -> float:
+        """Mean distance north the raw fix is behind the ground truth at the fix's stamp."""
+        stamped = {r.timestamp_us: r for t, r in gps.raw if t0_ <= t < t1_}  # distinct fixes
+        lags = [north(us * 1e-6) - _ne(r.latitude_deg, r.longitude_deg, ref)[0]
+                for us, r in stamped.items()]  # fmt: skip
+        assert len(lags) >= 5, (t0_, t1_, len(lags))
+        return sum(lags) / len(lags)
 
-        await _inject(drone, FailureType.OK)
-        await _fly_velocity(drone, 2.0, 0.0, 2.0)
-        t_b = drone.clock.now()
-        await _fly_velocity(drone, 2.0, 0.0, 2.0)
-        lag_live = lag_m(t_b, t_b + 2.0)
-        t1 = await _inject(drone, FailureType.DELAYED)
-        await _fly_velocity(drone, 2.0, 0.0, 4.0)
-        lag_delayed = lag_m(t1 + 1.5, t1 + 4.0)
-        assert lag_live < 0.8, f"live fix {lag_live:.2f} m behind"
-        assert lag_delayed - lag_live == pytest.approx(2.0, abs=0.7), (lag_live, lag_delayed)
-    finally:
-        await gps.close()
-        with contextlib.suppress(Exception):
-            await drone.stop_offboard()
+    lag_live = lag_m(t_b, t_b + 2.0)
+    lag_delayed = lag_m(t1 + 1.5, t1 + 4.0)
+    # Live, the fix is the position one nominal latency (0.1 s: 0.2 m) before its stamp.
+    assert lag_live == pytest.approx(0.2, abs=0.15), f"live fix {lag_live:.2f} m behind"
+    assert lag_delayed - lag_live == pytest.approx(2.0, abs=0.3), (lag_live, lag_delayed)
 
 
 async def test_timeline_faults_from_the_launch():

@@ -94,6 +94,7 @@ def test_nominal_receiver_rate_latency_and_stamp():
         assert fix.fix_type == 3 and fix.satellites == 16
         assert t - fix.t_sample == pytest.approx(0.1, abs=DT * 1.5)  # 0.1 s latency
         assert fix.t_meas == pytest.approx(t - 0.1, abs=1e-9)  # stamped on arrival - nominal
+        assert fix.t_received == t  # GPS_RAW_INT.time_usec
 
 
 def test_off_no_fix_then_back():
@@ -212,6 +213,7 @@ def test_delayed_adds_latency_the_estimator_cannot_see():
     for t, fix, _ in fixes_between(f, 12.0, 20.0):
         assert t - fix.t_sample == pytest.approx(1.1, abs=DT * 1.5)
         assert fix.t_meas == pytest.approx(t - 0.1)  # the nominal latency is all it assumes
+        assert fix.t_received == t
     # So at 2 m/s the estimate lags the truth by about 2 m along the track.
     assert f.est.pn - f.n == pytest.approx(-2.0, abs=0.4)
     assert abs(f.est.pe - f.e) < 0.3
