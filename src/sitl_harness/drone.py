@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,6 +29,30 @@ from mavsdk.plugins.offboard import Attitude, PositionNedYaw, VelocityNedYaw
 from .simclock import SimClockView, SimTimeout
 
 NAN = float("nan")
+
+
+REQUEST_TIMEOUT_SIM_S = 0.5
+"""MAVSDK's per-attempt timeout of a MAVLink request (DEFAULT_TIMEOUT_S), kept in sim seconds."""
+MIN_REQUEST_TIMEOUT_WALL_S = 0.05  # never shorter than this much wall time (a loaded machine)
+
+
+def set_request_timeout(mavsdk: Mavsdk, wall_s: float) -> bool:
+    """Set MAVSDK's per-attempt timeout of commands and parameter transfers, in wall seconds.
+
+    MAVSDK times its retries in wall time (0.5 s, 4 sends for a command), so at speed S a lost
+    ACK costs 0.5 S sim seconds: at 10x, 5 s, enough for PX4's preflight auto-disarm to fire
+    between arm and takeoff. The C API has the setting (``mavsdk_set_timeout_s``); the Python
+    binding does not wrap it, so it is called through the binding's own ctypes library and
+    handle. Returns False (and MAVSDK keeps its default) where that is not possible."""
+    try:
+        inner = mavsdk._mavsdk
+        fn = inner._lib.mavsdk_set_timeout_s
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_double]
+        fn.restype = None
+        fn(inner._handle, float(wall_s))
+    except (AttributeError, TypeError, ctypes.ArgumentError):
+        return False
+    return True
 
 
 class VehicleError(RuntimeError):
@@ -93,6 +118,9 @@ class Drone:
         self._tasks: list[asyncio.Task] = []
         self._on_status = on_status
         self._listeners: list[Callable[[], None]] = []
+        self.command_retries = 3  # repeats of a request that timed out (see ``_do``)
+        self.request_timeout_wall_s = 0.5  # MAVSDK's per attempt (see ``set_request_timeout``)
+        self.on_command_retry: Callable[[float, str], None] | None = None
 
     # -- connection ----------------------------------------------------------------------------
     async def connect(self, url: str, timeout_s: float = 20.0) -> None:
@@ -101,6 +129,9 @@ class Drone:
         self.url = url
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(config)
+        if self.clock.speed_hint > 1.0:
+            wall = max(MIN_REQUEST_TIMEOUT_WALL_S, REQUEST_TIMEOUT_SIM_S / self.clock.speed_hint)
+            self.request_timeout_wall_s = wall if set_request_timeout(self._mavsdk, wall) else 0.5
         try:
             await self._mavsdk.add_any_connection(url)
         except Exception as e:  # MavsdkConnectionError and friends
@@ -244,18 +275,30 @@ class Drone:
         await self.wait_until(lambda: math.isfinite(self.tel.home_alt), timeout_s, "home position")
 
     # -- actions -------------------------------------------------------------------------------
-    async def _do(self, what: str, coro) -> Any:
-        try:
-            return await coro
-        except Exception as e:
-            result = getattr(e, "result", None)
-            raise VehicleError(f"{what}: {getattr(result, 'name', None) or e}") from None
+    async def _do(self, what: str, request: Callable[[], Awaitable[Any]]) -> Any:
+        """Run one MAVSDK request; on TIMEOUT (MAVSDK's own retries all lost, as on a lossy
+        link) send it again while the vehicle is still heard, up to ``command_retries`` times.
+
+        Every request sent this way is idempotent on PX4 and on the fake autopilot (arm when
+        armed, switch to the mode it is in, set a parameter to its value), so a repeat of one
+        whose acknowledgement was lost is harmless."""
+        for attempt in range(self.command_retries + 1):
+            try:
+                return await request()
+            except Exception as e:
+                reason = getattr(getattr(e, "result", None), "name", None) or str(e)
+                heard = self.clock.silent_for() < self.clock.stall_wall_s
+                if reason != "TIMEOUT" or attempt == self.command_retries or not heard:
+                    raise VehicleError(f"{what}: {reason}") from None
+                if self.on_command_retry is not None:
+                    self.on_command_retry(self.clock.now(), what)
+        raise AssertionError("unreachable")
 
     async def set_takeoff_altitude(self, alt_m: float) -> None:
-        await self._do("set_takeoff_altitude", self.action.set_takeoff_altitude(alt_m))
+        await self._do("set_takeoff_altitude", lambda: self.action.set_takeoff_altitude(alt_m))
 
     async def arm(self, timeout_s: float = 10.0) -> None:
-        await self._do("arm", self.action.arm())
+        await self._do("arm", self.action.arm)
         await self.wait_until(lambda: self.tel.armed, timeout_s, "armed")
 
     async def takeoff(
@@ -270,8 +313,8 @@ class Drone:
             await self.set_takeoff_altitude(alt_m)
             target = alt_m
         if target is None:
-            target = await self._do("get_takeoff_altitude", self.action.get_takeoff_altitude())
-        await self._do("takeoff", self.action.takeoff())
+            target = await self._do("get_takeoff_altitude", self.action.get_takeoff_altitude)
+        await self._do("takeoff", self.action.takeoff)
         await self.wait_until(
             lambda: (
                 self.tel.in_air
@@ -282,18 +325,29 @@ class Drone:
             f"takeoff to {target:g} m",
         )
 
-    async def land(self, timeout_s: float = 60.0) -> None:
-        await self._do("land", self.action.land())
-        await self.wait_until(lambda: not self.tel.in_air, timeout_s, "landed")
+    async def land(self, timeout_s: float = 60.0, wait: bool = True) -> None:
+        """Land (AUTO.LAND); with ``wait``, until the vehicle is on the ground."""
+        await self._do("land", self.action.land)
+        if wait:
+            await self.wait_until(lambda: not self.tel.in_air, timeout_s, "landed")
 
     async def wait_until_disarmed(self, timeout_s: float = 15.0) -> None:
         await self.wait_until(lambda: not self.tel.armed, timeout_s, "disarmed")
 
     async def hold(self) -> None:
-        await self._do("hold", self.action.hold())
+        await self._do("hold", self.action.hold)
 
     async def goto(self, lat: float, lon: float, alt_amsl: float, yaw_deg: float) -> None:
-        await self._do("goto_location", self.action.goto_location(lat, lon, alt_amsl, yaw_deg))
+        await self._do(
+            "goto_location", lambda: self.action.goto_location(lat, lon, alt_amsl, yaw_deg)
+        )
+
+    async def set_param(self, name: str, value: float, integer: bool = False) -> None:
+        """Set a parameter (Param plugin), retried like every request (see ``_do``)."""
+        if integer:
+            await self._do(f"set {name}", lambda: self.param.set_param_int(name, int(value)))
+        else:
+            await self._do(f"set {name}", lambda: self.param.set_param_float(name, float(value)))
 
     async def hover_thrust(self) -> float:
         """PX4's MPC_THR_HOVER (normalised collective), or 0.5 if the vehicle has none."""
@@ -313,18 +367,19 @@ class Drone:
         await self.offboard.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
 
     async def start_offboard(self, timeout_s: float = 5.0) -> None:
-        await self._do("offboard start", self.offboard.start())
+        await self._do("offboard start", self.offboard.start)
         await self.wait_until(
             lambda: self.tel.flight_mode == FlightMode.OFFBOARD, timeout_s, "offboard mode"
         )
 
     async def stop_offboard(self) -> None:
-        await self._do("offboard stop", self.offboard.stop())
+        await self._do("offboard stop", self.offboard.stop)
 
     # -- failure injection ---------------------------------------------------------------------
     async def inject_gps_failure(self, failure_type: FailureType) -> None:
         await self._do(
-            "inject GPS failure", self.failure.inject(FailureUnit.SENSOR_GPS, failure_type, 0)
+            "inject GPS failure",
+            lambda: self.failure.inject(FailureUnit.SENSOR_GPS, failure_type, 0),
         )
 
     # -- helpers -------------------------------------------------------------------------------

@@ -304,9 +304,8 @@ class ScenarioFaults(MissionHooks):
     async def _prepare(self) -> None:
         """Enable failure injection and set the first GPS fault's knobs ahead of time, so the
         injection itself is one command when the trigger comes."""
-        param = self.drone.param
         try:
-            await param.set_param_int("SYS_FAILURE_EN", 1)
+            await self.drone.set_param("SYS_FAILURE_EN", 1, integer=True)
             first = next((p for p in self.plan if not p.is_link), None)
             if first is not None:
                 await self._set_params(first.params)
@@ -317,7 +316,7 @@ class ScenarioFaults(MissionHooks):
         for name, value in params.items():
             if self._params_set.get(name) == value:
                 continue
-            await self.drone.param.set_param_float(name, float(value))
+            await self.drone.set_param(name, value)
             self._params_set[name] = value
 
     async def _fire_at(self, p: PlannedFault) -> None:
@@ -356,8 +355,8 @@ class ScenarioFaults(MissionHooks):
 
     async def _open_outage(self, p: PlannedFault) -> float:
         t_on = self.drone.clock.now() + OUTAGE_LEAD_S
-        await self.drone.param.set_param_float("SIM_LINK_OUT_S", float(p.duration_s))
-        await self.drone.param.set_param_float("SIM_LINK_OUT_AT", float(t_on))
+        await self.drone.set_param("SIM_LINK_OUT_S", p.duration_s)
+        await self.drone.set_param("SIM_LINK_OUT_AT", t_on)
         return t_on
 
     async def _inject(self, ftype: FailureType) -> None:
@@ -374,10 +373,10 @@ class ScenarioFaults(MissionHooks):
                 if attempt == 19:
                     raise
                 if e.result == FailureResult.DENIED:
-                    await self.drone.param.set_param_int("SYS_FAILURE_EN", 1)
+                    await self.drone.set_param("SYS_FAILURE_EN", 1, integer=True)
                 elif attempt in (4, 12):  # the re-broadcast was missed: make another one
-                    await self.drone.param.set_param_int("SYS_FAILURE_EN", 0)
-                    await self.drone.param.set_param_int("SYS_FAILURE_EN", 1)
+                    await self.drone.set_param("SYS_FAILURE_EN", 0, integer=True)
+                    await self.drone.set_param("SYS_FAILURE_EN", 1, integer=True)
                 await asyncio.sleep(max(0.02, self.drone.clock.wall_for(0.1)))
 
     async def _clear_after(self, act: _Active) -> None:

@@ -117,6 +117,7 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
             "setpoint re-send no longer covers a runner stall",
         )
     drone = Drone(speed_hint, on_status=lambda t, text: rec.event(t, "status", text=text))
+    drone.on_command_retry = lambda t, what: rec.event(t, "command_retry", request=what)
     if opts.hooks:
         hooks = opts.hooks(sc, drone, rec)
     elif any(f.at_s is None or ap is None for f in sc.faults):

@@ -43,7 +43,8 @@ TELEMETRY_COLUMNS = (
 RUN_FILES: dict[str, str] = {
     "telemetry.csv": "live: the runner's samples (estimate as seen through MAVSDK, setpoint, "
     "guidance internals, stage), one row per control period, flushed per row",
-    "events.jsonl": "live: stage starts, GPS transitions, status texts, the end; flushed per line",
+    "events.jsonl": "live: stage starts, GPS transitions, status texts, command retries, the end; "
+    "flushed per line",
     "truth.csv": "live: the fake autopilot's ground truth and estimator state (50 Hz, flushed)",
     "flight.tlog": "live: every MAVLink frame both ways (8-byte big-endian µs stamp + frame)",
     "mavsdk.log": "live: MAVSDK's own log lines (CLI runs)",

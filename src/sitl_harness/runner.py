@@ -410,12 +410,12 @@ class MissionRunner:
             return
         with contextlib.suppress(Exception):
             if await d.offboard.is_active():
-                await d.offboard.stop()
+                await d.stop_offboard()
         if not d.tel.in_air:
             return
         t = d.clock.now()
         try:
-            await d.action.land()
+            await d.land(wait=False)
             self.rec.event(t, "safe", action="land")
             await d.wait_until(lambda: not d.tel.armed, self.sc.timeouts.land_s, "safe landing")
         except Exception as e:  # the vehicle may refuse or be gone; say so, never hide it

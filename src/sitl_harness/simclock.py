@@ -75,6 +75,10 @@ class SimClockView:
     async def sleep(self, sim_seconds: float) -> None:
         await self.sleep_until(self.now() + sim_seconds)
 
+    def silent_for(self) -> float:
+        """Wall seconds since the last timestamp arrived (inf before the first)."""
+        return time.monotonic() - self._samples[-1][0] if self._samples else float("inf")
+
     def _check_stall(self) -> None:
         if self._samples and time.monotonic() - self._samples[-1][0] > self.stall_wall_s:
             raise ClockStalled(f"no timestamp from the vehicle for {self.stall_wall_s:g} s (wall)")
