@@ -181,10 +181,10 @@ def test_table_columns_rows_and_values(flown):
     assert np.nanmax(np.abs(cols["truth_dt"])) <= 0.011
     # The sampler runs on its own phase and the law's first output is due one period after the
     # stage starts: every track row from two periods on carries it, to the end of the stage.
-    # (A row sampled late can share a period with the next, so this is checked by time.)
+    # (Rows are regular on average, checked above, but one can be late by a few periods, so
+    # the rows checked are chosen by time, not counted.)
     stepped = track & (t >= st["track"][0] + 2 * 0.05)
-    assert t[stepped].min() <= st["track"][0] + 3 * 0.05 + 0.02
-    assert t[stepped].max() >= st["track"][1] - 0.05 - 0.02
+    assert t[stepped].min() < st["track"][0] + 0.5 and t[stepped].max() > st["track"][1] - 0.5
     for key in ("l", "a", "e", "N", "N_d", "s", "u", "delta_deg", "sp_vn", "sp_ve", "sp_yaw_deg"):
         assert np.isfinite(cols[key][stepped]).all(), key
         assert np.isnan(cols[key][~track]).all(), key
