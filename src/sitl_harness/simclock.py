@@ -75,6 +75,10 @@ class SimClockView:
     async def sleep(self, sim_seconds: float) -> None:
         await self.sleep_until(self.now() + sim_seconds)
 
+    def newest(self) -> float:
+        """The newest timestamp itself (sim s; 0 before the first), not extrapolated."""
+        return self._samples[-1][1] if self._samples else 0.0
+
     def silent_for(self) -> float:
         """Wall seconds since the last timestamp arrived (inf before the first)."""
         return time.monotonic() - self._samples[-1][0] if self._samples else float("inf")

@@ -32,6 +32,13 @@ def test_now_never_runs_far_past_a_stalled_link():
     c = SimClockView(speed_hint=10.0)
     c.observe(5.0, time.monotonic() - 10.0)  # last timestamp 10 s of wall ago
     assert c.now() == pytest.approx(5.5)  # at most 0.5 sim s of extrapolation
+    assert c.newest() == 5.0  # the timestamp itself
+    assert c.silent_for() == pytest.approx(10.0, abs=0.5)
+
+
+def test_before_the_first_timestamp():
+    c = SimClockView(speed_hint=10.0)
+    assert c.newest() == 0.0 and c.now() == 0.0 and c.silent_for() == float("inf")
 
 
 async def _feed(c: SimClockView, speed: float) -> None:
