@@ -138,6 +138,13 @@ def _timeout(text: str) -> float:
     return v
 
 
+def _start_distance(text: str) -> float:
+    v = _number(text, "distance")
+    if not 0.0 < v <= 100_000.0:
+        raise argparse.ArgumentTypeError(f"distance must be in (0, 100000] m, got {v:g}")
+    return v
+
+
 def _wind(text: str) -> tuple[float, float, float]:
     """``VN,VE[,GUST]`` m/s: the air moving toward north/east, gust 1-sigma."""
     parts = text.split(",")
@@ -346,6 +353,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
                   "environment.gust_std_m_s": gust})  # fmt: skip
     if args.connect_timeout is not None:
         o["timeouts.connect_s"] = args.connect_timeout
+    if args.max_start_distance is not None:
+        o["mission.max_start_distance_m"] = args.max_start_distance
     return o
 
 
@@ -824,6 +833,8 @@ def cmd_fly(args: argparse.Namespace, argv: list[str]) -> int:
         sections["environment"] = env
     if args.connect_timeout is not None:
         sections["timeouts"] = {"connect_s": args.connect_timeout}
+    if args.max_start_distance is not None:
+        sections["mission"] = {"max_start_distance_m": args.max_start_distance}
     try:
         sc = line_scenario(
             a1, a2, args.name,
@@ -1045,6 +1056,13 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
         type=_timeout,
         metavar="S",
         help="how long to wait for the vehicle to answer (at least 5 wall s; default 30 sim s)",
+    )
+    g.add_argument(
+        "--max-start-distance",
+        type=_start_distance,
+        metavar="M",
+        help="refuse to start if A1 is further than this from the vehicle (m; default 100, "
+        "the scenario's mission.max_start_distance_m)",
     )
     g.add_argument(
         "--no-relay",

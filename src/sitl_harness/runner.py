@@ -350,7 +350,7 @@ class MissionRunner:
             await self._stage(Stage.CONNECT, d.connect(self.url, to.connect_s))
             await d.set_rates_for(sc.mission.control_rate_hz)
             self._sampler = asyncio.create_task(self._sample_loop())
-            await self._stage(Stage.READY, d.wait_until_ready(to.ready_s))
+            await self._stage(Stage.READY, self._ready())
             takeoff_alt = min(2.5, sc.mission.altitude_m)
             await self._stage(Stage.TAKEOFF_ALT, d.set_takeoff_altitude(takeoff_alt))
             self.hover_thrust = await d.hover_thrust()
@@ -422,6 +422,26 @@ class MissionRunner:
             self.rec.event(d.clock.now(), "safe_failed", reason=str(e))
 
     # -- stages --------------------------------------------------------------------------------
+    async def _ready(self) -> None:
+        """PX4's readiness (health_all_ok, is_armable, home), then the start point within
+        ``mission.max_start_distance_m`` of the vehicle: the runner never flies an unplanned
+        transit to a far-away A1 (a vehicle whose home is elsewhere, or wrong coordinates)."""
+        d, to = self.drone, self.sc.timeouts
+        await d.wait_until_ready(to.ready_s)
+        await d.wait_until(lambda: math.isfinite(d.tel.lat), to.ready_s, "global position")
+        lat, lon = self.start_point()
+        here = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
+        dist = math.dist(here, self.frame.to_ned(lat, lon, 0.0))  # chord: exact at any range
+        limit = self.sc.mission.max_start_distance_m
+        if dist > limit:
+            where = f"{dist / 1000:.1f} km" if dist >= 10_000 else f"{dist:.0f} m"
+            raise MissionError(
+                Stage.READY,
+                f"the start point (A1) is {where} from the vehicle, more than "
+                f"mission.max_start_distance_m = {limit:g} m: put the vehicle's home at A1 "
+                "or raise the limit",
+            )
+
     def start_point(self) -> tuple[float, float]:
         """A1, shifted sideways by ``start_offset_m`` (right of A1->A2 positive)."""
         off = self.sc.mission.start_offset_m
@@ -511,8 +531,8 @@ class MissionRunner:
         """Sim time of the newest message from the vehicle (its last attitude timestamp):
         a position is stale against *that*, not against the extrapolated clock, so a stall of
         the harness itself (everything late together) is not taken for a position loss."""
-        samples = getattr(self.drone.clock, "_samples", None)
-        return samples[-1][1] if samples else self.drone.clock.now()
+        clock = self.drone.clock
+        return clock.newest() if clock.synced else clock.now()
 
     def _gps_ok(self) -> bool:
         """The reported position is usable right now (health, 3D fix, fresh); the tracking

@@ -94,7 +94,8 @@ class PaperValues:
 @dataclass(frozen=True)
 class MissionConfig:
     """``[mission]``: altitude above home (m), speed (m/s), acceptance radius at A2 (m), offboard
-    interface, control rate (Hz), lateral start offset from A1 (m, right +), hold at A2 (s)."""
+    interface, control rate (Hz), lateral start offset from A1 (m, right +), hold at A2 (s),
+    and how far the start point may be from the vehicle when the mission begins (m)."""
 
     altitude_m: float
     speed_m_s: float
@@ -103,6 +104,7 @@ class MissionConfig:
     control_rate_hz: float = 20.0
     start_offset_m: float = 0.0
     hold_s: float = 2.0
+    max_start_distance_m: float = 100.0
 
 
 @dataclass(frozen=True)
@@ -333,6 +335,7 @@ _SCHEMA: dict[str, dict[str, _Key]] = {
         "control_rate_hz": _f(1.0, 250.0),
         "start_offset_m": _f(-50.0, 50.0),
         "hold_s": _f(0.0, 600.0),
+        "max_start_distance_m": _f(0.0, 100_000.0, lo_open=True),
     },
     "guidance": {
         "omega_rad_s": _f(0.0, 10.0, lo_open=True, required=True),

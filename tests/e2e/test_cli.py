@@ -17,6 +17,7 @@ import json
 import math
 import os
 import pty
+import re
 import signal
 import socket
 import subprocess
@@ -308,6 +309,8 @@ BAD_INPUTS = [
     (["fly", "--from", A1, "--to", A2, "--connect", "http://x:1"], "unknown scheme 'http'"),
     (["fly", "--from", A1, "--to", A2, "--connect", "udpin://0.0.0.0:14540", "--wind", "1,0"],
      "--wind only applies to the bundled fake autopilot"),
+    (["fly", "--from", A1, "--to", A2, "--max-start-distance", "0"],
+     "distance must be in (0, 100000] m"),
     (["fly", "--to", A2], "the following arguments are required: --from"),
     (["scenario", "run", "no_such_scenario"], "no_such_scenario: unknown scenario; known"),
     (["scenario", "run", "{bad_toml}"], "bad.toml: invalid TOML"),
@@ -443,6 +446,34 @@ def test_external_vehicle_px4_sitl_style_through_the_tlog_relay(tmp_path: Path):
     # Without ground truth, the report scores what the runner saw.
     rep = run_cli("report", "ext", "--format", "json", cwd=tmp_path)
     assert rep.returncode == 0 and json.loads(rep.stdout)["rows"][0]["run"] == s["metrics_seen"]
+
+
+def test_external_vehicle_far_from_a1_is_refused_before_arming(tmp_path: Path):
+    """A vehicle whose home is not at A1 (here PX4 SITL's default home, Zurich: 8 800 km of
+    chord from the paper's field): the ready stage refuses instead of flying the transit."""
+    port = free_udp_port()
+    vehicle = subprocess.Popen(
+        [sys.executable, "-m", "fake_autopilot", "--connect", f"udpout:127.0.0.1:{port}",
+         "--speed", "10", "--exit-after-gcs-loss", "20"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        proc = run_cli("fly", "--from", A1, "--to", A2, "--connect", f"udpin://127.0.0.1:{port}",
+                       "--out", "far", "--no-plots", "--json", cwd=tmp_path)  # fmt: skip
+    finally:
+        vehicle.terminate()
+        vehicle.wait(10)
+    assert proc.returncode == 1, proc.stderr
+    s = json.loads(proc.stdout)
+    assert s["outcome"] == "stage_failed" and s["failed_stage"] == "ready", s
+    assert re.fullmatch(
+        r"the start point \(A1\) is 8\d{3}\.\d km from the vehicle, more than "
+        r"mission\.max_start_distance_m = 100 m: put the vehicle's home at A1 or raise the limit",
+        s["reason"],
+    ), s["reason"]
+    stages = [e["stage"] for e in map(json.loads, (tmp_path / "far" / "events.jsonl").open())
+              if e["kind"] == "stage"]  # fmt: skip
+    assert stages == ["connect", "ready"]  # never armed
 
 
 # --- killed, terminated -------------------------------------------------------------------------

@@ -214,6 +214,8 @@ def test_example_message(tmp_path: Path) -> None:
         ("mission.altitude_m", 121.0, "must be <= 120"),
         ("mission.altitude_m", float("inf"), "must be finite"),
         ("mission.acceptance_radius_m", -0.1, "must be > 0"),
+        ("mission.max_start_distance_m", 0.0, "must be > 0"),
+        ("mission.max_start_distance_m", 1e6, "must be <= 100000"),
         ("guidance.omega_rad_s", 0.0, "must be > 0"),
         ("guidance.tilt_max_deg", 75.0, "must be <= 60"),
         ("environment.gps_noise_m", -0.01, "must be >= 0"),
