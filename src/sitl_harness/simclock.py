@@ -30,6 +30,7 @@ class SimClockView:
     stall_wall_s: float = 3.0  # MAVSDK's own heartbeat timeout
     _samples: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
     _first: tuple[float, float] | None = None
+    _floor: float = 0.0  # the latest time now() returned: it never goes back
 
     def observe(self, sim_s: float, wall_s: float | None = None) -> None:
         """Feed one timestamp (sim seconds) as it arrives."""
@@ -37,6 +38,7 @@ class SimClockView:
         if self._samples and sim_s < self._samples[-1][1] - 1.0:
             self._samples.clear()  # the vehicle rebooted its clock
             self._first = None
+            self._floor = 0.0
         self._samples.append((wall, sim_s))
         if self._first is None:
             self._first = (wall, sim_s)
@@ -62,12 +64,18 @@ class SimClockView:
         return (s1 - s0) / (w1 - w0) if w1 > w0 else float("nan")
 
     def now(self) -> float:
-        """Current sim time, extrapolated from the last timestamp."""
+        """Current sim time, extrapolated from the last timestamp; never earlier than a time
+        it returned before (when the vehicle runs slower than the estimated speed, the next
+        timestamp can be behind the extrapolation: time then stands until it catches up)."""
         if not self._samples:
             return 0.0
         wall, sim = self._samples[-1]
         # Extrapolate at most 0.5 s of sim past the last sample (a stalled link stalls time).
-        return sim + min((time.monotonic() - wall) * self.speed, 0.5)
+        t = sim + min((time.monotonic() - wall) * self.speed, 0.5)
+        if t < self._floor:
+            return self._floor
+        self._floor = t
+        return t
 
     def wall_for(self, sim_seconds: float) -> float:
         return max(0.0, sim_seconds) / max(self.speed, 1e-3)

@@ -36,6 +36,19 @@ def test_now_never_runs_far_past_a_stalled_link():
     assert c.silent_for() == pytest.approx(10.0, abs=0.5)
 
 
+def test_now_never_goes_back_when_the_vehicle_slows_down():
+    c = SimClockView(speed_hint=10.0)
+    w = time.monotonic()
+    for i in range(20):
+        c.observe(i * 0.1, w - 0.2 + i * 0.01)  # 10x until 10 ms ago
+    t0 = c.now()  # extrapolated at 10x past the last timestamp (1.9 s)
+    assert t0 > 1.9
+    c.observe(1.905)  # the vehicle slowed down: its newest timestamp is behind that
+    assert c.now() >= t0
+    c.observe(0.5)  # a reboot (more than 1 s back) resets the clock
+    assert c.now() == pytest.approx(0.5, abs=0.01)
+
+
 def test_before_the_first_timestamp():
     c = SimClockView(speed_hint=10.0)
     assert c.newest() == 0.0 and c.now() == 0.0 and c.silent_for() == float("inf")
