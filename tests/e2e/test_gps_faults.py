@@ -30,7 +30,8 @@ from sitl_harness.soak import Cell, Criteria, Onset, judge
 
 pytestmark = pytest.mark.sitl
 
-SPEED = 20.0  # sim speed of the flights in this file
+SPEED = 10.0  # the project default: at 20x the wall-clock jitter of a loaded 2-core machine (tens
+# of ms) becomes sim-time errors as large as the bounds below (README, "Why 10x by default")
 LINE = "soak/lines/line40_velocity"
 
 
