@@ -136,7 +136,9 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
         if ap:
             ap.stop()
         rec.close()
-    outcome = _finish(sc, opts, rec, result, ap, time.monotonic() - wall0)
+    outcome = _finish(
+        sc, opts, rec, result, ap, time.monotonic() - wall0, drone.request_timeout_wall_s
+    )
     if cancelled:
         raise asyncio.CancelledError
     return outcome
@@ -196,7 +198,7 @@ def versions() -> dict[str, str]:
     return out
 
 
-def _finish(sc, opts, rec, result, ap, wall_s) -> FlightOutcome:
+def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> FlightOutcome:
     truth = seen = None
     if rec.dir is not None:
         if rec.truth_path and rec.truth_path.exists():
@@ -218,6 +220,7 @@ def _finish(sc, opts, rec, result, ap, wall_s) -> FlightOutcome:
         "reason": result.reason,
         "stage_times": result.stage_times,
         "achieved_speed_factor": result.achieved_speed,
+        "mavsdk_request_timeout_wall_s": request_timeout_s,  # per send (Drone.connect)
         "wall_time_s": wall_s,
         "gps_transitions": result.gps_transitions,
         "metrics_truth": truth.to_dict() if truth else None,
