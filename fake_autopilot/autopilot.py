@@ -14,7 +14,7 @@ import random
 import select
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, ClassVar, TextIO
 
@@ -491,7 +491,11 @@ class FakeAutopilot:
             GpsFaultKind.SLOW: {"rate_hz": pr["SIM_GPS_SLOW_HZ"]},
             GpsFaultKind.DELAYED: {"delay_s": pr["SIM_GPS_DELAY"]},
         }.get(kind, {})
-        self.set_gps_fault(GpsFault.from_spec(kind, self.sim.t, **knobs), "MAV_CMD_INJECT_FAILURE")
+        fault = GpsFault.from_spec(kind, self.sim.t, **knobs)
+        now = self._gps_commanded
+        if now is not None and replace(now, since_s=fault.since_s) == fault:
+            return cmdr.ACCEPTED  # already in force: a repeat (a re-sent command) changes nothing
+        self.set_gps_fault(fault, "MAV_CMD_INJECT_FAILURE")
         return cmdr.ACCEPTED
 
     # -- offboard setpoints --------------------------------------------------------------------

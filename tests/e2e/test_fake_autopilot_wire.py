@@ -156,3 +156,23 @@ def test_global_position_and_sim_timestamps(gcs):
     sim_s = (later.time_boot_ms - first.time_boot_ms) / 1000.0
     assert sim_s / wall == pytest.approx(SPEED, rel=0.25), "time_boot_ms must run in sim time"
     assert math.isfinite(later.relative_alt)
+
+
+def test_repeated_failure_injection_leaves_the_fault_in_force(gcs):
+    """A re-sent MAV_CMD_INJECT_FAILURE (MAVSDK's or the harness's retry) is acknowledged but
+    does not restart the fault (a drift would jump back to 0 m); a different one replaces it."""
+    wire = struct.unpack("<f", struct.pack("<i", 1))[0]
+    gcs.send(mav.MAVLink_param_set_message(1, 1, b"SYS_FAILURE_EN", wire, mav.MAV_PARAM_TYPE_INT32))
+    gcs.recv(1.0, "PARAM_VALUE", lambda m: m.param_id == "SYS_FAILURE_EN")
+
+    def inject(ftype: int) -> list[str]:
+        """Send (GPS, ftype); every 'GPS fault' status text within 0.5 s wall after the ACK."""
+        gcs.send(mav.MAVLink_command_long_message(1, 1, 420, 0, 4, ftype, *[NAN] * 5))
+        msgs = gcs.recv(2.0, "COMMAND_ACK", lambda m: m.command == 420)
+        assert msgs[-1].result == mav.MAV_RESULT_ACCEPTED
+        msgs += gcs.recv(0.5)
+        return [m.text for m in msgs if m.get_type() == "STATUSTEXT" and "GPS fault" in m.text]
+
+    assert inject(1) == ["GPS fault injected: off (MAV_CMD_INJECT_FAILURE)"]
+    assert inject(1) == []  # the same again: in force already
+    assert inject(2) == ["GPS fault injected: stuck (MAV_CMD_INJECT_FAILURE)"]
