@@ -277,11 +277,13 @@ class Drone:
     # -- actions -------------------------------------------------------------------------------
     async def _do(self, what: str, request: Callable[[], Awaitable[Any]]) -> Any:
         """Run one MAVSDK request; on TIMEOUT (MAVSDK's own retries all lost, as on a lossy
-        link) send it again while the vehicle is still heard, up to ``command_retries`` times.
+        link) send it again, up to ``command_retries`` times, unless the vehicle is gone (the
+        clock's stall rule: nothing heard for ``stall_wall_s`` of wall time). A short outage
+        does not count as gone: the re-send is what gets the request through after it.
 
         Every request sent this way is idempotent on PX4 and on the fake autopilot (arm when
-        armed, switch to the mode it is in, set a parameter to its value), so a repeat of one
-        whose acknowledgement was lost is harmless."""
+        armed, switch to the mode it is in, set a parameter to its value, inject the failure
+        already in force), so a repeat of one whose acknowledgement was lost is harmless."""
         for attempt in range(self.command_retries + 1):
             try:
                 return await request()

@@ -361,13 +361,19 @@ class ScenarioFaults(MissionHooks):
 
     async def _inject(self, ftype: FailureType) -> None:
         """Failure.inject, retried while MAVSDK's cached SYS_FAILURE_EN is still 0 (it learns
-        of the change from the vehicle's re-broadcast, protocol note §9)."""
+        of the change from the vehicle's re-broadcast, protocol note §9), and re-sent up to
+        ``command_retries`` times after a TIMEOUT (a repeat of the fault in force is a no-op on
+        the vehicle)."""
         failure = self.drone.failure
+        timeouts = 0
         for attempt in range(20):
             try:
                 await failure.inject(FailureUnit.SENSOR_GPS, ftype, 0)
                 return
             except FailureError as e:
+                if e.result == FailureResult.TIMEOUT and timeouts < self.drone.command_retries:
+                    timeouts += 1  # every send lost (a lossy link): re-send, as Drone._do does
+                    continue
                 if e.result not in (FailureResult.DISABLED, FailureResult.DENIED):
                     raise
                 if attempt == 19:

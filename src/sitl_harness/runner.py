@@ -426,20 +426,29 @@ class MissionRunner:
         """PX4's readiness (health_all_ok, is_armable, home), then the start point within
         ``mission.max_start_distance_m`` of the vehicle: the runner never flies an unplanned
         transit to a far-away A1 (a vehicle whose home is elsewhere, or wrong coordinates)."""
-        d, to = self.drone, self.sc.timeouts
+        d, to, m = self.drone, self.sc.timeouts, self.sc.mission
+        deadline = d.clock.now() + to.ready_s
         await d.wait_until_ready(to.ready_s)
-        await d.wait_until(lambda: math.isfinite(d.tel.lat), to.ready_s, "global position")
+        await d.wait_until(
+            lambda: math.isfinite(d.tel.lat) and math.isfinite(d.tel.lon),
+            max(0.0, deadline - d.clock.now()),
+            "global position",
+        )
         lat, lon = self.start_point()
         here = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
         dist = math.dist(here, self.frame.to_ned(lat, lon, 0.0))  # chord: exact at any range
-        limit = self.sc.mission.max_start_distance_m
-        if dist > limit:
+        if not dist <= m.max_start_distance_m:
             where = f"{dist / 1000:.1f} km" if dist >= 10_000 else f"{dist:.0f} m"
+            start = (
+                "A1"
+                if m.start_offset_m == 0
+                else f"the start point, {m.start_offset_m:+g} m off A1,"
+            )
             raise MissionError(
                 Stage.READY,
-                f"the start point (A1) is {where} from the vehicle, more than "
-                f"mission.max_start_distance_m = {limit:g} m: put the vehicle's home at A1 "
-                "or raise the limit",
+                f"{start} is {where} from the vehicle, more than "
+                f"mission.max_start_distance_m = {m.max_start_distance_m:g} m: put the "
+                "vehicle's home at A1 or raise the limit",
             )
 
     def start_point(self) -> tuple[float, float]:

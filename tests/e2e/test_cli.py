@@ -468,7 +468,7 @@ def test_external_vehicle_far_from_a1_is_refused_before_arming(tmp_path: Path):
     s = json.loads(proc.stdout)
     assert s["outcome"] == "stage_failed" and s["failed_stage"] == "ready", s
     assert re.fullmatch(
-        r"the start point \(A1\) is 8\d{3}\.\d km from the vehicle, more than "
+        r"A1 is 8\d{3}\.\d km from the vehicle, more than "
         r"mission\.max_start_distance_m = 100 m: put the vehicle's home at A1 or raise the limit",
         s["reason"],
     ), s["reason"]

@@ -269,8 +269,8 @@ async def test_slow_and_delayed_seen_in_flight(tmp_path):
     at the fix's own stamp (GPS_RAW_INT.time_usec, when the receiver output it), so how late
     the stream reaches Python does not enter."""
     truth_log = tmp_path / "truth.csv"
-    with launch(LaunchOptions(speed=10.0, truth_log=truth_log)) as ap:
-        drone = Drone(10.0)
+    with launch(LaunchOptions(speed=SPEED, truth_log=truth_log)) as ap:
+        drone = Drone(SPEED)
         await drone.connect(ap.mavsdk_url)
         try:
             await _airborne(drone)
@@ -495,14 +495,18 @@ async def test_hover_policy_stops_during_the_dropout_then_finishes(tmp_path):
     rows = [r for r in _truth(out.run_dir) if lost + 2.5 <= float(r["t"]) <= clear]
     assert rows, "no samples while hovering"
 
-    # The vehicle holds what the hover policy commands, zero velocity on its own estimate; what
+    # The runner commands zero velocity, and the vehicle holds it on its own estimate; what
     # it still moves over the ground is the estimator's dead-reckoning velocity error, which
     # grows with the residual accelerometer bias (fake_autopilot/estimator.py; up to ~0.4 m/s
     # by the end of a 5 s dropout), not the runner. Over the ground it stays within a metre.
+    with open(out.run_dir / "telemetry.csv", newline="") as f:
+        sent = [r for r in csv.DictReader(f) if lost + 2.5 <= float(r["t"]) <= clear]
+    assert sent and all(float(r["sp_vn"]) == float(r["sp_ve"]) == 0.0 for r in sent)
     est = max(math.hypot(float(r["est_vn"]), float(r["est_ve"])) for r in rows)
     assert est < 0.15, f"still moving at {est:.2f} m/s (estimated) while GPS is lost"
-    along = [fr.track(*fr.to_ned(float(r["lat"]), float(r["lon"]), 0.0)[:2])[0] for r in rows]
-    assert max(along) - min(along) < 1.0
+    at = [fr.track(*fr.to_ned(float(r["lat"]), float(r["lon"]), 0.0)[:2]) for r in rows]
+    for axis in (0, 1):  # along, cross
+        assert max(p[axis] for p in at) - min(p[axis] for p in at) < 1.0, axis
     assert out.truth.final_error_m < 0.5
     assert verdict["status"] == "pass", verdict["reasons"]
 

@@ -1,5 +1,6 @@
 """Drone's request policy: a request MAVSDK gave up on (TIMEOUT) is sent again while the vehicle
-is still heard; any other failure, or a silent vehicle, is an error at once.
+is still heard; any other failure, or a silent vehicle, is an error at once. The fault engine's
+injection follows the same rule.
 
 Pure code: the request is a plain coroutine function raising the errors MAVSDK raises; the end
 to end case (a lossy link) is in tests/e2e/test_gps_faults.py.
@@ -11,8 +12,12 @@ import time
 
 import pytest
 from mavsdk.plugins.action import ActionError, ActionResult
+from mavsdk.plugins.failure import FailureError, FailureResult, FailureType
 
 from sitl_harness.drone import Drone, VehicleError
+from sitl_harness.faults import ScenarioFaults
+from sitl_harness.records import RunRecorder
+from sitl_harness.scenario import load_scenario, resolve_scenario
 
 
 class Request:
@@ -70,3 +75,30 @@ async def test_a_silent_vehicle_is_not_retried():
     with pytest.raises(VehicleError, match="TIMEOUT"):
         await d._do("land", req)
     assert req.calls == 1 and not retries
+
+
+class FlakyFailurePlugin:
+    """Failure.inject that times out ``timeouts`` times, then succeeds."""
+
+    def __init__(self, timeouts: int) -> None:
+        self.timeouts = timeouts
+        self.calls = 0
+
+    async def inject(self, unit, ftype, instance) -> None:
+        self.calls += 1
+        if self.calls <= self.timeouts:
+            raise FailureError(FailureResult.TIMEOUT, "inject()", unit, ftype, instance)
+
+
+@pytest.mark.parametrize(("timeouts", "ok"), [(3, True), (4, False)])
+async def test_fault_engine_resends_a_timed_out_injection(timeouts: int, ok: bool):
+    d, _ = _heard_drone()
+    d.failure = FlakyFailurePlugin(timeouts)
+    sc = load_scenario(resolve_scenario("soak/lines/line40_velocity"))
+    engine = ScenarioFaults(sc, d, RunRecorder(None))
+    if ok:
+        await engine._inject(FailureType.OFF)
+    else:
+        with pytest.raises(FailureError):
+            await engine._inject(FailureType.OFF)
+    assert d.failure.calls == min(timeouts + 1, d.command_retries + 1)
