@@ -415,21 +415,29 @@ def test_a_failed_mission_exits_1_naming_stage_and_reason(tmp_path: Path):
 # --- an external vehicle ------------------------------------------------------------------------
 
 
-def test_external_vehicle_px4_sitl_style_through_the_tlog_relay(tmp_path: Path):
-    """The fake autopilot started on its own and sending to a GCS port, as PX4 SITL does
-    (udpout to 14540); the harness listens there (``--connect udpin://``)."""
+def _fly_external(tmp_path: Path, fake_args: list[str], *cli_args: str):
+    """Start the fake autopilot on its own, sending to a GCS port as PX4 SITL does (udpout to
+    14540), and fly ``fly A1 A2`` against it (``--connect udpin://``). Returns (proc, port)."""
     port = free_udp_port()
     vehicle = subprocess.Popen(
         [sys.executable, "-m", "fake_autopilot", "--connect", f"udpout:127.0.0.1:{port}",
-         "--speed", "10", "--home", f"{A1},0", "--exit-after-gcs-loss", "20"],
+         "--speed", "10", "--exit-after-gcs-loss", "20", *fake_args],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
     )  # fmt: skip
     try:
         proc = run_cli("fly", "--from", A1, "--to", A2, "--connect", f"udpin://127.0.0.1:{port}",
-                       "--out", "ext", "--quiet", "--no-plots", cwd=tmp_path)  # fmt: skip
+                       *cli_args, cwd=tmp_path)  # fmt: skip
     finally:
         vehicle.terminate()
         vehicle.wait(10)
+    return proc, port
+
+
+def test_external_vehicle_px4_sitl_style_through_the_tlog_relay(tmp_path: Path):
+    """An external vehicle with its home at A1; the harness records the tlog through its relay."""
+    proc, port = _fly_external(
+        tmp_path, ["--home", f"{A1},0"], "--out", "ext", "--quiet", "--no-plots"
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "" and proc.stderr == ""  # --quiet
     run = tmp_path / "ext"
@@ -452,18 +460,7 @@ def test_external_vehicle_px4_sitl_style_through_the_tlog_relay(tmp_path: Path):
 def test_external_vehicle_far_from_a1_is_refused_before_arming(tmp_path: Path):
     """A vehicle whose home is not at A1 (here PX4 SITL's default home, Zurich: 8 800 km of
     chord from the paper's field): the ready stage refuses instead of flying the transit."""
-    port = free_udp_port()
-    vehicle = subprocess.Popen(
-        [sys.executable, "-m", "fake_autopilot", "--connect", f"udpout:127.0.0.1:{port}",
-         "--speed", "10", "--exit-after-gcs-loss", "20"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )  # fmt: skip
-    try:
-        proc = run_cli("fly", "--from", A1, "--to", A2, "--connect", f"udpin://127.0.0.1:{port}",
-                       "--out", "far", "--no-plots", "--json", cwd=tmp_path)  # fmt: skip
-    finally:
-        vehicle.terminate()
-        vehicle.wait(10)
+    proc, _ = _fly_external(tmp_path, [], "--out", "far", "--no-plots", "--json")
     assert proc.returncode == 1, proc.stderr
     s = json.loads(proc.stdout)
     assert s["outcome"] == "stage_failed" and s["failed_stage"] == "ready", s
