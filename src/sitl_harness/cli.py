@@ -30,6 +30,7 @@ import signal
 import socket
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -131,18 +132,20 @@ def _seed(text: str) -> int:
     return v
 
 
-def _timeout(text: str) -> float:
-    v = _number(text, "timeout")
-    if not 0.0 < v <= 3600.0:
-        raise argparse.ArgumentTypeError(f"timeout must be in (0, 3600] s, got {v:g}")
-    return v
+def _positive_up_to(what: str, hi: float, unit: str) -> Callable[[str], float]:
+    """An argparse type: a number in (0, ``hi``] ``unit``; ``what`` names it in the error."""
+
+    def parse(text: str) -> float:
+        v = _number(text, what)
+        if not 0.0 < v <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be in (0, {hi:g}] {unit}, got {v:g}")
+        return v
+
+    return parse
 
 
-def _start_distance(text: str) -> float:
-    v = _number(text, "distance")
-    if not 0.0 < v <= 100_000.0:
-        raise argparse.ArgumentTypeError(f"distance must be in (0, 100000] m, got {v:g}")
-    return v
+_timeout = _positive_up_to("timeout", 3600.0, "s")
+_start_distance = _positive_up_to("distance", 100_000.0, "m")
 
 
 def _wind(text: str) -> tuple[float, float, float]:
