@@ -581,16 +581,22 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     p = Path(path)
     if not p.exists() and p.suffix != ".toml" and len(p.parts) == 1:
         p = resolve_scenario(str(path))
-    label = p.name
+    raw, _ = read_toml(p, ScenarioError)
+    return parse_scenario(raw, p.name, source=p.resolve())
+
+
+def read_toml(path: Path, error: type[Exception], what: str = "") -> tuple[dict[str, Any], bytes]:
+    """The TOML document at ``path`` and the bytes it was read from; an unreadable file raises
+    ``error("<path>: cannot read<what>: ...")``, an invalid one ``error("<name>: invalid
+    TOML: ...")``."""
     try:
-        text = p.read_bytes()
+        data = path.read_bytes()
     except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read: {exc.strerror or exc}") from None
+        raise error(f"{path}: cannot read{what}: {exc.strerror or exc}") from None
     try:
-        raw = tomllib.loads(text.decode("utf-8"))
+        return tomllib.loads(data.decode("utf-8")), data
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{label}: invalid TOML: {exc}") from None
-    return parse_scenario(raw, label, source=p.resolve())
+        raise error(f"{path.name}: invalid TOML: {exc}") from None
 
 
 def scenario_dirs() -> list[Path]:

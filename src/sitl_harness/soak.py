@@ -49,7 +49,6 @@ import sys
 import tempfile
 import threading
 import time
-import tomllib
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -239,18 +238,11 @@ def load_matrix(path: str | os.PathLike[str]) -> Matrix:
     """Read and validate a matrix file; every scenario it names is loaded and every fault is
     checked by the fault engine, so a bad matrix fails here, before anything is launched."""
     from .faults import plan_faults
-    from .scenario import ScenarioError, load_scenario, resolve_scenario
+    from .scenario import ScenarioError, load_scenario, read_toml, resolve_scenario
 
     p = Path(path)
     label = p.name
-    try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise SoakError(f"{p}: cannot read the matrix file: {e.strerror or e}") from None
-    try:
-        raw = tomllib.loads(data.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise SoakError(f"{label}: invalid TOML: {e}") from None
+    raw, data = read_toml(p, SoakError, " the matrix file")
     _unknown(label, raw, {"soak", "matrix", "criteria", "params", "fault_knobs"})
     soak = raw.get("soak", {})
     if not isinstance(soak, dict):
