@@ -1240,12 +1240,15 @@ class SoakRunner:
             threading.Thread(target=self._worker_thread, args=(pending, deadline), daemon=True)
             for _ in range(max(1, self.o.workers))
         ]
-        old_term = signal.getsignal(signal.SIGTERM)
+        # Both stop the soak the same way, also when it was started with SIGINT ignored (a
+        # background job of a non-interactive shell): an explicit kill -INT still stops it.
+        old_handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
 
         def _on_term(signum, frame):
             raise Interrupted()
 
-        signal.signal(signal.SIGTERM, _on_term)
+        for sig in old_handlers:
+            signal.signal(sig, _on_term)
         interrupted = False
         try:
             for w in workers:
@@ -1274,7 +1277,8 @@ class SoakRunner:
             if self._subreaper_on and not any(w.is_alive() for w in workers):
                 _reap_orphans()
         finally:
-            signal.signal(signal.SIGTERM, old_term)
+            for sig, handler in old_handlers.items():
+                signal.signal(sig, handler)
             self._save_elapsed(t0)
         if not self.o.quiet:
             sys.stderr.write("\n" if sys.stderr.isatty() else "")
