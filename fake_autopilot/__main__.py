@@ -10,6 +10,7 @@ import signal
 import sys
 from pathlib import Path
 
+from . import simspeed
 from .autopilot import PX4_SITL_HOME, AutopilotConfig, FakeAutopilot
 from .link import LinkError
 from .params import ParamError
@@ -41,12 +42,9 @@ def _home(text: str) -> tuple[float, float, float]:
 
 def _speed(text: str) -> float:
     try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v) or not 0.05 <= v <= 200:
-        raise argparse.ArgumentTypeError(f"speed factor must be in [0.05, 200], got {text}")
-    return v
+        return simspeed.parse_speed(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _param(text: str) -> tuple[str, float]:

@@ -30,20 +30,19 @@ import signal
 import socket
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fake_autopilot import simspeed
+
+from . import argtypes
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "sitl-harness"
 
-# Limits (the same as the scenario schema's; the bundled vehicle's MPC_XY_VEL_MAX is 12 m/s).
-ALTITUDE_CEILING_M = 120.0
-MAX_SPEED_M_S = 12.0
 MIN_LINE_LENGTH_M = 1.0
-SIM_SPEED_RANGE = (0.05, 200.0)  # the fake autopilot's --speed range
-DEFAULT_SIM_SPEED = 10.0
+DEFAULT_SIM_SPEED = simspeed.HARNESS_DEFAULT
 
 # Battery range (see battery_range_m and docs/cli.md).
 BATTERY_RESERVE = 0.20  # land with >= 20 % of the usable capacity left (PX4 BAT_LOW_THR 15 %)
@@ -67,101 +66,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):  # type: ignore[override]
         raise UsageError(f"{message} (see '{self.prog} --help')")
-
-
-# --- value parsers (argparse types) -------------------------------------------------------------
-
-
-def _number(text: str, what: str) -> float:
-    try:
-        v = float(text.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what} is not a number: {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{what} must be finite, got {text!r}")
-    return v
-
-
-def parse_latlon(text: str) -> tuple[float, float]:
-    """``"LAT,LON"`` in decimal degrees -> (lat, lon), range-checked."""
-    parts = text.split(",")
-    if len(parts) != 2 or not all(p.strip() for p in parts):
-        raise argparse.ArgumentTypeError(f"expected LAT,LON in decimal degrees, got {text!r}")
-    lat = _number(parts[0], "latitude")
-    lon = _number(parts[1], "longitude")
-    if not -90.0 <= lat <= 90.0:
-        raise argparse.ArgumentTypeError(f"latitude {lat:g} is outside [-90, 90]")
-    if not -180.0 <= lon <= 180.0:
-        raise argparse.ArgumentTypeError(f"longitude {lon:g} is outside [-180, 180]")
-    return lat, lon
-
-
-def _altitude(text: str) -> float:
-    v = _number(text, "altitude")
-    if not 0.0 < v <= ALTITUDE_CEILING_M:
-        raise argparse.ArgumentTypeError(
-            f"altitude must be > 0 and <= {ALTITUDE_CEILING_M:g} m (the ceiling), got {v:g}"
-        )
-    return v
-
-
-def _speed(text: str) -> float:
-    v = _number(text, "speed")
-    if not 0.0 < v <= MAX_SPEED_M_S:
-        raise argparse.ArgumentTypeError(
-            f"speed must be > 0 and <= {MAX_SPEED_M_S:g} m/s (the vehicle's limit), got {v:g}"
-        )
-    return v
-
-
-def _sim_speed(text: str) -> float:
-    v = _number(text, "sim speed")
-    lo, hi = SIM_SPEED_RANGE
-    if not lo <= v <= hi:
-        raise argparse.ArgumentTypeError(f"sim speed must be in [{lo:g}, {hi:g}], got {v:g}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seed must be an integer, got {text!r}") from None
-    if not 0 <= v < 2**63:
-        raise argparse.ArgumentTypeError(f"seed must be in [0, 2^63), got {v}")
-    return v
-
-
-def _positive_up_to(what: str, hi: float, unit: str) -> Callable[[str], float]:
-    """An argparse type: a number in (0, ``hi``] ``unit``; ``what`` names it in the error."""
-
-    def parse(text: str) -> float:
-        v = _number(text, what)
-        if not 0.0 < v <= hi:
-            raise argparse.ArgumentTypeError(f"{what} must be in (0, {hi:g}] {unit}, got {v:g}")
-        return v
-
-    return parse
-
-
-_timeout = _positive_up_to("timeout", 3600.0, "s")
-_start_distance = _positive_up_to("distance", 100_000.0, "m")
-
-
-def _wind(text: str) -> tuple[float, float, float]:
-    """``VN,VE[,GUST]`` m/s: the air moving toward north/east, gust 1-sigma."""
-    parts = text.split(",")
-    if len(parts) not in (2, 3) or not all(p.strip() for p in parts):
-        raise argparse.ArgumentTypeError(f"expected VN,VE[,GUST] in m/s, got {text!r}")
-    vn = _number(parts[0], "wind north")
-    ve = _number(parts[1], "wind east")
-    gust = _number(parts[2], "gust") if len(parts) == 3 else 0.0
-    for name, v in (("wind north", vn), ("wind east", ve)):
-        if abs(v) > 30.0:
-            raise argparse.ArgumentTypeError(f"{name} must be within +-30 m/s, got {v:g}")
-    if not 0.0 <= gust <= 10.0:
-        raise argparse.ArgumentTypeError(f"gust must be in [0, 10] m/s, got {gust:g}")
-    return vn, ve, gust
 
 
 # --- connection URLs ----------------------------------------------------------------------------
@@ -1005,16 +909,16 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
     g = p.add_argument_group("mission")
     g.add_argument(
         "--alt",
-        type=_altitude,
+        type=argtypes.altitude,
         metavar="M",
-        help=f"altitude above home, (0, {ALTITUDE_CEILING_M:g}] m"
+        help=f"altitude above home, (0, {argtypes.ALTITUDE_CEILING_M:g}] m"
         + (" (default 5)" if fly_defaults else keep),
     )
     g.add_argument(
         "--speed-mps",
-        type=_speed,
+        type=argtypes.speed,
         metavar="V",
-        help=f"ground speed along the line, (0, {MAX_SPEED_M_S:g}] m/s"
+        help=f"ground speed along the line, (0, {argtypes.MAX_SPEED_M_S:g}] m/s"
         + (" (default 2)" if fly_defaults else keep),
     )
     g.add_argument(
@@ -1031,20 +935,20 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
     g = p.add_argument_group("vehicle")
     g.add_argument(
         "--sim-speed",
-        type=_sim_speed,
+        type=argtypes.sim_speed,
         metavar="X",
         help=f"sim speed factor of the bundled fake autopilot (default {DEFAULT_SIM_SPEED:g})",
     )
     g.add_argument(
         "--seed",
-        type=_seed,
+        type=argtypes.seed,
         metavar="N",
         help="seed of every random source of the fake autopilot"
         + (" (default 0)" if fly_defaults else keep),
     )
     g.add_argument(
         "--wind",
-        type=_wind,
+        type=argtypes.wind,
         metavar="VN,VE[,GUST]",
         help="steady wind toward north/east and gust 1-sigma, m/s (fake only)",
     )
@@ -1056,13 +960,13 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
     )
     g.add_argument(
         "--connect-timeout",
-        type=_timeout,
+        type=argtypes.timeout,
         metavar="S",
         help="how long to wait for the vehicle to answer (at least 5 wall s; default 30 sim s)",
     )
     g.add_argument(
         "--max-start-distance",
-        type=_start_distance,
+        type=argtypes.start_distance,
         metavar="M",
         help="refuse to start if A1 is further than this from the vehicle (m; default 100, "
         "the scenario's mission.max_start_distance_m)",
@@ -1109,13 +1013,13 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument(
         "--from",
         dest="from_",
-        type=parse_latlon,
+        type=argtypes.latlon,
         required=True,
         metavar="LAT,LON",
         help="A1, decimal degrees",
     )
     fly.add_argument(
-        "--to", type=parse_latlon, required=True, metavar="LAT,LON", help="A2, decimal degrees"
+        "--to", type=argtypes.latlon, required=True, metavar="LAT,LON", help="A2, decimal degrees"
     )
     fly.add_argument("--name", default="fly", help="name of the flight (default: fly)")
     _add_flight_options(fly, fly_defaults=True)

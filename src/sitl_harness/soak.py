@@ -54,7 +54,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .cli import _sim_speed  # one parser for --sim-speed (the fake autopilot's range)
+from . import argtypes
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "sitl-harness soak"
@@ -1762,7 +1762,10 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="continue the soak in --out DIR: skip finished runs, fly the rest",
     )
     p.add_argument(
-        "--sim-speed", type=_sim_speed, metavar="X", help="sim speed factor (default: the matrix's)"
+        "--sim-speed",
+        type=argtypes.sim_speed,
+        metavar="X",
+        help="sim speed factor (default: the matrix's)",
     )
     p.add_argument(
         "--run-timeout",

@@ -28,7 +28,7 @@ def _run(*args: str) -> subprocess.CompletedProcess:
         (["--home", "nan,8,400"], "must be finite"),
         (["--home", "47,8"], "expected LAT,LON,ALT_AMSL"),
         (["--home", "a,b,c"], "not numbers"),
-        (["--speed", "0"], "speed factor must be in"),
+        (["--speed", "0"], "sim speed must be in"),
         (["--speed", "fast"], "not a number"),
         (["--connect", "tcp:1.2.3.4:5"], "expected udpout:HOST:PORT"),
         (["--connect", "udpout:10.0.0.7:14540"], "not on loopback"),

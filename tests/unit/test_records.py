@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fake_autopilot.battery import Battery
 from fake_autopilot.vehicle import QuadParams
-from sitl_harness import cli
+from sitl_harness import argtypes, cli
 from sitl_harness.export import (
     TABLE_COLUMNS,
     merge_table,
@@ -293,7 +293,7 @@ def test_stage_times_from_events_of_a_killed_run():
                        ("90,-180", 90.0, -180.0), ("1e1,2", 10.0, 2.0)],
 )  # fmt: skip
 def test_parse_latlon_accepts(text: str, lat: float, lon: float):
-    assert cli.parse_latlon(text) == (lat, lon)
+    assert argtypes.latlon(text) == (lat, lon)
 
 
 @pytest.mark.parametrize(
@@ -304,7 +304,7 @@ def test_parse_latlon_accepts(text: str, lat: float, lon: float):
 )  # fmt: skip
 def test_parse_latlon_rejects(text: str, fragment: str):
     with pytest.raises(argparse.ArgumentTypeError, match=fragment.replace("[", r"\[")):
-        cli.parse_latlon(text)
+        argtypes.latlon(text)
 
 
 def test_negative_values_are_joined_to_their_option():

@@ -1,0 +1,108 @@
+"""Command-line value types (argparse ``type=`` callables), shared by the CLI and the soak.
+
+Each raises ``argparse.ArgumentTypeError`` with a message naming the value and the rule, which
+the parsers print as one line (exit code 2). Sim speed and seed follow the one spec in
+``fake_autopilot.simspeed`` (the fake autopilot's own parser uses it too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+from fake_autopilot import simspeed
+
+# Limits (the same as the scenario schema's; the bundled vehicle's MPC_XY_VEL_MAX is 12 m/s).
+ALTITUDE_CEILING_M = 120.0
+MAX_SPEED_M_S = 12.0
+
+
+def number(text: str, what: str) -> float:
+    """A finite float; ``what`` names it in the error."""
+    try:
+        v = float(text.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} is not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{what} must be finite, got {text!r}")
+    return v
+
+
+def latlon(text: str) -> tuple[float, float]:
+    """``"LAT,LON"`` in decimal degrees -> (lat, lon), range-checked."""
+    parts = text.split(",")
+    if len(parts) != 2 or not all(p.strip() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected LAT,LON in decimal degrees, got {text!r}")
+    lat = number(parts[0], "latitude")
+    lon = number(parts[1], "longitude")
+    if not -90.0 <= lat <= 90.0:
+        raise argparse.ArgumentTypeError(f"latitude {lat:g} is outside [-90, 90]")
+    if not -180.0 <= lon <= 180.0:
+        raise argparse.ArgumentTypeError(f"longitude {lon:g} is outside [-180, 180]")
+    return lat, lon
+
+
+def altitude(text: str) -> float:
+    v = number(text, "altitude")
+    if not 0.0 < v <= ALTITUDE_CEILING_M:
+        raise argparse.ArgumentTypeError(
+            f"altitude must be > 0 and <= {ALTITUDE_CEILING_M:g} m (the ceiling), got {v:g}"
+        )
+    return v
+
+
+def speed(text: str) -> float:
+    v = number(text, "speed")
+    if not 0.0 < v <= MAX_SPEED_M_S:
+        raise argparse.ArgumentTypeError(
+            f"speed must be > 0 and <= {MAX_SPEED_M_S:g} m/s (the vehicle's limit), got {v:g}"
+        )
+    return v
+
+
+def sim_speed(text: str) -> float:
+    """``max`` (``math.inf``) or a factor in ``simspeed.RANGE``."""
+    try:
+        return simspeed.parse_speed(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def seed(text: str) -> int:
+    try:
+        return simspeed.parse_seed(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def positive_up_to(what: str, hi: float, unit: str) -> Callable[[str], float]:
+    """An argparse type: a number in (0, ``hi``] ``unit``; ``what`` names it in the error."""
+
+    def parse(text: str) -> float:
+        v = number(text, what)
+        if not 0.0 < v <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be in (0, {hi:g}] {unit}, got {v:g}")
+        return v
+
+    return parse
+
+
+timeout = positive_up_to("timeout", 3600.0, "s")
+start_distance = positive_up_to("distance", 100_000.0, "m")
+
+
+def wind(text: str) -> tuple[float, float, float]:
+    """``VN,VE[,GUST]`` m/s: the air moving toward north/east, gust 1-sigma."""
+    parts = text.split(",")
+    if len(parts) not in (2, 3) or not all(p.strip() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected VN,VE[,GUST] in m/s, got {text!r}")
+    vn = number(parts[0], "wind north")
+    ve = number(parts[1], "wind east")
+    gust = number(parts[2], "gust") if len(parts) == 3 else 0.0
+    for name, v in (("wind north", vn), ("wind east", ve)):
+        if abs(v) > 30.0:
+            raise argparse.ArgumentTypeError(f"{name} must be within +-30 m/s, got {v:g}")
+    if not 0.0 <= gust <= 10.0:
+        raise argparse.ArgumentTypeError(f"gust must be in [0, 10] m/s, got {gust:g}")
+    return vn, ve, gust
