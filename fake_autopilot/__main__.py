@@ -84,7 +84,18 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="LAT,LON,ALT_AMSL",
         help="start/home position (default: PX4 SITL's 47.397742,8.545594,488)",
     )
-    p.add_argument("--speed", type=_speed, default=1.0, help="sim speed factor (default 1)")
+    p.add_argument(
+        "--speed",
+        type=_speed,
+        default=None,
+        help=f"sim speed factor, free-running (default {simspeed.STANDALONE_DEFAULT:g}: real time)",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="sim time advances only as a client grants it (LOCKSTEP grants, docs/lockstep.md); "
+        "the client paces the simulation, so --speed does not apply",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of every random source")
     p.add_argument("--params", type=Path, metavar="FILE", help="parameter file (NAME VALUE lines)")
     p.add_argument(
@@ -126,6 +137,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
+    if args.lockstep and args.speed is not None:
+        raise UsageError("--speed does not apply with --lockstep: the client paces sim time")
+    if args.speed == simspeed.MAX and not args.lockstep:
+        raise UsageError("--speed max needs --lockstep: free-running time needs a finite pace")
     faults = []
     if args.faults:
         try:
@@ -137,8 +152,9 @@ def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
     return AutopilotConfig(
         connect=args.connect,
         home=args.home,
-        speed=args.speed,
+        speed=simspeed.STANDALONE_DEFAULT if args.speed is None else args.speed,
         seed=args.seed,
+        lockstep=args.lockstep,
         params_file=args.params,
         param_overrides=dict(args.param),
         truth_log=args.truth_log,
@@ -166,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     if args.ready_json:
         print(json.dumps({"ready": True, "port": ap.local_port, "pid": _pid()}), flush=True)
-    logging.info("running at %sx, link %s (local port %d)", args.speed, args.connect, ap.local_port)
+    pace = "lockstep" if args.lockstep else f"{ap.config.speed:g}x"
+    logging.info("running %s, link %s (local port %d)", pace, args.connect, ap.local_port)
     ap.run()
     return 0
 

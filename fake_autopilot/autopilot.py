@@ -1,5 +1,6 @@
 """The fake autopilot process: link -> commander -> control -> mixer -> dynamics -> sensors ->
-estimator -> link, paced by the sim clock.
+estimator -> link, paced by the sim clock (free-running) or by the harness's grants (lockstep,
+``docs/lockstep.md``).
 
 ``FakeAutopilot(config).run()`` blocks until ``stop()`` (or SIGINT/SIGTERM in the CLI).
 Ground truth for the harness goes to an optional CSV truth log (``truth_log``), flushed as it
@@ -25,11 +26,12 @@ from .commander import Commander, OffboardSetpoint
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .geodesy import GeoOrigin
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
+from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_grant, marker
 from .mavlink import mav
 from .params import INT32, ParamError, ParamTable
 from .sensors import GpsFault, GpsFaultKind, TimelineEntry, parse_timeline
 from .simulation import Simulation, quat_to_euler
-from .telemetry import Telemetry
+from .telemetry import HEARTBEAT_MIN_WALL_HZ, Telemetry
 
 NAN = float("nan")
 PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
@@ -94,6 +96,9 @@ class AutopilotConfig:
     allow_remote: bool = False
     physics_hz: float = 250.0
     exit_after_gcs_loss_s: float = 0.0  # wall seconds; 0 = never (a launcher sets it)
+    # Lockstep: sim time advances only when a LOCKSTEP grant arrives (docs/lockstep.md); ``speed``
+    # is then unused (the harness paces the grants).
+    lockstep: bool = False
     # Sim-time fault timeline: [{kind, at_s, duration_s, knobs...}] (sensors.parse_timeline)
     faults: list[dict[str, Any]] = field(default_factory=list)
 
@@ -134,11 +139,13 @@ class FakeAutopilot:
         self._stop = threading.Event()
         self._hb_now = False
         self._outbox: list[Any] = []
-        self._rebroadcast: list[tuple[float, str]] = []
+        self._rebroadcast: list[tuple[float, str]] = []  # (due, name): see _param_changed
         self._truth_f: TextIO | None = None
         self._truth_w: Any = None
         self._next_truth = 0.0
         self._last_gcs_wall = None
+        self._home_count = 0
+        self._lockstep = Lockstep() if config.lockstep else None
         self.ready = threading.Event()
         if config.truth_log:
             self._truth_f = open(config.truth_log, "w", newline="")  # noqa: SIM115
@@ -157,8 +164,15 @@ class FakeAutopilot:
         self._stop.set()
 
     def run(self) -> None:
-        """Main loop until stopped. Steps owed by the clock are run; the socket is drained
-        between steps so commands are handled with at most one step of delay."""
+        """Main loop until stopped: free-running (paced by the wall clock) or lockstep."""
+        if self._lockstep is not None:
+            self._run_lockstep(self._lockstep)
+        else:
+            self._run_free()
+
+    def _run_free(self) -> None:
+        """Steps owed by the clock are run; the socket is drained between steps so commands are
+        handled with at most one step of delay."""
         self.ready.set()
         clock, sim, link = self.clock, self.sim, self.link
         try:
@@ -181,6 +195,67 @@ class FakeAutopilot:
         finally:
             self.close()
 
+    def _run_lockstep(self, ls: Lockstep) -> None:
+        """Sim time stands between grants. Messages are handled in arrival order: a command,
+        parameter or request is answered at once (at the current sim time), a LOCKSTEP grant
+        runs the steps up to its target and answers with the step-done marker. Heartbeats and
+        parameter re-broadcasts go out on the wall clock while time stands."""
+        self.ready.set()
+        link = self.link
+        try:
+            while not self._stop.is_set():
+                select.select([link.sock], [], [], LOCKSTEP_IDLE_WALL_S)
+                for msg in link.receive(self.sim.t, bypass=is_grant):
+                    if is_grant(msg):
+                        self._grant(ls, msg)
+                    elif ls.admit(msg, self.sim.t):
+                        self._handle(msg)
+                self._between_grants()
+                if self._gcs_gone():
+                    break
+        finally:
+            self.close()
+
+    def _grant(self, ls: Lockstep, msg: Any) -> None:
+        """Run the steps up to the grant's target (sim ms), then send the marker; a grant for a
+        time already reached only repeats the marker (the harness re-sent it)."""
+        target = msg.time_boot_ms * 1e-3
+        sim, link = self.sim, self.link
+        while sim.t + 1e-9 < target:
+            self._step(flush=False)
+            for m in link.release_due(sim.t):  # messages a link latency held back
+                self._handle(m)
+        ls.window += 1
+        self._flush()
+        link.send(marker(sim.t, msg.value), sim.t, faulted=False)
+        link.flush()
+
+    def _between_grants(self) -> None:
+        """What goes out while time stands: answers, mode changes, wall-clock heartbeats."""
+        wall = time.monotonic()
+        self._queue_state_changes()
+        if wall - self.telemetry.last_heartbeat_wall >= 1.0 / HEARTBEAT_MIN_WALL_HZ:
+            self._outbox.append(self.telemetry.heartbeat_now(wall))
+        self._queue_rebroadcasts(wall)
+        t = self.sim.t
+        for msg in self._outbox:
+            self.link.send(msg, t)
+        self._outbox.clear()
+        self.link.flush()
+
+    def _queue_state_changes(self) -> None:
+        """Heartbeat and EXTENDED_SYS_STATE at once on a mode/arming change, HOME_POSITION at
+        once when home moves (as PX4 publishes them), so no client learns them late."""
+        if self._hb_now:
+            self._hb_now = False
+            self._outbox.append(self.telemetry.heartbeat())
+            self._outbox.append(self.telemetry.extended_sys_state())
+        if self.commander.home_set_count != self._home_count:
+            self._home_count = self.commander.home_set_count
+            home = self.telemetry.home_position()
+            if home is not None:
+                self._outbox.append(home)
+
     def close(self) -> None:
         if self._truth_f:
             self._truth_f.close()
@@ -188,7 +263,7 @@ class FakeAutopilot:
         self.link.close()
 
     # -- one step ------------------------------------------------------------------------------
-    def _step(self) -> None:
+    def _step(self, flush: bool = True) -> None:
         sim, c = self.sim, self.commander
         if sim.t + 1e-9 >= self._next_timeline_s:
             self._run_timeline()
@@ -202,13 +277,9 @@ class FakeAutopilot:
             sim.est.events.clear()
         t = sim.t
         wall = time.monotonic()
-        if self._hb_now:
-            self._hb_now = False
-            self._outbox.append(self.telemetry.heartbeat())
-            self._outbox.append(self.telemetry.extended_sys_state())
+        self._queue_state_changes()
         self._outbox.extend(self.telemetry.due(t, wall))
-        while self._rebroadcast and self._rebroadcast[0][0] <= t:
-            self._outbox.append(self._param_value(self._rebroadcast.pop(0)[1]))
+        self._queue_rebroadcasts(wall if self._lockstep else t)
         if self._truth_w and t + 1e-9 >= self._next_truth:
             self._next_truth = t + 1.0 / self.config.truth_rate_hz
             self._write_truth()
@@ -216,7 +287,8 @@ class FakeAutopilot:
         for msg in self._outbox:
             send(msg, t)
         self._outbox.clear()
-        self.link.flush()
+        if flush:
+            self.link.flush()
 
     def _flush(self) -> None:
         if self._truth_f:
@@ -282,8 +354,17 @@ class FakeAutopilot:
                 self.commander.events.append((self.sim.t, f"link outage {a:g}-{b:g} s (param)"))
         # PX4 re-broadcasts changed params shortly after the update (protocol note §9/§10);
         # at least 10 ms of wall time later, or MAVSDK (which runs in wall time) may take it
-        # for the echo and its Failure plugin never sees SYS_FAILURE_EN change.
-        self._rebroadcast.append((self.sim.t + max(0.02, 0.01 * self.clock.speed), name))
+        # for the echo and its Failure plugin never sees SYS_FAILURE_EN change. In lockstep
+        # time may stand for long: the re-broadcast then waits for 20 ms of wall time instead.
+        if self._lockstep is not None:
+            self._rebroadcast.append((time.monotonic() + 0.02, name))
+        else:
+            self._rebroadcast.append((self.sim.t + max(0.02, 0.01 * self.clock.speed), name))
+
+    def _queue_rebroadcasts(self, now: float) -> None:
+        """Changed parameters due for re-broadcast by ``now`` (wall s in lockstep, else sim s)."""
+        while self._rebroadcast and self._rebroadcast[0][0] <= now:
+            self._outbox.append(self._param_value(self._rebroadcast.pop(0)[1]))
 
     # -- fault timeline (sim time) -------------------------------------------------------------
     def _run_timeline(self) -> None:

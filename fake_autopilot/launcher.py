@@ -35,6 +35,10 @@ def _die_with_parent() -> None:  # runs in the child before exec
 
 @dataclass
 class LaunchOptions:
+    """How to start the fake: free-running at ``speed``, or ``lockstep`` (a client that grants
+    sim time, like the harness's ``Drone``; ``speed`` is then unused)."""
+
+    lockstep: bool = False
     speed: float = 1.0
     seed: int = 0
     home: tuple[float, float, float] | None = None
@@ -93,9 +97,10 @@ class LaunchedAutopilot:
 
 def command_line(opts: LaunchOptions, faults_path: Path | None) -> list[str]:
     cmd = [sys.executable, "-m", "fake_autopilot", "--connect", "udpin:127.0.0.1:0",
-           "--ready-json", "--speed", repr(opts.speed), "--seed", str(opts.seed),
+           "--ready-json", "--seed", str(opts.seed),
            "--exit-after-gcs-loss", repr(opts.exit_after_gcs_loss_s),
            "--log-level", opts.log_level]  # fmt: skip
+    cmd += ["--lockstep"] if opts.lockstep else ["--speed", repr(opts.speed)]
     if opts.home:
         cmd += ["--home", ",".join(repr(float(x)) for x in opts.home)]
     for k, v in opts.params.items():

@@ -12,7 +12,7 @@ import heapq
 import random
 import socket
 import struct
-from collections.abc import Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -158,6 +158,9 @@ class MavlinkLink:
         self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.rng = rng or random.Random(0)
+        # The uplink draws from its own generator: how much a client sends on the wall clock
+        # (heartbeats, re-sends) then cannot change what the downlink loses.
+        self.rng_up = random.Random(self.rng.getrandbits(64))
         self.faults = faults or LinkFaults()
         self.tlog = tlog
         family = socket.AF_INET6 if ":" in endpoint.host else socket.AF_INET
@@ -177,7 +180,7 @@ class MavlinkLink:
             ) from None
         self.sock.setblocking(False)
         self._delayed_out: list[tuple[float, int, bytes]] = []
-        self._delayed_in: list[tuple[float, int, bytes]] = []
+        self._delayed_in: list[tuple[float, int, Any]] = []  # parsed messages
         self._seq = 0
         self._batch: list[bytes] = []
         self._batch_len = 0
@@ -194,11 +197,16 @@ class MavlinkLink:
         return self.sock.getsockname()[1]
 
     # -- sending ------------------------------------------------------------------------------
-    def send(self, msg: Any, t_sim: float) -> None:
+    def send(self, msg: Any, t_sim: float, faulted: bool = True) -> None:
+        """Queue ``msg``; ``faulted=False`` skips the link faults (the simulator's own
+        interface, e.g. lockstep markers, is not radio traffic)."""
         frame = msg.pack(self.mav)
         if self.tlog:
             self.tlog.write(t_sim, frame)
-        self._out(frame, t_sim)
+        if faulted:
+            self._out(frame, t_sim)
+        else:
+            self._sendto(frame)
 
     def _out(self, frame: bytes, t_sim: float) -> None:
         f = self.faults
@@ -214,8 +222,9 @@ class MavlinkLink:
                 return
         self._sendto(frame)
 
-    def _delay(self, latency_s: float, jitter_s: float) -> float:
-        d = latency_s + (self.rng.uniform(-jitter_s, jitter_s) if jitter_s else 0.0)
+    def _delay(self, latency_s: float, jitter_s: float, rng: random.Random | None = None) -> float:
+        rng = rng or self.rng
+        d = latency_s + (rng.uniform(-jitter_s, jitter_s) if jitter_s else 0.0)
         return max(0.0, d)
 
     def _sendto(self, frame: bytes) -> None:
@@ -244,8 +253,11 @@ class MavlinkLink:
             self.send_errors += n
 
     # -- receiving ----------------------------------------------------------------------------
-    def receive(self, t_sim: float) -> list[Any]:
-        """Drain the socket; return parsed messages due by ``t_sim`` (after link faults)."""
+    def receive(self, t_sim: float, bypass: Callable[[Any], bool] | None = None) -> list[Any]:
+        """Drain the socket; return parsed messages due by ``t_sim`` (after link faults).
+
+        Messages for which ``bypass`` is true skip the link faults: they are the simulator's
+        own interface (lockstep grants), not radio traffic."""
         out: list[Any] = []
         while True:
             try:
@@ -256,39 +268,54 @@ class MavlinkLink:
                 break
             if self.endpoint.mode == "udpin":
                 self.peer = addr
-            f = self.faults
-            if f.active:
-                outage, loss, uloss, lat, jit = f.at(t_sim)
-                lost = (
-                    outage
-                    or (loss and self.rng.random() * 100.0 < loss)
-                    or (uloss and self.rng.random() * 100.0 < uloss)
-                )
-                if lost:
-                    self.dropped += 1
-                    continue
-                delay = self._delay(lat, jit)
-                if delay > 0:
-                    self._seq += 1
-                    heapq.heappush(self._delayed_in, (t_sim + delay, self._seq, data))
-                    continue
-            out.extend(self._parse(data, t_sim))
+            for msg in self._parse(data):
+                if bypass is not None and bypass(msg):
+                    out.append(self._delivered(msg, t_sim))
+                else:
+                    self._through_faults(msg, t_sim, out)
+        out.extend(self.release_due(t_sim))
+        return out
+
+    def _through_faults(self, msg: Any, t_sim: float, out: list[Any]) -> None:
+        f = self.faults
+        if f.active:
+            outage, loss, uloss, lat, jit = f.at(t_sim)
+            lost = (
+                outage
+                or (loss and self.rng_up.random() * 100.0 < loss)
+                or (uloss and self.rng_up.random() * 100.0 < uloss)
+            )
+            if lost:
+                self.dropped += 1
+                return
+            delay = self._delay(lat, jit, self.rng_up)
+            if delay > 0:
+                self._seq += 1
+                heapq.heappush(self._delayed_in, (t_sim + delay, self._seq, msg))
+                return
+        out.append(self._delivered(msg, t_sim))
+
+    def release_due(self, t_sim: float) -> list[Any]:
+        """Messages a link latency held back that are due by ``t_sim``; frames held back on the
+        way out are queued for sending."""
+        out = []
         while self._delayed_in and self._delayed_in[0][0] <= t_sim:
-            out.extend(self._parse(heapq.heappop(self._delayed_in)[2], t_sim))
+            out.append(self._delivered(heapq.heappop(self._delayed_in)[2], t_sim))
         while self._delayed_out and self._delayed_out[0][0] <= t_sim:
             self._sendto(heapq.heappop(self._delayed_out)[2])
         return out
 
-    def _parse(self, data: bytes, t_sim: float) -> Iterable[Any]:
+    def _parse(self, data: bytes) -> list[Any]:
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            return self.mav.parse_buffer(data) or []
         except mav.MAVError:
             return []
-        self.received += len(msgs)
+
+    def _delivered(self, msg: Any, t_sim: float) -> Any:
+        self.received += 1
         if self.tlog:
-            for m in msgs:
-                self.tlog.write(t_sim, m.get_msgbuf())
-        return msgs
+            self.tlog.write(t_sim, msg.get_msgbuf())
+        return msg
 
     def close(self) -> None:
         self.flush()

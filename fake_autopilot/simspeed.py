@@ -13,7 +13,7 @@ import math
 
 MAX = math.inf
 RANGE = (0.05, 200.0)  # finite speeds accepted (sim s per wall s)
-HARNESS_DEFAULT = 10.0  # what the harness flies the bundled fake at when not told
+HARNESS_DEFAULT = MAX  # the harness flies the bundled fake in lockstep, as fast as it computes
 STANDALONE_DEFAULT = 1.0  # a fake autopilot started by hand: real time, for any MAVLink client
 SEED_LIMIT = 2**63  # seeds are integers in [0, SEED_LIMIT)
 

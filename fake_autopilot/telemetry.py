@@ -82,7 +82,7 @@ class Telemetry:
             mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
         }
         self._next_heartbeat = 0.0
-        self._last_hb_wall = 0.0
+        self.last_heartbeat_wall = 0.0
 
     # -- scheduling ----------------------------------------------------------------------------
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
@@ -101,10 +101,12 @@ class Telemetry:
 
     def due(self, t: float, wall: float) -> list[Any]:
         out = []
-        if t >= self._next_heartbeat or wall - self._last_hb_wall > 1.0 / HEARTBEAT_MIN_WALL_HZ:
+        if (
+            t >= self._next_heartbeat
+            or wall - self.last_heartbeat_wall > 1.0 / HEARTBEAT_MIN_WALL_HZ
+        ):
             self._next_heartbeat = t + 1.0 / HEARTBEAT_HZ
-            self._last_hb_wall = wall
-            out.append(self.heartbeat())
+            out.append(self.heartbeat_now(wall))
         for msg_id, interval in self.interval.items():
             if interval > 0 and t + 1e-9 >= self.next_due[msg_id]:
                 self.next_due[msg_id] = max(self.next_due[msg_id] + interval, t)
@@ -112,6 +114,11 @@ class Telemetry:
                 if msg is not None:
                     out.append(msg)
         return out
+
+    def heartbeat_now(self, wall: float) -> Any:
+        """A HEARTBEAT, noting when it went out (the wall-clock floor counts from it)."""
+        self.last_heartbeat_wall = wall
+        return self.heartbeat()
 
     def build(self, msg_id: int) -> Any | None:
         b = self.builders.get(msg_id)

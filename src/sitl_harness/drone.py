@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import ctypes
+import json
 import math
 import time
 from collections.abc import Awaitable, Callable
@@ -21,11 +22,13 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
 from mavsdk.asyncio.plugins.info import InfoAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from mavsdk.plugins.offboard import Attitude, PositionNedYaw, VelocityNedYaw
 
+from .lockstep import LockstepClock
 from .simclock import SimClockView, SimTimeout
 
 NAN = float("nan")
@@ -55,6 +58,9 @@ def set_request_timeout(mavsdk: Mavsdk, wall_s: float) -> bool:
     return True
 
 
+FAILURE_EN_WALL_S = 1.0  # how long MAVSDK may take to learn SYS_FAILURE_EN (wall seconds)
+
+
 class VehicleError(RuntimeError):
     """A vehicle operation failed; the message names the operation and the reason."""
 
@@ -71,6 +77,7 @@ class TelemetryCache:
     vn: float = NAN
     ve: float = NAN
     vd: float = NAN
+    attitude_t: float = NAN  # the vehicle's stamp of the last attitude (sim s)
     roll_deg: float = NAN
     pitch_deg: float = NAN
     yaw_deg: float = NAN
@@ -108,16 +115,29 @@ class Drone:
     """Connect, wait until ready, arm, take off, fly offboard, land: the flight-card mechanics."""
 
     def __init__(
-        self, speed_hint: float = 1.0, on_status: Callable[[float, str], None] | None = None
+        self,
+        sim_speed: float = 1.0,
+        on_status: Callable[[float, str], None] | None = None,
+        lockstep: bool = False,
     ):
-        self.clock = SimClockView(speed_hint)
+        """``lockstep``: the vehicle is a lockstep fake autopilot and this drone its clock
+        master, granting sim time at most ``sim_speed`` x real time (``math.inf``: as fast as
+        it computes); else ``sim_speed`` is the vehicle's own pace, a hint until measured."""
+        self.sim_speed = sim_speed
+        self.lockstep = lockstep
+        self.clock: SimClockView | LockstepClock = (
+            LockstepClock(sim_speed) if lockstep else SimClockView(sim_speed)
+        )
+        # Lockstep: let sim time flow while a request waits for its answer. Only for a link that
+        # may delay or drop messages (else requests are answered while time stands, which keeps
+        # a flight reproducible).
+        self.requests_need_time = False
         self.tel = TelemetryCache()
         self.url = ""
         self._mavsdk: Mavsdk | None = None
         self.system: Any = None
         self._tasks: list[asyncio.Task] = []
         self._on_status = on_status
-        self._listeners: list[Callable[[], None]] = []
         self.command_retries = 3  # repeats of a request that timed out (see ``_do``)
         self.request_timeout_wall_s = 0.5  # MAVSDK's per attempt (see ``set_request_timeout``)
         self.on_command_retry: Callable[[float, str], None] | None = None
@@ -129,14 +149,16 @@ class Drone:
         self.url = url
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(config)
-        if self.clock.speed_hint > 1.0:
-            wall = max(MIN_REQUEST_TIMEOUT_WALL_S, REQUEST_TIMEOUT_SIM_S / self.clock.speed_hint)
+        if not self.lockstep and self.sim_speed > 1.0:
+            # In lockstep sim time stands while a request waits: MAVSDK's default is right.
+            wall = max(MIN_REQUEST_TIMEOUT_WALL_S, REQUEST_TIMEOUT_SIM_S / self.sim_speed)
             self.request_timeout_wall_s = wall if set_request_timeout(self._mavsdk, wall) else 0.5
         try:
             await self._mavsdk.add_any_connection(url)
         except Exception as e:  # MavsdkConnectionError and friends
             raise VehicleError(f"connect: cannot open {url}: {e}") from None
-        wall = max(5.0, timeout_s / max(self.clock.speed_hint, 1e-3))
+        pace = 1.0 if self.lockstep else self.sim_speed  # discovery runs on the wall clock
+        wall = max(5.0, timeout_s / max(pace, 1e-3))
         system = await self._mavsdk.first_autopilot(timeout_s=wall)
         if system is None:
             raise VehicleError(f"connect: no autopilot answered at {url} within {wall:.0f} s")
@@ -148,7 +170,35 @@ class Drone:
         self.failure = FailureAsync(system)
         self.info = InfoAsync(system)
         self._start_streams()
-        await self._wait_wall(lambda: self.clock.synced, 5.0, "first attitude timestamp")
+        if isinstance(self.clock, LockstepClock):
+            await self._start_lockstep(system, self.clock)
+        else:
+            await self._wait_wall(lambda: self.clock.synced, 5.0, "first attitude timestamp")
+
+    async def _start_lockstep(self, system: Any, clock: LockstepClock) -> None:
+        """Read the step-done markers (MavlinkDirect) and make the first grant."""
+        self.direct = MavlinkDirectAsync(system)
+        self._tasks.append(asyncio.create_task(self._read_markers(clock)))
+        for _ in range(3):
+            await asyncio.sleep(0)  # the marker subscription is in place before the grant
+        try:
+            await asyncio.wait_for(clock.attach(self._send_grant), 10.0)
+        except (TimeoutError, SimTimeout):
+            raise VehicleError(
+                f"connect: {self.url} answered no lockstep grant: is it a fake autopilot "
+                "started with --lockstep?"
+            ) from None
+
+    async def _send_grant(self, k: int, target_ms: int) -> None:
+        fields = json.dumps({"time_boot_ms": target_ms, "name": "LOCKSTEP", "value": k})
+        await self.direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
+
+    async def _read_markers(self, clock: LockstepClock) -> None:
+        async for m in self.direct.subscribe_message("NAMED_VALUE_INT"):
+            with contextlib.suppress(ValueError, KeyError, TypeError):
+                f = json.loads(m.fields_json)
+                if f.get("name") == "LOCKSTEP":
+                    clock.on_marker(int(f["value"]), int(f["time_boot_ms"]))
 
     async def set_rates(self, rates: StreamRates) -> None:
         """Ask for what the runner reads (best effort: some vehicles refuse rate changes)."""
@@ -171,12 +221,12 @@ class Drone:
         async def pump(gen, apply) -> None:
             async for item in gen:
                 apply(item)
-                for listener in self._listeners:
-                    listener()
+                clock.heard()
 
         def on_att(a):
             if a.timestamp_us:
-                clock.observe(a.timestamp_us * 1e-6)
+                c.attitude_t = a.timestamp_us * 1e-6
+                clock.observe(c.attitude_t)
             c.roll_deg, c.pitch_deg, c.yaw_deg = a.roll_deg, a.pitch_deg, a.yaw_deg
 
         def on_pos(p):
@@ -238,9 +288,6 @@ class Drone:
         for gen, apply in streams:
             self._tasks.append(asyncio.create_task(pump(gen, apply)))
 
-    def add_listener(self, fn: Callable[[], None]) -> None:
-        self._listeners.append(fn)
-
     async def close(self) -> None:
         for task in self._tasks:
             task.cancel()
@@ -286,6 +333,8 @@ class Drone:
         already in force), so a repeat of one whose acknowledgement was lost is harmless."""
         for attempt in range(self.command_retries + 1):
             try:
+                if self.requests_need_time:
+                    return await self.clock.while_waiting(request())
                 return await request()
             except Exception as e:
                 reason = getattr(getattr(e, "result", None), "name", None) or str(e)
@@ -379,10 +428,21 @@ class Drone:
 
     # -- failure injection ---------------------------------------------------------------------
     async def inject_gps_failure(self, failure_type: FailureType) -> None:
-        await self._do(
-            "inject GPS failure",
-            lambda: self.failure.inject(FailureUnit.SENSOR_GPS, failure_type, 0),
-        )
+        """Failure.inject. MAVSDK checks its own cached SYS_FAILURE_EN first, which it learns
+        from the vehicle's re-broadcast some ms of *wall* time after a change; a DISABLED
+        within ``FAILURE_EN_WALL_S`` of wall time is asked again (in lockstep time stands)."""
+        end = time.monotonic() + FAILURE_EN_WALL_S
+        while True:
+            try:
+                await self._do(
+                    "inject GPS failure",
+                    lambda: self.failure.inject(FailureUnit.SENSOR_GPS, failure_type, 0),
+                )
+                return
+            except VehicleError as e:
+                if not str(e).endswith("DISABLED") or time.monotonic() > end:
+                    raise
+            await asyncio.sleep(0.01)
 
     # -- helpers -------------------------------------------------------------------------------
     async def system_info(self) -> Any:

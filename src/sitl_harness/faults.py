@@ -282,7 +282,10 @@ class ScenarioFaults(MissionHooks):
 
     # -- mechanics ---------------------------------------------------------------------------
     def _spawn(self, coro) -> asyncio.Task:
+        """A fault task; in lockstep it holds sim time from now until it waits on the clock or
+        ends, so a fault fires at the sim time its trigger names whatever the machine does."""
         task = asyncio.get_running_loop().create_task(coro)
+        self.drone.clock.join(task)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
         return task

@@ -20,7 +20,7 @@ import numpy as np
 from fake_autopilot.launcher import LaunchedAutopilot, LaunchError, LaunchOptions, launch
 
 from .drone import Drone
-from .faults import ScenarioFaults, plan_faults, timeline_entries
+from .faults import LINK_KINDS, ScenarioFaults, plan_faults, timeline_entries
 from .metrics import FlightMetrics, compute_metrics
 from .records import RunRecorder
 from .runner import ExitStatus, MissionHooks, MissionResult, MissionRunner, Progress, Stage
@@ -56,11 +56,8 @@ class FlightOutcome:
         return self.result.ok
 
 
-# MAVSDK re-sends the last offboard setpoint every 0.05 s of *wall* time. At speed factor S
-# that is every 0.05 S s of sim time; above S = 10 it no longer keeps setpoints fresh within
-# half of PX4's COM_OF_LOSS_T (1 s), so a short stall of the runner's process becomes a real
-# offboard loss in sim time.
-MAVSDK_RESEND_WALL_S = 0.05
+# Free-running (an external vehicle), MAVSDK's wall-clock setpoint re-send keeps setpoints fresh
+# within half of PX4's COM_OF_LOSS_T only up to this speed factor.
 SAFE_SPEED_FACTOR = 10.0
 
 
@@ -77,11 +74,19 @@ def sim_params(sc: Scenario) -> dict[str, float]:
     }
 
 
+def link_may_delay(sc: Scenario, opts: FlightOptions) -> bool:
+    """Whether the bundled fake's link may drop or delay a request (a link fault in the
+    scenario, or a ``SIM_LINK_*`` parameter): then lockstep lets time flow while one waits."""
+    if any(f.kind in LINK_KINDS for f in sc.faults):
+        return True
+    return any(k.startswith("SIM_LINK") and v for k, v in opts.extra_params.items())
+
+
 def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> LaunchOptions:
     seed = sc.environment.seed if opts.seed is None else opts.seed
     timeline = timeline_entries(sc)  # the at_s faults; the fake runs them in sim time
     return LaunchOptions(
-        speed=opts.sim_speed,
+        lockstep=True,
         seed=seed,
         home=(sc.a1.lat_deg, sc.a1.lon_deg, sc.a1.alt_m),
         params={**sim_params(sc), **opts.extra_params},
@@ -108,15 +113,12 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
         url = ap.mavsdk_url
     else:
         url = opts.connect_url
-    speed_hint = opts.sim_speed if ap else 1.0
-    if ap and opts.sim_speed > SAFE_SPEED_FACTOR:
-        rec.event(
-            0.0,
-            "warning",
-            text=f"sim speed {opts.sim_speed:g}x > {SAFE_SPEED_FACTOR:g}x: MAVSDK's wall-clock "
-            "setpoint re-send no longer covers a runner stall",
-        )
-    drone = Drone(speed_hint, on_status=lambda t, text: rec.event(t, "status", text=text))
+    drone = Drone(
+        opts.sim_speed if ap else 1.0,
+        on_status=lambda t, text: rec.event(t, "status", text=text),
+        lockstep=ap is not None,
+    )
+    drone.requests_need_time = ap is not None and link_may_delay(sc, opts)
     drone.on_command_retry = lambda t, what: rec.event(t, "command_retry", request=what)
     if opts.hooks:
         hooks = opts.hooks(sc, drone, rec)

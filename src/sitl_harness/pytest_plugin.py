@@ -25,8 +25,10 @@ from pathlib import Path
 import pytest
 import pytest_asyncio
 
+from fake_autopilot import simspeed
 from fake_autopilot.launcher import LaunchOptions, launch
 
+from . import argtypes
 from .drone import Drone
 from .flightcard import FlightCard
 from .mission import FlightOptions, fly
@@ -45,11 +47,12 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     g = parser.getgroup("sitl", "sitl-harness: fly against a (fake) autopilot")
     g.addoption(
         "--sitl-speed",
-        type=float,
-        default=10.0,
-        help="sim speed factor of the bundled fake autopilot (default 10: MAVSDK re-sends "
-        "offboard setpoints at 20 Hz of wall time, which keeps them fresh within "
-        "COM_OF_LOSS_T = 1 s of sim time up to 10x)",
+        type=argtypes.sim_speed,
+        default=simspeed.HARNESS_DEFAULT,
+        metavar="X|max",
+        help="at most this many times real time for the bundled fake autopilot, which runs in "
+        "lockstep with the test (default max: as fast as it computes); a flight's result "
+        "does not depend on it",
     )
     g.addoption(
         "--sitl-seed",
@@ -107,14 +110,14 @@ def sitl_vehicle(sitl_config: SitlConfig):
     if sitl_config.connect:
         yield sitl_config.connect
         return
-    opts = LaunchOptions(speed=sitl_config.speed, seed=sitl_config.seed or 0)
+    opts = LaunchOptions(lockstep=True, seed=sitl_config.seed or 0)
     with launch(opts) as ap:
         yield ap.mavsdk_url
 
 
 @pytest_asyncio.fixture
 async def drone(sitl_vehicle: str, sitl_config: SitlConfig):
-    d = Drone(speed_hint=1.0 if sitl_config.connect else sitl_config.speed)
+    d = Drone(1.0) if sitl_config.connect else Drone(sitl_config.speed, lockstep=True)
     await d.connect(sitl_vehicle)
     try:
         yield d

@@ -380,7 +380,7 @@ class MissionRunner:
         except asyncio.CancelledError:
             self.result.status, self.result.stage = ExitStatus.CANCELLED, self.stage
             self.result.reason = "cancelled"
-            await asyncio.shield(self._make_safe())
+            await d.clock.shielded(self._make_safe())
             raise
         finally:
             with contextlib.suppress(Exception):

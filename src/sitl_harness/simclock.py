@@ -12,8 +12,11 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 
 class SimTimeout(TimeoutError):
@@ -79,6 +82,19 @@ class SimClockView:
 
     def wall_for(self, sim_seconds: float) -> float:
         return max(0.0, sim_seconds) / max(self.speed, 1e-3)
+
+    def join(self, task: asyncio.Task) -> None:
+        """Lockstep's participant registration; time here runs on its own."""
+
+    def heard(self) -> None:
+        """Lockstep's liveness note; here the timestamps themselves say it."""
+
+    async def shielded(self, coro: Coroutine[Any, Any, T]) -> T:
+        return await asyncio.shield(coro)
+
+    async def while_waiting(self, aw: Coroutine[Any, Any, T]) -> T:
+        """Lockstep lets time flow during such a wait; here it flows anyway."""
+        return await aw
 
     async def sleep(self, sim_seconds: float) -> None:
         await self.sleep_until(self.now() + sim_seconds)

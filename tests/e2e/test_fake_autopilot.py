@@ -33,8 +33,12 @@ async def test_discovery_health_and_identity(drone: Drone):
     assert tel.landed_state == LandedState.ON_GROUND
     version = await drone.system_info()
     assert version.flight_sw_major == 1
-    # Timestamps are sim time, so the speed factor shows in them.
-    assert drone.clock.speed > 0.8 * drone.clock.speed_hint
+    # Timestamps are sim time: the attitude stamp is the time the lockstep grants reached.
+    await drone.clock.sleep(0.5)
+    assert abs(drone.tel.attitude_t - drone.clock.now()) <= 0.1, (
+        drone.tel.attitude_t,
+        drone.clock.now(),
+    )
 
 
 async def test_arm_takeoff_hold_land_disarm(card, drone: Drone):

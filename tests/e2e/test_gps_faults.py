@@ -21,6 +21,7 @@ import pytest
 from mavsdk.asyncio.plugins.failure import FailureError, FailureResult, FailureType, FailureUnit
 from mavsdk.asyncio.plugins.telemetry import FixType, FlightMode
 
+from fake_autopilot import simspeed
 from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness.drone import Drone
 from sitl_harness.geo import GeoPoint, TrackFrame
@@ -30,8 +31,7 @@ from sitl_harness.soak import Cell, Criteria, Onset, judge
 
 pytestmark = pytest.mark.sitl
 
-SPEED = 10.0  # the project default: at 20x the wall-clock jitter of a loaded 2-core machine (tens
-# of ms) becomes sim-time errors as large as the bounds below (README, "Why 10x by default")
+SPEED = simspeed.MAX  # lockstep: the bounds below are in sim time, whatever the machine does
 LINE = "soak/lines/line40_velocity"
 
 
@@ -269,8 +269,8 @@ async def test_slow_and_delayed_seen_in_flight(tmp_path):
     at the fix's own stamp (GPS_RAW_INT.time_usec, when the receiver output it), so how late
     the stream reaches Python does not enter."""
     truth_log = tmp_path / "truth.csv"
-    with launch(LaunchOptions(speed=SPEED, truth_log=truth_log)) as ap:
-        drone = Drone(SPEED)
+    with launch(LaunchOptions(lockstep=True, truth_log=truth_log)) as ap:
+        drone = Drone(SPEED, lockstep=True)
         await drone.connect(ap.mavsdk_url)
         try:
             await _airborne(drone)
@@ -320,14 +320,14 @@ async def test_slow_and_delayed_seen_in_flight(tmp_path):
 async def test_timeline_faults_from_the_launch():
     """The other trigger: a sim-time timeline given at launch (the scenario's at_s faults)."""
     opts = LaunchOptions(
-        speed=SPEED,
+        lockstep=True,
         faults=[
             {"kind": "off", "at_s": 6.0, "duration_s": 2.0},
             {"kind": "link_outage", "at_s": 10.0, "duration_s": 1.5},
         ],
     )
     with launch(opts) as ap:
-        d = Drone(SPEED)
+        d = Drone(SPEED, lockstep=True)
         await d.connect(ap.mavsdk_url)
         try:
             await d.wait_until(lambda: d.clock.now() > 6.3, 10.0, "6.3 s")

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from sitl_harness.mission import FlightOptions, fly
-from sitl_harness.runner import ExitStatus, Stage
+from sitl_harness.runner import ExitStatus, Progress, Stage
 from sitl_harness.scenario import find_scenarios, load_scenario
 
 pytestmark = pytest.mark.sitl
@@ -20,14 +20,17 @@ def _truth(run_dir):
         return list(csv.DictReader(f))
 
 
-async def _until_tracking(run_dir, wall_s: float = 12.0) -> None:
-    """Wait (wall time) until the runner's events say tracking began."""
-    events = run_dir / "events.jsonl"
-    for _ in range(int(wall_s / 0.02)):
-        await asyncio.sleep(0.02)
-        if events.exists() and '"stage": "track"' in events.read_text():
-            return
-    pytest.fail("tracking never started")
+def _mid_track(then):
+    """A progress callback that calls ``then()`` once, a third of the way along the line (the
+    runner calls it in sim time, so this is the same moment of the flight at any speed)."""
+    done = []
+
+    def on_progress(p: Progress) -> None:
+        if not done and p.stage == "track" and p.along_pct > 33.0:
+            done.append(p.t)
+            then()
+
+    return on_progress
 
 
 def _scenario(**overrides):
@@ -50,12 +53,11 @@ async def test_stage_timeout_names_the_stage_and_lands(tmp_path, sitl_config):
 
 async def test_cancel_mid_track_lands_and_keeps_records(tmp_path, sitl_config):
     sc = _scenario()
-    task = asyncio.ensure_future(
-        fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
-    )
-    await _until_tracking(tmp_path)
-    await asyncio.sleep(0.1)
-    task.cancel()
+    tasks: list[asyncio.Future] = []
+    opts = FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path)
+    opts.progress = _mid_track(lambda: tasks[0].cancel())
+    task = asyncio.ensure_future(fly(sc, opts))
+    tasks.append(task)
     with pytest.raises(asyncio.CancelledError):
         await task
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -73,25 +75,26 @@ async def test_vehicle_gone_mid_track_is_a_stage_failure_not_a_hang(tmp_path, si
     import signal
 
     sc = _scenario()
-    task = asyncio.ensure_future(
-        fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
-    )
-    await _until_tracking(tmp_path)
-    pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
-    mine = []
-    for pid in pids:
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as f:
-                cmd = f.read().split(b"\0")
-            with open(f"/proc/{pid}/stat") as f:
-                ppid = int(f.read().split()[3])
-        except OSError:
-            continue
-        if ppid == os.getpid() and b"fake_autopilot" in cmd:
-            mine.append(pid)
+    mine: list[int] = []
+
+    def kill_the_fake() -> None:
+        for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
+            try:
+                with open(f"/proc/{pid}/cmdline", "rb") as f:
+                    cmd = f.read().split(b"\0")
+                with open(f"/proc/{pid}/stat") as f:
+                    ppid = int(f.read().split()[3])
+            except OSError:
+                continue
+            if ppid == os.getpid() and b"fake_autopilot" in cmd:
+                mine.append(pid)
+        for pid in mine:
+            os.kill(pid, signal.SIGKILL)
+
+    opts = FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path)
+    opts.progress = _mid_track(kill_the_fake)
+    out = await asyncio.wait_for(fly(sc, opts), 30.0)
     assert len(mine) == 1, mine
-    os.kill(mine[0], signal.SIGKILL)
-    out = await asyncio.wait_for(task, 30.0)
     assert out.result.status == ExitStatus.STAGE_FAILED
     assert out.result.stage == Stage.TRACK
     assert "no timestamp from the vehicle" in out.result.reason
