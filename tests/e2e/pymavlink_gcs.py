@@ -1,0 +1,59 @@
+"""A minimal pymavlink ground station for the fake autopilot's wire-level tests."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mav
+
+NAN = float("nan")
+
+
+class Gcs:
+    """A minimal ground station: sysid 245 / compid 190, like MAVSDK."""
+
+    def __init__(self, port: int, sysid: int = 245, compid: int = 190) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(0.05)
+        self.addr = ("127.0.0.1", port)
+        self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.pending: list = []
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+
+    def heartbeat(self) -> None:
+        self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+
+    def recv(self, wall_s: float = 2.0, kind: str | None = None, pred=lambda m: True) -> list:
+        """Every message until ``kind`` matching ``pred`` arrives (it is last), or timeout.
+        Frames after it in the same datagram are kept for the next call."""
+        out, end = [], time.monotonic() + wall_s
+        while time.monotonic() < end:
+            if not self.pending:
+                try:
+                    data = self.sock.recv(65535)
+                except TimeoutError:
+                    self.heartbeat()
+                    continue
+                self.pending.extend(self.mav.parse_buffer(data) or [])
+            while self.pending:
+                m = self.pending.pop(0)
+                out.append(m)
+                if kind and m.get_type() == kind and pred(m):
+                    return out
+        if kind:
+            raise AssertionError(f"no {kind} within {wall_s} s")
+        return out
+
+    def command(self, cmd: int, *params: float, wall_s: float = 2.0):
+        p = [*params, *([NAN] * (7 - len(params)))]
+        self.send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        return self.recv(wall_s, "COMMAND_ACK", lambda m: m.command == cmd)[-1]
+
+    def close(self) -> None:
+        self.sock.close()
