@@ -2,7 +2,8 @@
 
 Exact ECEF round trip: geodetic -> ECEF -> rotation into the origin's NED; back with the
 rotation transposed and an iterated latitude (converges to < 1e-12 rad in 4 iterations near
-the surface). Checked against pymap3d (the harness's WGS84 library) in the unit tests.
+the surface). Valid everywhere, the poles included (a pole's longitude is 0 by convention, as
+``atan2(0, 0)``). Checked against pymap3d (the harness's WGS84 library) in the unit tests.
 """
 
 from __future__ import annotations
@@ -27,17 +28,18 @@ def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[floa
 
 
 def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Iterate ``lat = atan2(z + e² N sin(lat), p)`` from the ellipsoid-surface guess, then
+    ``h = p cos(lat) + z sin(lat) - a² / N``: no division by ``cos(lat)`` or ``N + h``, so the
+    poles (``p = 0``) and the Earth's centre are ordinary points."""
     lon = math.atan2(y, x)
     p = math.hypot(x, y)
     lat = math.atan2(z, p * (1.0 - E2))
     for _ in range(4):
         s = math.sin(lat)
         n = A / math.sqrt(1.0 - E2 * s * s)
-        h = p / math.cos(lat) - n
-        lat = math.atan2(z, p * (1.0 - E2 * n / (n + h)))
-    s = math.sin(lat)
-    n = A / math.sqrt(1.0 - E2 * s * s)
-    h = p / math.cos(lat) - n
+        lat = math.atan2(z + E2 * n * s, p)
+    s, c = math.sin(lat), math.cos(lat)
+    h = p * c + z * s - A * math.sqrt(1.0 - E2 * s * s)
     return math.degrees(lat), math.degrees(lon), h
 
 
