@@ -12,7 +12,7 @@ from pathlib import Path
 
 from . import simspeed
 from .autopilot import PX4_SITL_HOME, AutopilotConfig, FakeAutopilot
-from .link import LinkError
+from .link import LinkError, parse_signing_key
 from .params import ParamError
 from .sensors import FaultError
 
@@ -100,16 +100,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--faults",
         type=Path,
-        metavar="JSON",
-        help="GPS fault timeline: a JSON list of {kind, at_s, duration_s, ...}",
+        metavar="FILE",
+        help="fault timeline: a JSON file holding a list of {kind, at_s, duration_s, ...}",
     )
-    p.add_argument("--allow-remote", action="store_true", help="allow a non-loopback address")
+    p.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a non-loopback address. MAVLink itself authenticates nothing: without "
+        "--signing-key anyone who can reach the port can arm, fly, land, disarm in the air "
+        "(flight termination), change parameters and inject failures",
+    )
+    key = p.add_mutually_exclusive_group()
+    key.add_argument(
+        "--signing-key",
+        metavar="HEX",
+        help="MAVLink 2 signing secret, 64 hex digits: every frame sent is signed and "
+        "unsigned or badly signed frames are refused (MAVSDK 4 cannot sign: use pymavlink or "
+        "MAVProxy). Visible to other local users in the process list; prefer --signing-key-file",
+    )
+    key.add_argument(
+        "--signing-key-file", type=Path, metavar="FILE", help="read --signing-key from FILE"
+    )
     p.add_argument(
         "--exit-after-gcs-loss",
         type=float,
         default=0.0,
         metavar="S",
-        help="exit after S wall seconds without a GCS heartbeat (0 = never)",
+        help="exit after S wall seconds without a GCS heartbeat, counted from start if none "
+        "is ever heard (0 = never)",
     )
     p.add_argument(
         "--ready-json",
@@ -129,9 +147,11 @@ def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
     faults = []
     if args.faults:
         try:
-            faults = json.loads(args.faults.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise UsageError(f"--faults {args.faults}: {e}") from None
+            faults = json.loads(args.faults.read_bytes())
+        except OSError as e:
+            raise UsageError(f"--faults {args.faults}: {e.strerror}") from None
+        except (ValueError, RecursionError) as e:  # bad JSON or not UTF-8; nested too deep
+            raise UsageError(f"--faults {args.faults}: not a JSON file: {e}") from None
         if not isinstance(faults, list):
             raise UsageError(f"--faults {args.faults}: expected a JSON list")
     return AutopilotConfig(
@@ -144,9 +164,28 @@ def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
         truth_log=args.truth_log,
         tlog=args.tlog,
         allow_remote=args.allow_remote,
+        signing_key=_signing_key(args),
         exit_after_gcs_loss_s=args.exit_after_gcs_loss,
         faults=faults,
     )
+
+
+def _signing_key(args: argparse.Namespace) -> bytes | None:
+    if args.signing_key_file:
+        try:
+            text = args.signing_key_file.read_bytes().decode("ascii", errors="replace")
+        except OSError as e:
+            raise UsageError(f"--signing-key-file {args.signing_key_file}: {e.strerror}") from None
+        try:
+            return parse_signing_key(text)
+        except LinkError as e:
+            raise UsageError(f"--signing-key-file {args.signing_key_file}: {e}") from None
+    if args.signing_key is not None:
+        try:
+            return parse_signing_key(args.signing_key)
+        except LinkError as e:
+            raise UsageError(f"--signing-key: {e}") from None
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:

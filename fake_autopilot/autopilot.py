@@ -9,6 +9,7 @@ is written, and to HIL_STATE_QUATERNION on request (MAVSDK ``Telemetry.ground_tr
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import random
 import select
@@ -32,6 +33,7 @@ from .simulation import Simulation, quat_to_euler
 from .telemetry import Telemetry
 
 NAN = float("nan")
+log = logging.getLogger(__name__)
 PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
 
 # MAV_CMD
@@ -92,6 +94,7 @@ class AutopilotConfig:
     truth_rate_hz: float = 50.0
     tlog: Path | None = None
     allow_remote: bool = False
+    signing_key: bytes | None = None  # MAVLink 2 signing secret (32 bytes); None = unsigned
     physics_hz: float = 250.0
     exit_after_gcs_loss_s: float = 0.0  # wall seconds; 0 = never (a launcher sets it)
     # Sim-time fault timeline: [{kind, at_s, duration_s, knobs...}] (sensors.parse_timeline)
@@ -128,7 +131,9 @@ class FakeAutopilot:
         self._gps_active: list[tuple[TimelineEntry, GpsFault]] = []
         self._gps_commanded: GpsFault | None = None
         self._next_timeline_s = self._gps_timeline[0].at_s if self._gps_timeline else math.inf
-        self.link = MavlinkLink(self.endpoint, 1, 1, random.Random(config.seed + 1), None, tlog)
+        self.link = MavlinkLink(
+            self.endpoint, 1, 1, random.Random(config.seed + 1), None, tlog, config.signing_key
+        )
         self.link.faults = self._link_faults()
         self.params.on_change(self._param_changed)
         self._stop = threading.Event()
@@ -246,10 +251,17 @@ class FakeAutopilot:
         ))  # fmt: skip
 
     def _gcs_gone(self) -> bool:
+        """``exit_after_gcs_loss_s`` wall seconds since the last GCS heartbeat, or since the
+        first call (the start of ``run``) if no GCS was ever heard."""
         limit = self.config.exit_after_gcs_loss_s
-        if limit <= 0 or self._last_gcs_wall is None:
+        if limit <= 0:
             return False
-        return time.monotonic() - self._last_gcs_wall > limit
+        if self._last_gcs_wall is None:
+            self._last_gcs_wall = time.monotonic()
+        if time.monotonic() - self._last_gcs_wall <= limit:
+            return False
+        log.warning("no GCS heartbeat for %g s: exiting", limit)
+        return True
 
     # -- callbacks from the commander ----------------------------------------------------------
     def _status(self, severity: int, text: str) -> None:

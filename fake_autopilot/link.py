@@ -2,17 +2,24 @@
 
 ``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral port and listens on that same port
 (MAVSDK replies to the datagram's source, protocol note §1). ``udpin:HOST:PORT`` binds and
-learns its peer from the first datagram. Faults (loss, latency, jitter, outages) are timed in
-sim seconds and draw from the simulation's seeded generator.
+keeps as its peer the first address that sent a valid MAVLink message; datagrams from other
+addresses are ignored (not parsed, not answered) until the peer has been silent for
+``PEER_TIMEOUT_WALL_S``, so a stray socket cannot steal the downlink. One ``receive`` reads at
+most ``MAX_DATAGRAMS`` datagrams and returns at most ``MAX_MESSAGES`` messages (the rest wait),
+so a flood cannot starve the physics loop. With a signing key, frames go out MAVLink 2 signed
+and unsigned or badly signed frames are refused. Faults (loss, latency, jitter, outages) are
+timed in sim seconds and draw from the simulation's seeded generator.
 """
 
 from __future__ import annotations
 
 import heapq
+import logging
 import random
 import socket
 import struct
-from collections.abc import Iterable
+import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -21,6 +28,13 @@ from .mavlink import mav
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 MAX_DATAGRAM = 1400  # bytes: below a typical MTU, so a datagram never fragments
+MAX_DATAGRAMS = 16  # read per receive(): parsing junk costs ~0.1 ms a datagram
+MAX_MESSAGES = 64  # returned per receive(); more wait for the next call
+# Wall seconds without a valid message before another address may take over the udpin link:
+# the peer's process may be gone (MAVSDK sends a heartbeat every wall second).
+PEER_TIMEOUT_WALL_S = 5.0
+SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink 2 signing timestamps count from 2015-01-01
+log = logging.getLogger(__name__)
 
 
 class LinkError(ValueError):
@@ -142,6 +156,17 @@ class TlogWriter:
         self._f.close()
 
 
+def parse_signing_key(text: str) -> bytes:
+    """A MAVLink 2 signing secret: 64 hex digits (32 bytes). Raises LinkError."""
+    try:
+        key = bytes.fromhex(text.strip())
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise LinkError("signing key must be 64 hex digits (32 bytes)")
+    return key
+
+
 class MavlinkLink:
     """Sends and receives MAVLink 2 frames as sysid/compid of the autopilot."""
 
@@ -153,10 +178,17 @@ class MavlinkLink:
         rng: random.Random | None = None,
         faults: LinkFaults | None = None,
         tlog: TlogWriter | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        if signing_key is not None:
+            # With a key and no allow_unsigned_callback pymavlink refuses unsigned and badly
+            # signed frames (as bad data) and signs every frame it packs.
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
         self.rng = rng or random.Random(0)
         self.faults = faults or LinkFaults()
         self.tlog = tlog
@@ -177,7 +209,11 @@ class MavlinkLink:
             ) from None
         self.sock.setblocking(False)
         self._delayed_out: list[tuple[float, int, bytes]] = []
-        self._delayed_in: list[tuple[float, int, bytes]] = []
+        self._delayed_in: list[tuple[float, int, bytes, Any]] = []
+        self._backlog: deque[Any] = deque()  # parsed, beyond MAX_MESSAGES of a receive()
+        self._peer_heard_wall = -float("inf")
+        self._ignored_from: set[Any] = set()
+        self.ignored = 0  # datagrams from addresses other than the udpin peer
         self._seq = 0
         self._batch: list[bytes] = []
         self._batch_len = 0
@@ -245,17 +281,18 @@ class MavlinkLink:
 
     # -- receiving ----------------------------------------------------------------------------
     def receive(self, t_sim: float) -> list[Any]:
-        """Drain the socket; return parsed messages due by ``t_sim`` (after link faults)."""
+        """Parsed messages due by ``t_sim`` (after link faults): at most ``MAX_MESSAGES``,
+        from at most ``MAX_DATAGRAMS`` datagrams read now; what is left waits."""
         out: list[Any] = []
-        while True:
+        for _ in range(MAX_DATAGRAMS):
+            if len(self._backlog) + len(out) >= MAX_MESSAGES:
+                break
             try:
                 data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
+            except OSError:  # nothing more (BlockingIOError), or an ICMP error: stop for now
                 break
-            except OSError:
-                break
-            if self.endpoint.mode == "udpin":
-                self.peer = addr
+            if not self._accepts(addr):
+                continue
             f = self.faults
             if f.active:
                 outage, loss, uloss, lat, jit = f.at(t_sim)
@@ -270,21 +307,44 @@ class MavlinkLink:
                 delay = self._delay(lat, jit)
                 if delay > 0:
                     self._seq += 1
-                    heapq.heappush(self._delayed_in, (t_sim + delay, self._seq, data))
+                    heapq.heappush(self._delayed_in, (t_sim + delay, self._seq, data, addr))
                     continue
-            out.extend(self._parse(data, t_sim))
+            out.extend(self._parse(data, addr, t_sim))
         while self._delayed_in and self._delayed_in[0][0] <= t_sim:
-            out.extend(self._parse(heapq.heappop(self._delayed_in)[2], t_sim))
+            _, _, data, addr = heapq.heappop(self._delayed_in)
+            out.extend(self._parse(data, addr, t_sim))
         while self._delayed_out and self._delayed_out[0][0] <= t_sim:
             self._sendto(heapq.heappop(self._delayed_out)[2])
-        return out
+        self._backlog.extend(out)
+        return [self._backlog.popleft() for _ in range(min(MAX_MESSAGES, len(self._backlog)))]
 
-    def _parse(self, data: bytes, t_sim: float) -> Iterable[Any]:
+    def _accepts(self, addr: Any) -> bool:
+        """udpin: a datagram from the peer, or from anyone while there is no live peer."""
+        if self.endpoint.mode != "udpin" or self.peer is None or addr == self.peer:
+            return True
+        if time.monotonic() - self._peer_heard_wall > PEER_TIMEOUT_WALL_S:
+            return True
+        self.ignored += 1
+        if addr not in self._ignored_from and len(self._ignored_from) < 16:
+            self._ignored_from.add(addr)
+            log.warning("ignoring datagrams from %s: this link's GCS is %s", addr, self.peer)
+        return False
+
+    def _parse(self, data: bytes, addr: Any, t_sim: float) -> list[Any]:
+        """The valid MAVLink messages in ``data`` (bad data, unknown ids and, with a signing
+        key, unsigned frames are dropped). In udpin mode their sender is the peer."""
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs = [m for m in self.mav.parse_buffer(data) or [] if m.get_msgId() >= 0]
         except mav.MAVError:
             return []
+        if not msgs:
+            return []
         self.received += len(msgs)
+        if self.endpoint.mode == "udpin":
+            if addr != self.peer:
+                log.info("GCS peer: %s", addr)
+                self.peer = addr
+            self._peer_heard_wall = time.monotonic()
         if self.tlog:
             for m in msgs:
                 self.tlog.write(t_sim, m.get_msgbuf())
