@@ -138,9 +138,13 @@ class ParamTable:
     def load_file(self, path: Path) -> None:
         """Load ``NAME VALUE`` lines (``#`` comments) or QGroundControl ``.params`` rows."""
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as e:
             raise ParamError(f"{path}: cannot read params file: {e.strerror}") from None
+        except UnicodeDecodeError as e:
+            raise ParamError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
+        if "\x00" in text:
+            raise ParamError(f"{path}: not a text file (it holds NUL bytes)")
         for lineno, raw in enumerate(text.splitlines(), 1):
             line = raw.split("#", 1)[0].strip()
             if not line:
@@ -149,7 +153,8 @@ class ParamTable:
             if len(fields) == 5:  # QGC: sysid compid name value type
                 fields = fields[2:4]
             if len(fields) != 2:
-                raise ParamError(f"{path}:{lineno}: expected 'NAME VALUE', got {raw!r}")
+                shown = raw if len(raw) <= 60 else raw[:57] + "..."
+                raise ParamError(f"{path}:{lineno}: expected 'NAME VALUE', got {shown!r}")
             name, text_value = fields
             try:
                 value = float(text_value)

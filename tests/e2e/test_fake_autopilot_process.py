@@ -106,3 +106,57 @@ def test_launcher_child_dies_with_parent(tmp_path):
         time.sleep(0.05)
     else:
         pytest.fail(f"fake autopilot {pid} outlived its parent")
+
+
+@pytest.mark.parametrize("option", ["--params", "--faults"])
+@pytest.mark.parametrize(
+    "content",
+    [b"\x89PNG\r\n\x1a\n\x00\x00\rIHDR\xff\xfe", b"MIS_TAKEOFF_ALT 3\n\x00\x01", b"[" * 100_000],
+    ids=["binary", "nul", "deep"],
+)
+def test_unreadable_files_one_line_exit_2(tmp_path, option, content):
+    f = tmp_path / "input"
+    f.write_bytes(content)
+    r = _run(option, str(f))
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(f) in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_help_says_what_the_options_take():
+    r = _run("--help")
+    assert r.returncode == 0
+    text = " ".join(r.stdout.split())
+    assert "--faults FILE" in text and "a JSON file" in text
+    assert "without --signing-key anyone who can reach the port can arm" in text
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--signing-key", "abc"], ["--signing-key", "zz" * 32], ["--signing-key-file", "/no/such"]],
+)
+def test_bad_signing_key_one_line_exit_2(args):
+    r = _run(*args)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "signing-key" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_exit_after_gcs_loss_counts_from_start():
+    """No GCS ever heard: the process still exits (a launcher that died before connecting)."""
+    p = subprocess.Popen(
+        [*FAKE, "--connect", "udpin:127.0.0.1:0", "--ready-json", "--speed", "10",
+         "--exit-after-gcs-loss", "1"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert json.loads(p.stdout.readline())["ready"]
+        t0 = time.monotonic()
+        assert p.wait(10) == 0
+        assert time.monotonic() - t0 >= 0.9
+        assert "no GCS heartbeat for 1 s" in p.stderr.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
