@@ -549,6 +549,8 @@ class FakeAutopilot:
             return
         m = msg.type_mask
         lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
+        if m & 7 != 7 and not (-90 <= lat <= 90 and -180 <= lon <= 180 and _finite(msg.alt)):
+            return  # not a place on Earth: ignored, the last setpoint stays in force
         c = self.commander
         if msg.coordinate_frame in (
             mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,

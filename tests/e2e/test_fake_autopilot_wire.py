@@ -127,3 +127,32 @@ def test_repeated_failure_injection_leaves_the_fault_in_force(gcs):
     assert inject(1) == ["GPS fault injected: off (MAV_CMD_INJECT_FAILURE)"]
     assert inject(1) == []  # the same again: in force already
     assert inject(2) == ["GPS fault injected: stuck (MAV_CMD_INJECT_FAILURE)"]
+
+
+def test_set_home_at_the_poles(gcs):
+    """DO_SET_HOME at either pole is a place like any other (it used to kill the process)."""
+    gcs.recv(3.0, "HOME_POSITION")
+    for lat in (-90.0, 90.0):
+        ack = gcs.command(179, 0.0, 0.0, 0.0, 0.0, lat, 0.0, 1.0)
+        assert ack.result == mav.MAV_RESULT_ACCEPTED
+        home = gcs.recv(2.0, "HOME_POSITION", lambda m, lat=lat: m.latitude == lat * 1e7)[-1]
+        assert home.altitude == pytest.approx(1000, abs=2)  # mm AMSL
+    ack = gcs.command(179, 0.0, 0.0, 0.0, 0.0, -90.0001, 0.0, 1.0)
+    assert ack.result == mav.MAV_RESULT_DENIED
+
+
+def test_a_global_setpoint_off_the_earth_is_ignored(gcs):
+    """SET_POSITION_TARGET_GLOBAL_INT at latitude 214.7 deg (int32 max) is no setpoint: the
+    switch to Offboard that needs a fresh one is refused; a valid one lets it through."""
+    gcs.recv(3.0, "GLOBAL_POSITION_INT")
+
+    def setpoint(lat_int: int):
+        return mav.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, mav.MAV_FRAME_GLOBAL_INT, 0b110111111000, lat_int, 85455940, 500.0,
+            *[0.0] * 8,
+        )  # fmt: skip
+
+    gcs.send(setpoint(2**31 - 1))
+    assert gcs.command(176, 1.0, 6.0).result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    gcs.send(setpoint(473977420))
+    assert gcs.command(176, 1.0, 6.0).result == mav.MAV_RESULT_ACCEPTED
