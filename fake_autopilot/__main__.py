@@ -75,7 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect",
         default="udpout:127.0.0.1:14540",
         help="udpout:HOST:PORT (send to a listening GCS; PX4 SITL convention) or "
-        "udpin:HOST:PORT (listen; port 0 = any free port). Default: %(default)s",
+        "udpin:HOST:PORT (listen; port 0 = any free port; the first address that sends valid "
+        "MAVLink is the GCS, datagrams from others are ignored until it has been silent for "
+        "5 wall s). Default: %(default)s",
     )
     p.add_argument(
         "--home",

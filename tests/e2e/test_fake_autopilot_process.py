@@ -130,6 +130,7 @@ def test_help_says_what_the_options_take():
     text = " ".join(r.stdout.split())
     assert "--faults FILE" in text and "a JSON file" in text
     assert "without --signing-key anyone who can reach the port can arm" in text
+    assert "datagrams from others are ignored" in text
 
 
 @pytest.mark.parametrize(
