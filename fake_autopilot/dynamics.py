@@ -348,17 +348,7 @@ class QuadrotorDynamics:
                 pd = ground
                 if vd > 0.0:
                     vd = 0.0
-                nw *= inv
-                nz *= inv
-                inv = 1.0 / sqrt(nw * nw + nz * nz)
-                s.qw = nw * inv
-                s.qx = 0.0
-                s.qy = 0.0
-                s.qz = nz * inv
-                s.p = 0.0
-                s.q = 0.0
-                s.r = r
-                s.on_ground = True
+                self._rest_level(nw * inv, nz * inv, r)
                 self._contact_time = 0.0
             else:
                 s.qw = nw * inv
@@ -434,13 +424,17 @@ class QuadrotorDynamics:
         qw = s.qw
         qz = s.qz
         h = 0.5 * dt * r
-        nw = qw - h * qz
-        nz = qz + h * qw
-        inv = 1.0 / math.sqrt(nw * nw + nz * nz)
-        s.qw = nw * inv
+        self._rest_level(qw - h * qz, qz + h * qw, r)
+
+    def _rest_level(self, qw: float, qz: float, r: float) -> None:
+        """On the ground the gear levels the airframe: the attitude keeps only its twist about
+        z (``qw``, ``qz`` renormalised), roll and pitch rates stop, the yaw rate is ``r``."""
+        s = self.state
+        inv = 1.0 / math.sqrt(qw * qw + qz * qz)
+        s.qw = qw * inv
         s.qx = 0.0
         s.qy = 0.0
-        s.qz = nz * inv
+        s.qz = qz * inv
         s.p = 0.0
         s.q = 0.0
         s.r = r
