@@ -121,11 +121,6 @@ class Battery:
         """Rested pack voltage at the present state of charge."""
         return cell_ocv(self.soc) * self.params.battery_cells
 
-    @property
-    def cell_voltage_v(self) -> float:
-        """Loaded terminal voltage per cell."""
-        return self.voltage_v / self.params.battery_cells
-
     def electrical_power_w(self, total_thrust_n: float) -> float:
         """Electrical power drawn for a given total rotor thrust, W."""
         t = total_thrust_n if total_thrust_n > 0.0 else 0.0

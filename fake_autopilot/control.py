@@ -248,11 +248,6 @@ class TrajectorySetpoint:
         """Position hold at (n, e, d)."""
         return cls(position=(n, e, d), yaw=yaw)
 
-    @classmethod
-    def from_velocity(cls, vn: float, ve: float, vd: float, yaw: float = NAN) -> TrajectorySetpoint:
-        """Velocity control on all three axes."""
-        return cls(velocity=(vn, ve, vd), yaw=yaw)
-
 
 @dataclass(slots=True)
 class AttitudeSetpoint:
@@ -411,11 +406,6 @@ class PositionController:
         self._rd = self._rvd = 0.0
         self.reference: tuple[tuple[float, float, float], ...] = ((NAN,) * 3,) * 3
         """Last (position, velocity, acceleration) reference given to the core."""
-
-    def reset_yaw(self) -> None:
-        """Forget the held heading (it is re-latched from the estimate)."""
-        self._yaw_sp = NAN
-        self._yaw_rate_ref = 0.0
 
     def _shape(
         self, dt: float, est: Estimate, sp: TrajectorySetpoint, up_max: float
@@ -848,10 +838,6 @@ class RateController:
         self.int_p = self.int_q = self.int_r = 0.0
         self._prev: tuple[float, float, float] | None = None
         self._dp = self._dq = self._dr = 0.0
-
-    def reset_integral(self) -> None:
-        """Zero only the integrators."""
-        self.int_p = self.int_q = self.int_r = 0.0
 
     def update(
         self, dt: float, est: Estimate, rate_sp: RateSetpoint, landed: bool = False
