@@ -412,7 +412,7 @@ class FakeAutopilot:
                 cmdr.ACCEPTED if self.telemetry.set_interval(int(p[0]), p[1]) else cmdr.UNSUPPORTED
             )
         if cmd == CMD_INJECT_FAILURE:
-            return self._inject_failure(p)
+            return self.inject_failure(p)
         if cmd == CMD_FLIGHTTERMINATION:
             if not c.armed:
                 return cmdr.DENIED
@@ -468,7 +468,9 @@ class FakeAutopilot:
         self._outbox.append(built)
         return None
 
-    def _inject_failure(self, p: list[float]) -> int:
+    def inject_failure(self, p: list[float]) -> int:
+        """MAV_CMD_INJECT_FAILURE with params ``p`` (param1 unit, param2 type, ...): the
+        MAV_RESULT. GPS faults only; their knobs come from the ``SIM_GPS_*`` parameters."""
         if int(self.params["SYS_FAILURE_EN"]) != 1:
             self._status(cmdr.WARNING, "Failure injection denied: SYS_FAILURE_EN is 0")
             return cmdr.DENIED

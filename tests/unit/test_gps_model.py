@@ -472,14 +472,14 @@ def test_inject_failure_reads_its_knobs_from_params():
     ap = _autopilot(SYS_FAILURE_EN=1, SIM_GPS_JUMP=12.0, SIM_GPS_BEAR=45.0, SIM_GPS_SLOW_HZ=2.0)
     try:
         _step_until(ap, 0.5)
-        assert ap._inject_failure([4.0, 4.0, 0.0, math.nan]) == 0  # WRONG -> jump
+        assert ap.inject_failure([4.0, 4.0, 0.0, math.nan]) == 0  # WRONG -> jump
         f = ap.sim.gps.fault
         assert f.kind == GpsFaultKind.JUMP and (f.jump_m, f.jump_bearing_deg) == (12.0, 45.0)
         ap.params.set("SIM_GPS_DRIFT", 0.8)
-        assert ap._inject_failure([4.0, 4.0, 0.0, math.nan]) == 0  # WRONG + drift -> drift
+        assert ap.inject_failure([4.0, 4.0, 0.0, math.nan]) == 0  # WRONG + drift -> drift
         f = ap.sim.gps.fault
         assert f.kind == GpsFaultKind.DRIFT and (f.drift_m_s, f.drift_bearing_deg) == (0.8, 45.0)
-        assert ap._inject_failure([4.0, 5.0, 0.0, math.nan]) == 0
+        assert ap.inject_failure([4.0, 5.0, 0.0, math.nan]) == 0
         assert ap.sim.gps.fault.kind == GpsFaultKind.SLOW and ap.sim.gps.fault.rate_hz == 2.0
         for ftype, kind in (
             (1, "off"),
@@ -488,14 +488,14 @@ def test_inject_failure_reads_its_knobs_from_params():
             (6, "delayed"),
             (7, "intermittent"),
         ):
-            assert ap._inject_failure([4.0, float(ftype), 0.0, math.nan]) == 0
+            assert ap.inject_failure([4.0, float(ftype), 0.0, math.nan]) == 0
             assert ap.sim.gps.fault.kind.value == kind
-        assert ap._inject_failure([4.0, 0.0, 0.0, math.nan]) == 0  # OK clears
+        assert ap.inject_failure([4.0, 0.0, 0.0, math.nan]) == 0  # OK clears
         assert ap.sim.gps.fault is None
-        assert ap._inject_failure([101.0, 1.0, 1.0, math.nan]) == 3  # motors: unsupported
-        assert ap._inject_failure([4.0, 9.0, 0.0, math.nan]) == 3
+        assert ap.inject_failure([101.0, 1.0, 1.0, math.nan]) == 3  # motors: unsupported
+        assert ap.inject_failure([4.0, 9.0, 0.0, math.nan]) == 3
         ap.params.set("SYS_FAILURE_EN", 0)
-        assert ap._inject_failure([4.0, 1.0, 0.0, math.nan]) == 2  # denied, as PX4
+        assert ap.inject_failure([4.0, 1.0, 0.0, math.nan]) == 2  # denied, as PX4
     finally:
         ap.close()
 
