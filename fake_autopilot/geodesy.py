@@ -4,7 +4,13 @@ Exact ECEF round trip: geodetic -> ECEF -> rotation into the origin's NED; back 
 rotation transposed and an iterated latitude (converges to < 1e-12 rad in 4 iterations near
 the surface). Valid everywhere, the poles included (a pole's longitude is 0 by convention, as
 ``atan2(0, 0)``). Checked against pymap3d (the harness's WGS84 library) in the unit tests.
-"""
+
+Why not the harness's converter (``sitl_harness.geo.TrackFrame``, on pymap3d and numpy): the
+fake is the vehicle, and a vehicle knows nothing of the harness that tests it. It must not
+import ``sitl_harness`` (it ships as its own program and stands in for PX4), and it converts
+for every telemetry message in plain floats: 4.5 µs a call here, 276 µs in
+``pymap3d.ned2geodetic`` (measured). The two are kept apart on purpose and agree to 1e-10 deg
+(``tests/unit/test_fake_geodesy.py``)."""
 
 from __future__ import annotations
 
