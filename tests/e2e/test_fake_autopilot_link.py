@@ -117,20 +117,24 @@ def test_a_flood_does_not_starve_the_physics():
                 gcs.sock.sendto(valid if i % 2 else junk[i % 32], gcs.addr)
                 i += 1
 
+        def sim_rate(wall_s: float) -> float:
+            t0_wall, t0_sim = time.monotonic(), latest_sim_ms(gcs)
+            time.sleep(wall_s)
+            t1_sim = latest_sim_ms(gcs)
+            return (t1_sim - t0_sim) / 1000.0 / (time.monotonic() - t0_wall)
+
         try:
             gcs.recv(3.0, "HEARTBEAT")
+            calm = sim_rate(1.0)
             thread = threading.Thread(target=flood, daemon=True)
-            t0_wall, t0_sim = time.monotonic(), latest_sim_ms(gcs)
             thread.start()
-            time.sleep(2.0)
-            t1_sim = latest_sim_ms(gcs)
-            wall = time.monotonic() - t0_wall
+            flooded = sim_rate(2.0)
             stop.set()
             thread.join()
-            rate = (t1_sim - t0_sim) / 1000.0 / wall
-            print(f"flood: sim at {rate:.2f}x")
-            assert rate > 0.4 * SPEED, f"sim ran at {rate:.1f}x under the flood (asked {SPEED}x)"
-            assert ap.alive()
+            print(f"sim rate {calm:.2f}x calm, {flooded:.2f}x flooded")
+            assert flooded > 0.5 * calm, f"sim at {calm:.1f}x calm, {flooded:.1f}x flooded"
+            ack = gcs.command(512, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            assert ack.result == mav.MAV_RESULT_ACCEPTED
         finally:
             stop.set()
             gcs.close()
