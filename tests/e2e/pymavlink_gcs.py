@@ -50,10 +50,20 @@ class Gcs:
             raise AssertionError(f"no {kind} within {wall_s} s")
         return out
 
-    def command(self, cmd: int, *params: float, wall_s: float = 2.0):
+    def command(self, cmd: int, *params: float, wall_s: float = 2.0, resend_s: float = 0.0):
+        """COMMAND_LONG (missing params NaN) and its ACK within ``wall_s``; with ``resend_s``,
+        re-sent that often as a GCS retries (a datagram may be dropped by a full buffer)."""
         p = [*params, *([NAN] * (7 - len(params)))]
-        self.send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-        return self.recv(wall_s, "COMMAND_ACK", lambda m: m.command == cmd)[-1]
+        msg = mav.MAVLink_command_long_message(1, 1, cmd, 0, *p)
+        end = time.monotonic() + wall_s
+        while resend_s > 0 and time.monotonic() + resend_s < end:
+            self.send(msg)
+            try:
+                return self.recv(resend_s, "COMMAND_ACK", lambda m: m.command == cmd)[-1]
+            except AssertionError:
+                continue
+        self.send(msg)
+        return self.recv(end - time.monotonic(), "COMMAND_ACK", lambda m: m.command == cmd)[-1]
 
     def close(self) -> None:
         self.sock.close()

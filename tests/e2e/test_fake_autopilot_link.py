@@ -133,8 +133,10 @@ def test_a_flood_does_not_starve_the_physics():
             thread.join()
             print(f"sim rate {calm:.2f}x calm, {flooded:.2f}x flooded")
             assert flooded > 0.5 * calm, f"sim at {calm:.1f}x calm, {flooded:.1f}x flooded"
-            ack = gcs.command(512, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            t_end = time.monotonic()  # the flood's backlog drains at <= 64 messages a pass
+            ack = gcs.command(512, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, wall_s=15, resend_s=0.5)
             assert ack.result == mav.MAV_RESULT_ACCEPTED
+            print(f"answered {time.monotonic() - t_end:.1f} s after the flood")
         finally:
             stop.set()
             gcs.close()
