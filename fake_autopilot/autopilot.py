@@ -10,6 +10,7 @@ is written, and to HIL_STATE_QUATERNION on request (MAVSDK ``Telemetry.ground_tr
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import random
 import select
@@ -34,6 +35,7 @@ from .simulation import Simulation, quat_to_euler
 from .telemetry import HEARTBEAT_MIN_WALL_HZ, Telemetry
 
 NAN = float("nan")
+log = logging.getLogger(__name__)
 PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
 
 # MAV_CMD
@@ -94,6 +96,7 @@ class AutopilotConfig:
     truth_rate_hz: float = 50.0
     tlog: Path | None = None
     allow_remote: bool = False
+    signing_key: bytes | None = None  # MAVLink 2 signing secret (32 bytes); None = unsigned
     physics_hz: float = 250.0
     exit_after_gcs_loss_s: float = 0.0  # wall seconds; 0 = never (a launcher sets it)
     # Lockstep: sim time advances only when a LOCKSTEP grant arrives (docs/lockstep.md); ``speed``
@@ -133,7 +136,9 @@ class FakeAutopilot:
         self._gps_active: list[tuple[TimelineEntry, GpsFault]] = []
         self._gps_commanded: GpsFault | None = None
         self._next_timeline_s = self._gps_timeline[0].at_s if self._gps_timeline else math.inf
-        self.link = MavlinkLink(self.endpoint, 1, 1, random.Random(config.seed + 1), None, tlog)
+        self.link = MavlinkLink(
+            self.endpoint, 1, 1, random.Random(config.seed + 1), None, tlog, config.signing_key
+        )
         self.link.faults = self._link_faults()
         self.params.on_change(self._param_changed)
         self._stop = threading.Event()
@@ -204,7 +209,8 @@ class FakeAutopilot:
         link = self.link
         try:
             while not self._stop.is_set():
-                select.select([link.sock], [], [], LOCKSTEP_IDLE_WALL_S)
+                if not link.pending:
+                    select.select([link.sock], [], [], LOCKSTEP_IDLE_WALL_S)
                 for msg in link.receive(self.sim.t, bypass=is_grant):
                     if is_grant(msg):
                         self._grant(ls, msg)
@@ -318,10 +324,17 @@ class FakeAutopilot:
         ))  # fmt: skip
 
     def _gcs_gone(self) -> bool:
+        """``exit_after_gcs_loss_s`` wall seconds since the last GCS heartbeat, or since the
+        first call (the start of ``run``) if no GCS was ever heard."""
         limit = self.config.exit_after_gcs_loss_s
-        if limit <= 0 or self._last_gcs_wall is None:
+        if limit <= 0:
             return False
-        return time.monotonic() - self._last_gcs_wall > limit
+        if self._last_gcs_wall is None:
+            self._last_gcs_wall = time.monotonic()
+        if time.monotonic() - self._last_gcs_wall <= limit:
+            return False
+        log.warning("no GCS heartbeat for %g s: exiting", limit)
+        return True
 
     # -- callbacks from the commander ----------------------------------------------------------
     def _status(self, severity: int, text: str) -> None:
@@ -481,7 +494,7 @@ class FakeAutopilot:
                 cmdr.ACCEPTED if self.telemetry.set_interval(int(p[0]), p[1]) else cmdr.UNSUPPORTED
             )
         if cmd == CMD_INJECT_FAILURE:
-            return self._inject_failure(p)
+            return self.inject_failure(p)
         if cmd == CMD_FLIGHTTERMINATION:
             if not c.armed:
                 return cmdr.DENIED
@@ -537,7 +550,9 @@ class FakeAutopilot:
         self._outbox.append(built)
         return None
 
-    def _inject_failure(self, p: list[float]) -> int:
+    def inject_failure(self, p: list[float]) -> int:
+        """MAV_CMD_INJECT_FAILURE with params ``p`` (param1 unit, param2 type, ...): the
+        MAV_RESULT. GPS faults only; their knobs come from the ``SIM_GPS_*`` parameters."""
         if int(self.params["SYS_FAILURE_EN"]) != 1:
             self._status(cmdr.WARNING, "Failure injection denied: SYS_FAILURE_EN is 0")
             return cmdr.DENIED
@@ -618,6 +633,8 @@ class FakeAutopilot:
             return
         m = msg.type_mask
         lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
+        if m & 7 != 7 and not (-90 <= lat <= 90 and -180 <= lon <= 180 and _finite(msg.alt)):
+            return  # not a place on Earth: ignored, the last setpoint stays in force
         c = self.commander
         if msg.coordinate_frame in (
             mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,

@@ -2,16 +2,24 @@
 
 ``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral port and listens on that same port
 (MAVSDK replies to the datagram's source, protocol note §1). ``udpin:HOST:PORT`` binds and
-learns its peer from the first datagram. Faults (loss, latency, jitter, outages) are timed in
-sim seconds and draw from the simulation's seeded generator.
+keeps as its peer the first address that sent a valid MAVLink message; datagrams from other
+addresses are ignored (not parsed, not answered) until the peer has been silent for
+``PEER_TIMEOUT_WALL_S``, so a stray socket cannot steal the downlink. One ``receive`` reads at
+most ``MAX_DATAGRAMS`` datagrams and returns at most ``MAX_MESSAGES`` messages (the rest wait),
+so a flood cannot starve the physics loop. With a signing key, frames go out MAVLink 2 signed
+and unsigned or badly signed frames are refused. Faults (loss, latency, jitter, outages) are
+timed in sim seconds and draw from the simulation's seeded generator.
 """
 
 from __future__ import annotations
 
 import heapq
+import logging
 import random
 import socket
 import struct
+import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +29,13 @@ from .mavlink import mav
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 MAX_DATAGRAM = 1400  # bytes: below a typical MTU, so a datagram never fragments
+MAX_DATAGRAMS = 16  # read per receive(): parsing junk costs ~0.1 ms a datagram
+MAX_MESSAGES = 64  # returned per receive(); more wait for the next call
+# Wall seconds without a valid message before another address may take over the udpin link:
+# the peer's process may be gone (MAVSDK sends a heartbeat every wall second).
+PEER_TIMEOUT_WALL_S = 5.0
+SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink 2 signing timestamps count from 2015-01-01
+log = logging.getLogger(__name__)
 
 
 class LinkError(ValueError):
@@ -142,6 +157,17 @@ class TlogWriter:
         self._f.close()
 
 
+def parse_signing_key(text: str) -> bytes:
+    """A MAVLink 2 signing secret: 64 hex digits (32 bytes). Raises LinkError."""
+    try:
+        key = bytes.fromhex(text.strip())
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise LinkError("signing key must be 64 hex digits (32 bytes)")
+    return key
+
+
 class MavlinkLink:
     """Sends and receives MAVLink 2 frames as sysid/compid of the autopilot."""
 
@@ -153,10 +179,17 @@ class MavlinkLink:
         rng: random.Random | None = None,
         faults: LinkFaults | None = None,
         tlog: TlogWriter | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        if signing_key is not None:
+            # With a key and no allow_unsigned_callback pymavlink refuses unsigned and badly
+            # signed frames (as bad data) and signs every frame it packs.
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
         self.rng = rng or random.Random(0)
         # The uplink draws from its own generator: how much a client sends on the wall clock
         # (heartbeats, re-sends) then cannot change what the downlink loses.
@@ -181,6 +214,10 @@ class MavlinkLink:
         self.sock.setblocking(False)
         self._delayed_out: list[tuple[float, int, bytes]] = []
         self._delayed_in: list[tuple[float, int, Any]] = []  # parsed messages
+        self._backlog: deque[Any] = deque()  # parsed, beyond MAX_MESSAGES of a receive()
+        self._peer_heard_wall = -float("inf")
+        self._ignored_from: set[Any] = set()
+        self.ignored = 0  # datagrams from addresses other than the udpin peer
         self._seq = 0
         self._batch: list[bytes] = []
         self._batch_len = 0
@@ -254,27 +291,34 @@ class MavlinkLink:
 
     # -- receiving ----------------------------------------------------------------------------
     def receive(self, t_sim: float, bypass: Callable[[Any], bool] | None = None) -> list[Any]:
-        """Drain the socket; return parsed messages due by ``t_sim`` (after link faults).
+        """Parsed messages due by ``t_sim`` (after link faults): at most ``MAX_MESSAGES``,
+        from at most ``MAX_DATAGRAMS`` datagrams read now; what is left waits (``pending``).
 
         Messages for which ``bypass`` is true skip the link faults: they are the simulator's
         own interface (lockstep grants), not radio traffic."""
         out: list[Any] = []
-        while True:
+        for _ in range(MAX_DATAGRAMS):
+            if len(self._backlog) + len(out) >= MAX_MESSAGES:
+                break
             try:
                 data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
+            except OSError:  # nothing more (BlockingIOError), or an ICMP error: stop for now
                 break
-            except OSError:
-                break
-            if self.endpoint.mode == "udpin":
-                self.peer = addr
-            for msg in self._parse(data):
+            if not self._accepts(addr):
+                continue
+            for msg in self._parse(data, addr):
                 if bypass is not None and bypass(msg):
                     out.append(self._delivered(msg, t_sim))
                 else:
                     self._through_faults(msg, t_sim, out)
         out.extend(self.release_due(t_sim))
-        return out
+        self._backlog.extend(out)
+        return [self._backlog.popleft() for _ in range(min(MAX_MESSAGES, len(self._backlog)))]
+
+    @property
+    def pending(self) -> bool:
+        """Messages received beyond the last ``receive()``'s share wait for the next one."""
+        return bool(self._backlog)
 
     def _through_faults(self, msg: Any, t_sim: float, out: list[Any]) -> None:
         f = self.faults
@@ -305,11 +349,31 @@ class MavlinkLink:
             self._sendto(heapq.heappop(self._delayed_out)[2])
         return out
 
-    def _parse(self, data: bytes) -> list[Any]:
+    def _accepts(self, addr: Any) -> bool:
+        """udpin: a datagram from the peer, or from anyone while there is no live peer."""
+        if self.endpoint.mode != "udpin" or self.peer is None or addr == self.peer:
+            return True
+        if time.monotonic() - self._peer_heard_wall > PEER_TIMEOUT_WALL_S:
+            return True
+        self.ignored += 1
+        if addr not in self._ignored_from and len(self._ignored_from) < 16:
+            self._ignored_from.add(addr)
+            log.warning("ignoring datagrams from %s: this link's GCS is %s", addr, self.peer)
+        return False
+
+    def _parse(self, data: bytes, addr: Any) -> list[Any]:
+        """The valid MAVLink messages in ``data`` (bad data, unknown ids and, with a signing
+        key, unsigned frames are dropped). In udpin mode their sender is the peer."""
         try:
-            return self.mav.parse_buffer(data) or []
+            msgs = [m for m in self.mav.parse_buffer(data) or [] if m.get_msgId() >= 0]
         except mav.MAVError:
             return []
+        if msgs and self.endpoint.mode == "udpin":
+            if addr != self.peer:
+                log.info("GCS peer: %s", addr)
+                self.peer = addr
+            self._peer_heard_wall = time.monotonic()
+        return msgs
 
     def _delivered(self, msg: Any, t_sim: float) -> Any:
         self.received += 1

@@ -4,64 +4,15 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
-import socket
 import struct
 import time
 
 import pytest
-
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mav
+from pymavlink_gcs import NAN, Gcs, mav
 
 from fake_autopilot.launcher import LaunchOptions, launch
 
-NAN = float("nan")
 SPEED = 10.0
-
-
-class Gcs:
-    """A minimal ground station: sysid 245 / compid 190, like MAVSDK."""
-
-    def __init__(self, port: int) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.settimeout(0.05)
-        self.addr = ("127.0.0.1", port)
-        self.mav = mav.MAVLink(None, srcSystem=245, srcComponent=190)
-        self.mav.robust_parsing = True
-        self.pending: list = []
-
-    def send(self, msg) -> None:
-        self.sock.sendto(msg.pack(self.mav), self.addr)
-
-    def heartbeat(self) -> None:
-        self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
-
-    def recv(self, wall_s: float = 2.0, kind: str | None = None, pred=lambda m: True) -> list:
-        """Every message until ``kind`` matching ``pred`` arrives (it is last), or timeout.
-        Frames after it in the same datagram are kept for the next call."""
-        out, end = [], time.monotonic() + wall_s
-        while time.monotonic() < end:
-            if not self.pending:
-                try:
-                    data = self.sock.recv(65535)
-                except TimeoutError:
-                    self.heartbeat()
-                    continue
-                self.pending.extend(self.mav.parse_buffer(data) or [])
-            while self.pending:
-                m = self.pending.pop(0)
-                out.append(m)
-                if kind and m.get_type() == kind and pred(m):
-                    return out
-        if kind:
-            raise AssertionError(f"no {kind} within {wall_s} s")
-        return out
-
-    def command(self, cmd: int, *params: float, wall_s: float = 2.0):
-        p = [*params, *([NAN] * (7 - len(params)))]
-        self.send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-        return self.recv(wall_s, "COMMAND_ACK", lambda m: m.command == cmd)[-1]
 
 
 @pytest.fixture
@@ -71,7 +22,7 @@ def gcs():
         g.heartbeat()
         g.recv(3.0, "HEARTBEAT")
         yield g
-        g.sock.close()
+        g.close()
 
 
 def test_heartbeat_identity(gcs):
@@ -176,3 +127,32 @@ def test_repeated_failure_injection_leaves_the_fault_in_force(gcs):
     assert inject(1) == ["GPS fault injected: off (MAV_CMD_INJECT_FAILURE)"]
     assert inject(1) == []  # the same again: in force already
     assert inject(2) == ["GPS fault injected: stuck (MAV_CMD_INJECT_FAILURE)"]
+
+
+def test_set_home_at_the_poles(gcs):
+    """DO_SET_HOME at either pole is a place like any other (it used to kill the process)."""
+    gcs.recv(3.0, "HOME_POSITION")
+    for lat in (-90.0, 90.0):
+        ack = gcs.command(179, 0.0, 0.0, 0.0, 0.0, lat, 0.0, 1.0)
+        assert ack.result == mav.MAV_RESULT_ACCEPTED
+        home = gcs.recv(2.0, "HOME_POSITION", lambda m, lat=lat: m.latitude == lat * 1e7)[-1]
+        assert home.altitude == pytest.approx(1000, abs=2)  # mm AMSL
+    ack = gcs.command(179, 0.0, 0.0, 0.0, 0.0, -90.0001, 0.0, 1.0)
+    assert ack.result == mav.MAV_RESULT_DENIED
+
+
+def test_a_global_setpoint_off_the_earth_is_ignored(gcs):
+    """SET_POSITION_TARGET_GLOBAL_INT at latitude 214.7 deg (int32 max) is no setpoint: the
+    switch to Offboard that needs a fresh one is refused; a valid one lets it through."""
+    gcs.recv(3.0, "GLOBAL_POSITION_INT")
+
+    def setpoint(lat_int: int):
+        return mav.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, mav.MAV_FRAME_GLOBAL_INT, 0b110111111000, lat_int, 85455940, 500.0,
+            *[0.0] * 8,
+        )  # fmt: skip
+
+    gcs.send(setpoint(2**31 - 1))
+    assert gcs.command(176, 1.0, 6.0).result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    gcs.send(setpoint(473977420))
+    assert gcs.command(176, 1.0, 6.0).result == mav.MAV_RESULT_ACCEPTED

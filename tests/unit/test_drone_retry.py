@@ -35,7 +35,7 @@ class Request:
 
 
 def _heard_drone() -> tuple[Drone, list[tuple[float, str]]]:
-    d = Drone(speed_hint=10.0)
+    d = Drone(sim_speed=10.0)
     d.clock.observe(100.0, time.monotonic())  # a timestamp just arrived: the vehicle is heard
     retries: list[tuple[float, str]] = []
     d.on_command_retry = lambda t, what: retries.append((t, what))
