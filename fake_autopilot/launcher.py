@@ -97,7 +97,7 @@ def command_line(opts: LaunchOptions, faults_path: Path | None) -> list[str]:
            "--exit-after-gcs-loss", repr(opts.exit_after_gcs_loss_s),
            "--log-level", opts.log_level]  # fmt: skip
     if opts.home:
-        cmd += ["--home", ",".join(repr(float(x)) for x in opts.home)]
+        cmd += ["--home=" + ",".join(repr(float(x)) for x in opts.home)]  # -33.9 is data
     for k, v in opts.params.items():
         cmd += ["--param", f"{k}={v!r}"]
     if opts.truth_log:

@@ -457,8 +457,10 @@ def summary_lines(summary: dict[str, Any], run_dir: Path) -> list[str]:
         lines.append(
             f"           cross-track RMSE {_fmt(m.get('cross_track_rmse_m'), '.3f', ' m')}, max "
             f"{_fmt(m.get('cross_track_max_m'), '.3f', ' m')}; RMSE La "
-            f"{_fmt(m.get('rmse_la_time_deg'), '.2e')} deg, Lo "
-            f"{_fmt(m.get('rmse_lo_time_deg'), '.2e')} deg (time pairing)"
+            f"{_fmt(m.get('rmse_la_time_deg'), '.2e')} deg "
+            f"({_fmt(m.get('rmse_la_time_m'), '.3f', ' m')}), Lo "
+            f"{_fmt(m.get('rmse_lo_time_deg'), '.2e')} deg "
+            f"({_fmt(m.get('rmse_lo_time_m'), '.3f', ' m')}) (time pairing)"
         )
         lines.append(
             f"           max roll {_fmt(m.get('max_roll_deg'), '.1f', ' deg')}, max pitch "

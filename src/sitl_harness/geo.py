@@ -2,9 +2,11 @@
 
 Two families live here:
 
-* ``eq2_*`` ... ``eq6_*``: the paper's formulas (2)-(6) exactly as printed (eq. (6) with the
-  parenthesis moved, see ``docs/guidance-law.md`` §5). They are kept for comparison with Table I;
-  (4) is a spherical equirectangular distance with ``Er = 6378137 m`` and (6) is in degrees.
+* ``eq2_*`` ... ``eq6_*``: the paper's formulas (2)-(6) as printed (eq. (6) with the
+  parenthesis moved, see ``docs/guidance-law.md`` §5), with one change so they hold anywhere on
+  Earth: the longitude difference ``lo2 - lo1`` is wrapped to (-180, 180] (the short way round,
+  across the antimeridian). They are kept for comparison with Table I; (4) is a spherical
+  equirectangular distance with ``Er = 6378137 m`` and (6) is in degrees.
 * :class:`TrackFrame`: a WGS84 local tangent plane (NED) about A1, used for everything that flies
   or is measured. Along-track is measured from A1 toward A2, cross-track is positive to the
   right of A1->A2 (note §1).
@@ -31,6 +33,7 @@ __all__ = [
     "eq4_distance",
     "eq5_track_angle",
     "eq6_cross_track",
+    "wrap_180",
     "wrap_pi",
 ]
 
@@ -67,24 +70,45 @@ def wrap_pi(angle: float | np.ndarray) -> float | np.ndarray:
     return math.pi if w <= -math.pi else w
 
 
+@overload
+def wrap_180(deg: float) -> float: ...
+@overload
+def wrap_180(deg: np.ndarray) -> np.ndarray: ...
+def wrap_180(deg: float | np.ndarray) -> float | np.ndarray:
+    """Wrap an angle or angle difference (deg) to (-180, 180]: ``179.9 - (-179.9)`` -> -0.2."""
+    if isinstance(deg, np.ndarray):
+        w = np.remainder(deg + 180.0, 360.0) - 180.0  # [-180, 180)
+        return np.where(w <= -180.0, w + 360.0, w)
+    w = math.remainder(float(deg), 360.0)  # [-180, 180]
+    return 180.0 if w <= -180.0 else w
+
+
 # --------------------------------------------------------------------------------------------
 # The paper's formulas (2)-(6)
 # --------------------------------------------------------------------------------------------
 
 
 def eq2_deltas(a1: GeoPoint, a2: GeoPoint) -> tuple[float, float]:
-    """Eq. (2): ``(dla, dlo) = (la2 - la1, lo2 - lo1)`` in degrees."""
-    return a2.lat_deg - a1.lat_deg, a2.lon_deg - a1.lon_deg
+    """Eq. (2): ``(dla, dlo) = (la2 - la1, lo2 - lo1)`` in degrees, ``dlo`` wrapped to
+    (-180, 180] (the short way round, so a line across the antimeridian stays short)."""
+    return a2.lat_deg - a1.lat_deg, wrap_180(a2.lon_deg - a1.lon_deg)
+
+
+def _lon_near(lon_deg: float, ref_deg: float) -> float:
+    """``lon_deg`` shifted by whole turns to within 180 deg of ``ref_deg`` (unwrapped)."""
+    return ref_deg + wrap_180(lon_deg - ref_deg)
 
 
 def eq2_line_coefficients(a1: GeoPoint, a2: GeoPoint) -> tuple[float, float, float]:
     """Eq. (2): line coefficients ``a = lo2 - lo1``, ``b = la2 - la1``, ``c = la2 lo1 - la1 lo2``.
 
-    In the raw-degree plane ``x = la``, ``y = lo`` the line A1A2 is ``a x - b y + c = 0``.
+    In the raw-degree plane ``x = la``, ``y = lo`` the line A1A2 is ``a x - b y + c = 0``;
+    ``lo2`` is taken within 180 deg of ``lo1`` (see :func:`eq2_deltas`).
     """
-    a = a2.lon_deg - a1.lon_deg
+    lo2 = _lon_near(a2.lon_deg, a1.lon_deg)
+    a = lo2 - a1.lon_deg
     b = a2.lat_deg - a1.lat_deg
-    c = a2.lat_deg * a1.lon_deg - a1.lat_deg * a2.lon_deg
+    c = a2.lat_deg * a1.lon_deg - a1.lat_deg * lo2
     return a, b, c
 
 
@@ -118,9 +142,10 @@ def eq5_track_angle(a1: GeoPoint, a2: GeoPoint) -> float:
 def eq6_cross_track(a1: GeoPoint, a2: GeoPoint, q: GeoPoint) -> float:
     """Eq. (6), parenthesis moved (note §5): ``l = -((a x_u + c)/b - y_u) cos(theta_t)``.
 
-    ``x_u = q.lat_deg``, ``y_u = q.lon_deg``. The result is the signed perpendicular distance
-    from Q to A1A2 in the raw-degree plane, positive to the right of A1->A2, in **degrees**
-    (lat- and lon-degrees mixed). Raises ``ValueError`` for an east-west line (``b = 0``).
+    ``x_u = q.lat_deg``, ``y_u = q.lon_deg`` (taken within 180 deg of ``lo1``). The result is
+    the signed perpendicular distance from Q to A1A2 in the raw-degree plane, positive to the
+    right of A1->A2, in **degrees** (lat- and lon-degrees mixed). Raises ``ValueError`` for an
+    east-west line (``b = 0``).
     """
     a, b, c = eq2_line_coefficients(a1, a2)
     if b == 0.0:
@@ -129,7 +154,8 @@ def eq6_cross_track(a1: GeoPoint, a2: GeoPoint, q: GeoPoint) -> float:
             "and is undefined; use TrackFrame.track() instead"
         )
     theta_t = eq5_track_angle(a1, a2)
-    return -((a * q.lat_deg + c) / b - q.lon_deg) * math.cos(theta_t)
+    y_u = _lon_near(q.lon_deg, a1.lon_deg)
+    return -((a * q.lat_deg + c) / b - y_u) * math.cos(theta_t)
 
 
 # --------------------------------------------------------------------------------------------
@@ -222,6 +248,15 @@ class TrackFrame:
     def a2_ne(self) -> tuple[float, float]:
         """(north, east) of A2 in the frame (m)."""
         return self._ne2
+
+    def nearest_pole(self) -> tuple[str, float]:
+        """(``"north"`` | ``"south"``, horizontal distance in m) of the pole of A1's hemisphere
+        from the segment A1A2, measured in the tangent plane (exact enough where it matters:
+        near the pole; far from it the distance is only known to be large)."""
+        name, lat = ("north", 90.0) if self.a1.lat_deg >= 0.0 else ("south", -90.0)
+        n, e, _ = self.to_ned(lat, 0.0, self.a1.alt_m)
+        along, cross = self.track(n, e)
+        return name, math.hypot(along - min(max(along, 0.0), self.length_m), cross)
 
     # --- conversions -----------------------------------------------------------------------
 

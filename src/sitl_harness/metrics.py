@@ -22,7 +22,12 @@ pairings are provided and both are reported:
 * **foot**-point pairing (``*_foot``): each sample is paired with its closest point on the segment
   A1A2. Only the cross-track error remains, so for a north-south line RMSE La is ~0.
 
-``rmse_la_*_deg`` / ``rmse_lo_*_deg`` are eq. (27) on latitude / longitude in degrees.
+``rmse_la_*_deg`` / ``rmse_lo_*_deg`` are eq. (27) on latitude / longitude in degrees (the
+longitude differences wrapped to (-180, 180], so a flight across the antimeridian scores its
+real error, not 360 deg). ``rmse_la_*_m`` / ``rmse_lo_*_m`` are the same pairings in metres: the
+north / east components of the error in the tangent plane about A1. Degrees of longitude mislead
+away from the equator (a degree is 111 km at 0 N, 9.7 km at 85 N, 0 at the pole); the metres
+do not.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from .geo import GeoPoint, TrackFrame, eq4_distance
+from .geo import GeoPoint, TrackFrame, eq4_distance, wrap_180
 
 __all__ = [
     "FlightMetrics",
@@ -58,15 +63,20 @@ def orbital_error(actual_m: float, setting_m: float) -> float:
     return (actual_m - setting_m) / actual_m
 
 
-def rmse(set_values: np.ndarray, actual_values: np.ndarray) -> float:
-    """Eq. (27): ``sqrt(1/n sum (tau_a - lambda_a)^2)``, ``tau`` set, ``lambda`` actual."""
+def rmse(set_values: np.ndarray, actual_values: np.ndarray, *, degrees: bool = False) -> float:
+    """Eq. (27): ``sqrt(1/n sum (tau_a - lambda_a)^2)``, ``tau`` set, ``lambda`` actual.
+
+    ``degrees=True``: the values are angles in degrees (longitudes) and each difference is
+    wrapped to (-180, 180] first (179.9 and -179.9 are 0.2 apart).
+    """
     s = np.asarray(set_values, dtype=float)
     a = np.asarray(actual_values, dtype=float)
     if s.shape != a.shape:
         raise ValueError(f"rmse: shapes differ: {s.shape} vs {a.shape}")
     if s.size == 0:
         raise ValueError("rmse: no pairs")
-    return float(np.sqrt(np.mean((s - a) ** 2)))
+    diff = wrap_180(s - a) if degrees else s - a
+    return float(np.sqrt(np.mean(diff**2)))
 
 
 def foot_point_pairing(
@@ -98,7 +108,7 @@ def stage_durations(stage_times: Mapping[str, float], t_end: float) -> dict[str,
 
 @dataclass
 class FlightMetrics:
-    """Metrics of one flight. Lengths in m, angles in deg, RMSE La/Lo in deg, times in s.
+    """Metrics of one flight. Lengths in m, angles in deg, RMSE La/Lo in deg and m, times in s.
 
     ``None`` means "not computable" (e.g. no tracking samples). See the module docstring for the
     definitions of the distances and the two eq. (27) pairings.
@@ -120,6 +130,10 @@ class FlightMetrics:
     rmse_lo_time_deg: float | None
     rmse_la_foot_deg: float | None
     rmse_lo_foot_deg: float | None
+    rmse_la_time_m: float | None
+    rmse_lo_time_m: float | None
+    rmse_la_foot_m: float | None
+    rmse_lo_foot_m: float | None
     rmse_along_time_m: float | None
     cross_track_rmse_m: float | None
     cross_track_max_m: float | None
@@ -207,6 +221,10 @@ def compute_metrics(
         rmse_lo_time_deg=None,
         rmse_la_foot_deg=None,
         rmse_lo_foot_deg=None,
+        rmse_la_time_m=None,
+        rmse_lo_time_m=None,
+        rmse_la_foot_m=None,
+        rmse_lo_foot_m=None,
         rmse_along_time_m=None,
         cross_track_rmse_m=None,
         cross_track_max_m=None,
@@ -236,7 +254,9 @@ def compute_metrics(
             ref_along = np.clip(v_ref * (tk - tk[0]), 0.0, frame.length_m)
             res.update(
                 rmse_la_time_deg=rmse(slat, lak),
-                rmse_lo_time_deg=rmse(slon, lok),
+                rmse_lo_time_deg=rmse(slon, lok, degrees=True),
+                rmse_la_time_m=rmse(sn, nk),
+                rmse_lo_time_m=rmse(se, ek),
                 rmse_along_time_m=rmse(ref_along, ak),
             )
         # eq. (27), foot-point pairing
@@ -246,7 +266,9 @@ def compute_metrics(
         tilt = np.arccos(np.clip(np.cos(roll[mask]) * np.cos(pitch[mask]), -1.0, 1.0))
         res.update(
             rmse_la_foot_deg=rmse(flat, lak),
-            rmse_lo_foot_deg=rmse(flon, lok),
+            rmse_lo_foot_deg=rmse(flon, lok, degrees=True),
+            rmse_la_foot_m=rmse(fn_, nk),
+            rmse_lo_foot_m=rmse(fe_, ek),
             cross_track_rmse_m=float(np.sqrt(np.mean(ck**2))),
             cross_track_max_m=float(abs_c.max()),
             cross_track_p95_m=float(np.percentile(abs_c, 95)),

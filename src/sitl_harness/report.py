@@ -30,7 +30,9 @@ _PAIRING_NOTE = (
     "RMSE La/Lo: eq. (27) on latitude/longitude (deg). 'time': each tracking sample paired with "
     "a reference point leaving A1 at tracking start and moving along A1->A2 at the nominal speed "
     "(captures the along-track lag, which for these north-south lines is La). 'foot': paired with "
-    "the closest point of A1A2 (cross-track only, La ~ 0). The paper does not state its pairing."
+    "the closest point of A1A2 (cross-track only, La ~ 0). The paper does not state its pairing. "
+    "'m': the same RMSE in metres, north (La) and east (Lo) in the tangent plane at A1; degrees "
+    "of longitude mislead away from the equator, metres do not."
 )
 _DIST_NOTE = (
     "D eq.(4): setting distance recomputed from the row's coordinates with eq. (4) "
@@ -176,9 +178,13 @@ def _main_table(data: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]
         "RMSE La paper",
         "La run time",
         "La run foot",
+        "La time m",
+        "La foot m",
         "RMSE Lo paper",
         "Lo run time",
         "Lo run foot",
+        "Lo time m",
+        "Lo foot m",
     ]
     body = []
     for r in data:
@@ -196,9 +202,13 @@ def _main_table(data: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]
                 _fmt(p["rmse_la_deg"], "deg_e"),
                 _fmt(m.get("rmse_la_time_deg"), "deg_e"),
                 _fmt(m.get("rmse_la_foot_deg"), "deg_e"),
+                _fmt(m.get("rmse_la_time_m"), "m"),
+                _fmt(m.get("rmse_la_foot_m"), "m"),
                 _fmt(p["rmse_lo_deg"], "deg_e"),
                 _fmt(m.get("rmse_lo_time_deg"), "deg_e"),
                 _fmt(m.get("rmse_lo_foot_deg"), "deg_e"),
+                _fmt(m.get("rmse_lo_time_m"), "m"),
+                _fmt(m.get("rmse_lo_foot_m"), "m"),
             ]
         )
     return header, body

@@ -51,6 +51,10 @@ STAGES = ("connect", "ready", "arm", "takeoff", "climb", "offboard", "track", "h
 ALTITUDE_CEILING_M = 120.0
 MAX_SPEED_M_S = 12.0
 MIN_LINE_LENGTH_M = 1.0
+POLE_KEEP_OUT_M = 1000.0
+"""A line passing closer than this to a pole is refused: north and longitude are undefined at
+the pole, so neither the local frame of the vehicle nor Table I's degrees mean anything there.
+Everywhere else (high latitudes, the antimeridian, both hemispheres) is flown and scored."""
 
 
 class ScenarioError(ValueError):
@@ -492,10 +496,17 @@ def parse_scenario(raw: Mapping[str, Any], label: str, source: Path | None = Non
     a1, a2 = t["paper"]["a1"], t["paper"]["a2"]
     if a1 == a2:
         raise ScenarioError(f"{label}: paper.a2: must differ from paper.a1, both are {list(a1)}")
-    length = TrackFrame(GeoPoint(*a1), GeoPoint(*a2)).length_m
-    if length < MIN_LINE_LENGTH_M:
+    frame = TrackFrame(GeoPoint(*a1), GeoPoint(*a2))
+    if frame.length_m < MIN_LINE_LENGTH_M:
         raise ScenarioError(
-            f"{label}: paper.a2: A1->A2 is {length:.3f} m long, must be >= {MIN_LINE_LENGTH_M:g} m"
+            f"{label}: paper.a2: A1->A2 is {frame.length_m:.3f} m long, must be >= "
+            f"{MIN_LINE_LENGTH_M:g} m"
+        )
+    pole, pole_m = frame.nearest_pole()
+    if pole_m < POLE_KEEP_OUT_M:
+        raise ScenarioError(
+            f"{label}: paper: A1->A2 passes {pole_m:.0f} m from the {pole} pole; lines within "
+            f"{POLE_KEEP_OUT_M:g} m of a pole are refused (north and longitude are undefined there)"
         )
 
     mission = MissionConfig(**{**t["mission"], "control": ControlMode(t["mission"]["control"])})

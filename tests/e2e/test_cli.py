@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from geographiclib.geodesic import Geodesic
 from matplotlib.image import imread
 from pymavlink import mavutil
 
@@ -272,6 +273,76 @@ def test_scenario_run_all_prints_table_i_and_report_reads_the_runs(tmp_path: Pat
     assert md.stdout.count("| flight_test_") == 4  # two rows in each of the two tables
     txt = run_cli("report", "runs/paper/flight_test_3", cwd=tmp_path)
     assert txt.returncode == 0 and "flight_test_3" in txt.stdout
+
+
+# --- anywhere on Earth --------------------------------------------------------------------------
+
+WGS84 = Geodesic.WGS84
+SPHERE = Geodesic(6378137.0, 0.0)  # eq. (4)'s sphere: for lines of metres eq. (4) is its geodesic
+
+
+def _rest_point(cols: dict[str, np.ndarray], stages: list[str]) -> tuple[float, float]:
+    """The true position at the end of the hold at A2 (where the vehicle came to rest)."""
+    hold = [i for i, st in enumerate(stages) if st == "hold" and np.isfinite(cols["true_lat"][i])]
+    assert len(hold) > 5, "no hold rows"
+    return float(cols["true_lat"][hold[-1]]), float(cols["true_lon"][hold[-1]])
+
+
+def test_fly_south_of_the_equator(tmp_path: Path):
+    """``--from -33.86,151.21`` is a value, and the fake launches and flies there (the launcher
+    used to pass ``--home -33.86,...`` as two words: 'expected one argument' at connect)."""
+    a1, a2 = (-33.86, 151.21), (-33.86015, 151.21)
+    proc = run_cli("fly", "--from", f"{a1[0]},{a1[1]}", "--to", f"{a2[0]},{a2[1]}",
+                   "--sim-speed", "10", "--seed", "2", "--out", "south", "--json",
+                   cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    assert s["outcome"] == "completed", s["reason"]
+    _, cols, stages = read_table(tmp_path / "south" / "table.csv")
+    lat = cols["true_lat"][np.isfinite(cols["true_lat"])]
+    assert lat.size > 100 and lat.max() < -33.8599  # the vehicle really flew south of the equator
+    lat_r, lon_r = _rest_point(cols, stages)
+    rest_to_a2 = WGS84.Inverse(lat_r, lon_r, *a2)["s12"]
+    assert rest_to_a2 < 0.5, rest_to_a2
+    m = s["metrics_truth"]
+    length = WGS84.Inverse(*a1, *a2)["s12"]
+    assert m["setting_distance_wgs84_m"] == pytest.approx(length, abs=1e-3)
+    assert m["setting_distance_m"] == pytest.approx(SPHERE.Inverse(*a1, *a2)["s12"], abs=1e-3)
+    assert m["final_error_m"] == pytest.approx(rest_to_a2, abs=0.1)
+
+
+def test_scenario_file_across_the_antimeridian_flies_and_scores_right(tmp_path: Path):
+    """A scenario file south of the equator whose line crosses 180 deg (Fiji): it flies, and
+    D, the orbital error and RMSE Lo are the short way round (they were 40,075 km and 253 deg)."""
+    a1, a2 = (-16.5, 179.99995), (-16.5002, -179.99993)
+    good = (Path(__file__).resolve().parents[2] / "scenarios" / "flight_test_2.toml").read_text()
+    text = re.sub(r"(?m)^a1 = .*$", f"a1 = [{a1[0]}, {a1[1]}]", good)
+    text = re.sub(r"(?m)^a2 = .*$", f"a2 = [{a2[0]}, {a2[1]}]", text)
+    text = text.replace('name = "flight_test_2"', 'name = "fiji"')
+    (tmp_path / "fiji.toml").write_text(text)
+    proc = run_cli("scenario", "run", "fiji.toml", "--sim-speed", "10", "--out", "runs",
+                   "--json", "--no-plots", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)["runs"][0]
+    assert s["outcome"] == "completed", s["reason"]
+    _, cols, stages = read_table(tmp_path / "runs" / "fiji" / "table.csv")
+    lon = cols["true_lon"][np.isfinite(cols["true_lon"])]
+    assert lon.max() > 179.99994 and lon.min() < -179.99992  # it really crossed 180 deg
+    lat_r, lon_r = _rest_point(cols, stages)
+    m = s["metrics_truth"]
+    setting = SPHERE.Inverse(*a1, *a2)["s12"]
+    actual = SPHERE.Inverse(*a1, lat_r, lon_r)["s12"]
+    assert 20.0 < setting < 30.0
+    assert m["setting_distance_m"] == pytest.approx(setting, abs=1e-3)
+    assert m["setting_distance_wgs84_m"] == pytest.approx(WGS84.Inverse(*a1, *a2)["s12"], abs=1e-3)
+    assert m["actual_distance_m"] == pytest.approx(actual, abs=0.1)
+    assert m["orbital_error_pct"] == pytest.approx(100 * (actual - setting) / actual, abs=0.5)
+    # RMSE in degrees and in metres: a flight metres off its reference is never 1e-3 deg off
+    assert m["rmse_lo_time_deg"] < 1e-4 and m["rmse_lo_foot_deg"] < 1e-5
+    assert 0 < m["rmse_lo_foot_m"] < 0.5 and 0 < m["rmse_lo_time_m"] < 5.0
+    # the metre figure is the degree figure times the metres of one degree of longitude here
+    m_per_deg_lon = WGS84.Inverse(a1[0], 0.0, a1[0], 1e-5)["s12"] / 1e-5
+    assert m["rmse_lo_foot_m"] == pytest.approx(m["rmse_lo_foot_deg"] * m_per_deg_lon, rel=0.05)
 
 
 # --- bad input ----------------------------------------------------------------------------------

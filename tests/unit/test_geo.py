@@ -21,6 +21,7 @@ from sitl_harness.geo import (
     eq4_distance,
     eq5_track_angle,
     eq6_cross_track,
+    wrap_180,
     wrap_pi,
 )
 
@@ -34,8 +35,13 @@ A2 = {
     5: GeoPoint(10.250394283607, 105.961755744337),
 }
 PRINTED_D = {1: 15.504, 2: 15.814, 3: 16.791, 4: 16.769, 5: 16.889}
-# Note §6: tests 1 and 3 do not follow from their coordinates; eq. (4) gives these (to the mm).
-EQ4_ROUNDED_1_3 = {1: 15.157, 3: 16.530}
+# Eq. (4) is an equirectangular distance on the sphere of radius Er: for lines of metres it is
+# the great-circle distance on that sphere, computed independently here by geographiclib.
+SPHERE = Geodesic(EARTH_RADIUS_M, 0.0)
+
+
+def sphere_distance(p: GeoPoint, q: GeoPoint) -> float:
+    return SPHERE.Inverse(p.lat_deg, p.lon_deg, q.lat_deg, q.lon_deg)["s12"]
 
 
 @pytest.mark.parametrize("test_no", [2, 4, 5])
@@ -47,9 +53,92 @@ def test_eq4_reproduces_printed_setting_distance_truncated(test_no: int) -> None
 
 @pytest.mark.parametrize("test_no", [1, 3])
 def test_eq4_on_inconsistent_rows(test_no: int) -> None:
+    # Note §6: tests 1 and 3 do not follow from their coordinates.
     d = eq4_distance(A1, A2[test_no])
-    assert abs(d - EQ4_ROUNDED_1_3[test_no]) <= 5e-4
+    assert abs(d - sphere_distance(A1, A2[test_no])) <= 1e-6
     assert abs(d - PRINTED_D[test_no]) > 0.2  # the printed value is not eq. (4)
+
+
+@pytest.mark.parametrize("test_no", [1, 2, 3, 4, 5])
+def test_eq4_is_the_great_circle_distance_on_its_sphere(test_no: int) -> None:
+    assert eq4_distance(A1, A2[test_no]) == pytest.approx(
+        sphere_distance(A1, A2[test_no]), abs=1e-6
+    )
+
+
+# --- anywhere on Earth ---------------------------------------------------------------------------
+
+# Lines across the antimeridian, both hemispheres (as (a1, a2)), a few tens of metres long.
+ACROSS_180 = [
+    (GeoPoint(0.0, 179.99999), GeoPoint(0.0, -179.99999)),
+    (GeoPoint(-16.5, 179.99995), GeoPoint(-16.5002, -179.99993)),
+    (GeoPoint(65.0, -179.9998), GeoPoint(65.0001, 179.9998)),
+    (GeoPoint(-45.0, -179.99999), GeoPoint(-45.0003, 179.99998)),
+]
+
+
+def test_wrap_180() -> None:
+    assert wrap_180(180.0) == 180.0 and wrap_180(-180.0) == 180.0
+    assert wrap_180(-359.99998) == pytest.approx(0.00002, abs=1e-12)
+    assert wrap_180(359.0) == pytest.approx(-1.0) and wrap_180(-0.5) == -0.5
+    vals = np.array([180.0, -180.0, 540.0, 0.1, -359.5, 1000.0])
+    arr = wrap_180(vals)
+    assert isinstance(arr, np.ndarray)
+    assert np.all(arr > -180.0) and np.all(arr <= 180.0) and arr[1] == 180.0
+    assert np.allclose(np.cos(np.radians(arr)), np.cos(np.radians(vals)))
+    assert np.allclose(np.sin(np.radians(arr)), np.sin(np.radians(vals)))
+
+
+@pytest.mark.parametrize("a1, a2", ACROSS_180)
+def test_eq2_eq4_across_the_antimeridian(a1: GeoPoint, a2: GeoPoint) -> None:
+    _, dlo = eq2_deltas(a1, a2)
+    assert abs(dlo) < 1e-3  # the short way round, not ~360 deg
+    assert eq4_distance(a1, a2) == pytest.approx(sphere_distance(a1, a2), abs=1e-4)
+    # eq. (5): the bearing sign follows the short way (east when A2's longitude is just past -180)
+    g = Geodesic.WGS84.Inverse(a1.lat_deg, a1.lon_deg, a2.lat_deg, a2.lon_deg)
+    assert math.copysign(1.0, eq5_track_angle(a1, a2)) == math.copysign(1.0, g["azi1"])
+
+
+@pytest.mark.parametrize("a1, a2", ACROSS_180)
+def test_frame_across_the_antimeridian_against_geodesic(a1: GeoPoint, a2: GeoPoint) -> None:
+    frame = TrackFrame(a1, a2)
+    g = Geodesic.WGS84.Inverse(a1.lat_deg, a1.lon_deg, a2.lat_deg, a2.lon_deg)
+    assert abs(frame.length_m - g["s12"]) < 1e-6
+    assert abs(wrap_pi(frame.bearing_rad - math.radians(g["azi1"]))) < 1e-6
+
+
+def test_eq6_across_the_antimeridian() -> None:
+    a1, a2 = GeoPoint(-16.5, 179.99999), GeoPoint(-16.5002, 179.99999)  # due south along 180
+    a, b, c = eq2_line_coefficients(a1, a2)
+    for p in (a1, a2):
+        assert abs(a * p.lat_deg - b * p.lon_deg + c) < 1e-10
+    # A point 2.1 m east of the line, across 180 deg: right of a southward line is west, so < 0
+    q = GeoPoint(-16.5001, -179.99999)
+    m_per_deg = Geodesic.WGS84.Inverse(q.lat_deg, 0.0, q.lat_deg, 1e-5)["s12"] / 1e-5
+    east_m = Geodesic.WGS84.Inverse(q.lat_deg, 179.99999, q.lat_deg, q.lon_deg)["s12"]
+    assert eq6_cross_track(a1, a2, q) * m_per_deg == pytest.approx(-east_m, rel=1e-3)
+
+
+@pytest.mark.parametrize(
+    "a1, a2",
+    [
+        (GeoPoint(89.99, 0.0), GeoPoint(89.99, 90.0)),
+        (GeoPoint(-89.5, 10.0), GeoPoint(-89.5, 12.0)),
+        (GeoPoint(88.0, -179.99), GeoPoint(88.0001, 179.99)),
+    ],
+)
+def test_nearest_pole_against_geodesic(a1: GeoPoint, a2: GeoPoint) -> None:
+    frame = TrackFrame(a1, a2)
+    pole_lat = 90.0 if a1.lat_deg > 0 else -90.0
+    # the nearest point of the segment to the pole, by sampling it with geographiclib
+    line = Geodesic.WGS84.InverseLine(a1.lat_deg, a1.lon_deg, a2.lat_deg, a2.lon_deg)
+    best = min(
+        Geodesic.WGS84.Inverse(pole_lat, 0.0, p["lat2"], p["lon2"])["s12"]
+        for p in (line.Position(line.s13 * k / 2000) for k in range(2001))
+    )
+    name, dist = frame.nearest_pole()
+    assert name == ("north" if pole_lat > 0 else "south")
+    assert dist == pytest.approx(best, rel=2e-3)
 
 
 def test_eq2_eq3_by_hand() -> None:

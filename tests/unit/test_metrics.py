@@ -7,8 +7,9 @@ import math
 
 import numpy as np
 import pytest
+from geographiclib.geodesic import Geodesic
 
-from sitl_harness.geo import GeoPoint, TrackFrame, eq4_distance
+from sitl_harness.geo import EARTH_RADIUS_M, GeoPoint, TrackFrame, eq4_distance
 from sitl_harness.metrics import (
     compute_metrics,
     foot_point_pairing,
@@ -111,9 +112,13 @@ def test_compute_metrics_cross_offset_and_lag() -> None:
     assert m.actual_distance_m == pytest.approx(
         eq4_distance(A1, GeoPoint(lat[-1], lon[-1])), rel=1e-12
     )
-    assert m.orbital_error_pct == pytest.approx(
-        100 * (m.actual_distance_m - m.setting_distance_m) / m.actual_distance_m
-    )
+    # orbital error from eq. (4)'s distances computed independently: eq. (4) is, for lines of
+    # metres, the great-circle distance on its sphere of radius Er (geographiclib)
+    sphere = Geodesic(EARTH_RADIUS_M, 0.0)
+    setting = sphere.Inverse(A1.lat_deg, A1.lon_deg, A2_TEST2.lat_deg, A2_TEST2.lon_deg)["s12"]
+    actual = sphere.Inverse(A1.lat_deg, A1.lon_deg, lat[-1], lon[-1])["s12"]
+    assert m.orbital_error_pct == pytest.approx(100 * (actual - setting) / actual, abs=1e-5)
+    assert m.orbital_error_pct == pytest.approx(1.25, abs=0.02)  # 0.2 m past A2 on a 15.8 m line
     # cross-track statistics
     assert m.cross_track_rmse_m == pytest.approx(off, abs=1e-8)
     assert m.cross_track_max_m == pytest.approx(off, abs=1e-8)
@@ -126,6 +131,10 @@ def test_compute_metrics_cross_offset_and_lag() -> None:
     assert m.rmse_la_foot_deg < 1e-8
     m_per_deg_lon = 111_320.0 * math.cos(math.radians(A1.lat_deg))
     assert m.rmse_lo_foot_deg == pytest.approx(off / m_per_deg_lon, rel=0.01)
+    # the same in metres: north (La) and east (Lo) components in the tangent plane
+    assert m.rmse_la_foot_m < 1e-4 and m.rmse_lo_foot_m == pytest.approx(off, rel=1e-3)
+    assert m.rmse_la_time_m == pytest.approx(lag, rel=0.05)
+    assert m.rmse_lo_time_m == pytest.approx(off, rel=0.01)  # the cross offset, as foot
     # attitude (Fig. 7)
     assert m.max_roll_deg == pytest.approx(math.degrees(0.1))
     assert m.max_pitch_deg == 0.0
@@ -189,3 +198,60 @@ def test_compute_metrics_rejects_mismatched_arrays() -> None:
             frame, t, np.zeros(4), np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(5),
             np.ones(5, bool), A1.lat_deg, A1.lon_deg,
         )  # fmt: skip
+
+
+def test_rmse_of_longitudes_wraps_the_differences() -> None:
+    assert rmse(np.array([179.99999]), np.array([-179.99999]), degrees=True) == pytest.approx(
+        2e-5, abs=1e-12
+    )
+    assert rmse(np.array([-180.0, 180.0]), np.array([180.0, -180.0]), degrees=True) == 0.0
+    assert rmse(np.array([10.0]), np.array([-350.0]), degrees=True) == pytest.approx(0.0, abs=1e-12)
+
+
+def _metres_per_degree(lat: float) -> tuple[float, float]:
+    """(metres per degree of latitude, of longitude) at ``lat`` (geographiclib)."""
+    d = 1e-6
+    g = Geodesic.WGS84
+    return (g.Inverse(lat - d / 2, 0.0, lat + d / 2, 0.0)["s12"] / d,
+            g.Inverse(lat, 0.0, lat, d)["s12"] / d)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "a1, a2",
+    [
+        (GeoPoint(0.0, 179.9999), GeoPoint(0.00015, -179.9999)),  # north-east across 180
+        (GeoPoint(-16.5, -179.99995), GeoPoint(-16.5002, 179.99993)),  # south-west across 180
+        (GeoPoint(89.5, 30.0), GeoPoint(89.5002, 30.0)),  # 55 km from the north pole
+        (GeoPoint(-88.0, 179.999), GeoPoint(-88.0002, -179.999)),  # far south, across 180
+    ],
+)
+def test_metrics_anywhere_on_earth(a1: GeoPoint, a2: GeoPoint) -> None:
+    """A flight 0.04 m right of the line, 0.2 m past A2: D and the orbital error as geographiclib
+    says, RMSE Lo the short way round (it was ~360 deg across the antimeridian), and the metres
+    columns equal to the offsets wherever the degrees mislead."""
+    frame = TrackFrame(a1, a2)
+    off = 0.04
+    t, lat, lon, alt, mask = _synthetic_flight(frame, cross_m=off)
+    z = np.zeros_like(t)
+    m = compute_metrics(frame, t, lat, lon, alt, z, z, mask, lat[-1], lon[-1], speed_m_s=2.0)
+    sphere = Geodesic(EARTH_RADIUS_M, 0.0)
+    setting = sphere.Inverse(a1.lat_deg, a1.lon_deg, a2.lat_deg, a2.lon_deg)["s12"]
+    wgs = Geodesic.WGS84.Inverse(a1.lat_deg, a1.lon_deg, a2.lat_deg, a2.lon_deg)
+    assert 15.0 < wgs["s12"] < 40.0
+    assert m.setting_distance_wgs84_m == pytest.approx(wgs["s12"], abs=1e-6)
+    assert m.actual_distance_wgs84_m == pytest.approx(math.hypot(wgs["s12"] + 0.2, off), abs=1e-4)
+    if abs(a1.lat_deg) < 80:  # eq. (4) scales longitude by cos(la1): near a pole it is not a
+        # great-circle distance (the WGS84 columns are the ones that hold there)
+        actual = sphere.Inverse(a1.lat_deg, a1.lon_deg, lat[-1], lon[-1])["s12"]
+        assert m.setting_distance_m == pytest.approx(setting, rel=1e-6)
+        assert m.orbital_error_pct == pytest.approx(100 * (actual - setting) / actual, abs=1e-4)
+    # cross-track offset, split into north and east by the line's bearing
+    azi = math.radians(wgs["azi1"])
+    east_m, north_m = off * abs(math.cos(azi)), off * abs(math.sin(azi))
+    assert m.rmse_lo_foot_m == pytest.approx(east_m, abs=1e-4)
+    assert m.rmse_la_foot_m == pytest.approx(north_m, abs=1e-4)
+    m_lat, m_lon = _metres_per_degree(a1.lat_deg)
+    assert m.rmse_lo_foot_deg == pytest.approx(east_m / m_lon, abs=2e-4 / m_lon)
+    assert m.rmse_la_foot_deg == pytest.approx(north_m / m_lat, abs=2e-4 / m_lat)
+    assert m.rmse_lo_time_deg < 1e-3 and m.rmse_lo_time_m < 0.05
+    assert m.cross_track_rmse_m == pytest.approx(off, abs=1e-6)

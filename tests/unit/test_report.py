@@ -70,6 +70,11 @@ def test_text_report(rows: dict[str, ReportRow]) -> None:
     lines = text.splitlines()
     header = next(line for line in lines if line.startswith("Test"))
     assert "D paper" in header and "D eq.(4)" in header and "La run time" in header
+    for col in ("La time m", "La foot m", "Lo time m", "Lo foot m"):  # metres beside degrees
+        assert col in header
+    run2 = rows["flight_test_2"].metrics
+    row2 = next(line for line in lines if line.startswith("flight_test_2"))
+    assert f"{run2['rmse_la_time_m']:.3f}" in row2 and f"{run2['rmse_lo_foot_m']:.3f}" in row2
     for name in NAMES:
         row = next(line for line in lines if line.startswith(name))
         assert ("FLAG" in row) == (name in ("flight_test_1", "flight_test_3"))

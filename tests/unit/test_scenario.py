@@ -264,6 +264,32 @@ def test_a1_equals_a2_and_too_close(tmp_path: Path) -> None:
     assert "must be >= 1 m" in msg
 
 
+@pytest.mark.parametrize(
+    "a1, a2, loads",
+    [
+        ([-33.86, 151.21], [-33.86015, 151.21], True),  # south of the equator
+        ([-16.5, 179.99995], [-16.5002, -179.99993], True),  # across the antimeridian
+        ([89.98, 0.0], [89.98, 1.0], True),  # 2.2 km from the pole: flown
+        ([89.995, 0.0], [89.995, 10.0], False),  # 556 m from the north pole
+        ([-89.995, 0.0], [-89.995, 180.0], False),  # over the south pole
+    ],
+)
+def test_anywhere_on_earth_and_refused_at_the_poles(
+    tmp_path: Path, a1: list[float], a2: list[float], loads: bool
+) -> None:
+    raw = _set(_set(_base_raw(), "paper.a1", a1), "paper.a2", a2)
+    if loads:
+        sc = load_scenario(_write(tmp_path, raw))
+        assert sc.a1.lat_deg == a1[0] and sc.a2.lon_deg == a2[1]
+        assert 1.0 < sc.frame.length_m < 200.0
+        return
+    msg = _error(tmp_path, raw)
+    pole = "north" if a1[0] > 0 else "south"
+    assert msg.startswith("flight_test_1.toml: paper: A1->A2 passes ")
+    assert f"m from the {pole} pole; lines within 1000 m of a pole are refused" in msg
+    assert "\n" not in msg
+
+
 def test_unknown_key_and_section(tmp_path: Path) -> None:
     msg = _error(tmp_path, _set(_base_raw(), "mission.sped_m_s", 2.0))
     assert msg.startswith("flight_test_1.toml: mission.sped_m_s: unknown key")
