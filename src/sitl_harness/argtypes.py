@@ -92,6 +92,26 @@ timeout = positive_up_to("timeout", 3600.0, "s")
 start_distance = positive_up_to("distance", 100_000.0, "m")
 
 
+def name_problem(name: str) -> str | None:
+    """What makes ``name`` unfit to name a run directory (it must stay one path component
+    under ``runs/`` or ``--out``), or None."""
+    if not name.strip():
+        return "must not be empty"
+    if any(c in name for c in "/\\\0"):
+        return f"must not contain '/', '\\' or NUL (it names a run directory), got {name!r}"
+    if name in (".", ".."):
+        return f"must not be {name!r} (it names a run directory)"
+    return None
+
+
+def run_name(text: str) -> str:
+    """A flight's name (``--name``): one path component, see :func:`name_problem`."""
+    problem = name_problem(text)
+    if problem:
+        raise argparse.ArgumentTypeError(f"name {problem}")
+    return text
+
+
 def wind(text: str) -> tuple[float, float, float]:
     """``VN,VE[,GUST]`` m/s: the air moving toward north/east, gust 1-sigma."""
     parts = text.split(",")

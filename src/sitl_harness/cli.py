@@ -30,7 +30,7 @@ import signal
 import socket
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +54,7 @@ _URL_RE = re.compile(r"^(?P<scheme>[a-z_]+)://(?P<rest>.*)$")
 _NET_SCHEMES = ("udpin", "udpout", "udp", "tcpin", "tcpout", "tcp")
 _LISTEN_SCHEMES = ("udpin", "udp", "tcpin")
 _SERIAL_SCHEMES = ("serial", "serial_flowcontrol")
+LOOPBACK = "127.0.0.1"
 _NEG_VALUE = re.compile(r"^-(\d|\.\d|nan|inf)", re.IGNORECASE)
 
 
@@ -113,7 +114,9 @@ def parse_connect_url(url: str) -> ConnectUrl:
         raise UsageError(f"--connect {url}: port {port} is outside 1..65535")
     if not host and scheme not in ("udp", "udpin"):
         raise UsageError(f"--connect {url}: missing host")
-    return ConnectUrl(url, scheme, host=host or "0.0.0.0", port=port)
+    # No host (udpin://:14540): this machine only; listening on every interface is asked for
+    # with udpin://0.0.0.0:PORT.
+    return ConnectUrl(url, scheme, host=host or LOOPBACK, port=port)
 
 
 def check_port_free(cu: ConnectUrl) -> None:
@@ -184,6 +187,9 @@ def battery_range_m(
 class PlannedRun:
     scenario: Any  # Scenario
     run_dir: Path
+    created: list[Path] = field(default_factory=list)  # directories planning made, deepest first
+    lock: Any = None  # RunDirLock, held while the batch flies
+    started: bool = False
 
 
 @dataclass
@@ -231,9 +237,15 @@ def _timestamp() -> str:
 
 def _check_run_dir(path: Path) -> None:
     """A run directory may be new, empty, or a previous run (its files are replaced)."""
+    from .records import LOCK_FILE, is_temp_file
+
     if path.exists() and not path.is_dir():
         raise UsageError(f"--out {path}: exists and is not a directory")
-    if path.is_dir() and any(path.iterdir()) and not (path / "summary.json").exists():
+    if (
+        path.is_dir()
+        and any(p.name != LOCK_FILE and not is_temp_file(p) for p in path.iterdir())
+        and not (path / "summary.json").exists()
+    ):
         raise UsageError(f"--out {path}: directory is not empty and holds no previous run")
     parent = path.parent
     while not parent.exists() and parent != parent.parent:
@@ -324,6 +336,45 @@ def _common_plan(args: argparse.Namespace, scenarios: list, names: list[str], ar
         argv=argv,
         ui=ui,
     )
+
+
+def _lock_run_dirs(runs: list[PlannedRun]) -> None:
+    """Create each run directory and take its lock, the last check before anything starts: a
+    directory another live run holds, or one that cannot be written, is refused (and what was
+    made is undone)."""
+    from .records import RunDirBusy, RunDirLock
+
+    try:
+        for pr in runs:
+            pr.created = [d for d in (pr.run_dir, *pr.run_dir.parents) if not d.exists()]
+            where = pr.run_dir
+            try:
+                pr.run_dir.mkdir(parents=True, exist_ok=True)
+                pr.lock = RunDirLock(pr.run_dir)
+            except RunDirBusy as e:
+                raise UsageError(f"--out {pr.run_dir}: {e.strerror}") from None
+            except OSError as e:
+                where = Path(e.filename) if e.filename else where
+                if not where.is_dir():
+                    where = where.parent
+                raise UsageError(
+                    f"--out {pr.run_dir}: {where} is not writable ({e.strerror or e})"
+                ) from None
+    except UsageError:
+        for pr in runs:
+            _unplan(pr)
+        raise
+
+
+def _unplan(pr: PlannedRun) -> None:
+    """Undo what planning made for a run that is not flown (a refused plan, a batch stopped
+    before it): the lock and the directories it created; nothing of a previous run."""
+    if pr.lock is not None:
+        pr.lock.release(remove=True)
+        pr.lock = None
+    for d in pr.created:  # deepest first; only if empty
+        with contextlib.suppress(OSError):
+            d.rmdir()
 
 
 # --- output -------------------------------------------------------------------------------------
@@ -510,16 +561,16 @@ def _preliminary_summary(pr: PlannedRun, plan: Plan) -> dict[str, Any]:
     }
 
 
-def _remove_run_dir(path: Path, created: list[Path]) -> None:
+def _remove_run_dir(pr: PlannedRun) -> None:
     """Undo a run directory (and the parents this run created) after a refused connection."""
-    from .records import clear_run_files
+    from .records import clear_run_files, is_temp_file
 
     with contextlib.suppress(OSError):
-        clear_run_files(path)
-        for leftover in path.glob("*.tmp"):
-            leftover.unlink()
-        for d in created:  # deepest first; only if empty
-            d.rmdir()
+        clear_run_files(pr.run_dir)
+        for leftover in pr.run_dir.iterdir():
+            if is_temp_file(leftover):
+                leftover.unlink()
+    _unplan(pr)
 
 
 async def _fly_one(pr: PlannedRun, plan: Plan, mlog: _MavsdkLog) -> RunResult:
@@ -527,9 +578,8 @@ async def _fly_one(pr: PlannedRun, plan: Plan, mlog: _MavsdkLog) -> RunResult:
     from .records import RelayError, TlogRelay, clear_run_files, write_json_atomic
 
     run_dir, sc, ui = pr.run_dir, pr.scenario, plan.ui
-    created = [d for d in (run_dir, *run_dir.parents) if not d.exists()]
-    run_dir.mkdir(parents=True, exist_ok=True)
-    clear_run_files(run_dir)
+    pr.started = True
+    clear_run_files(run_dir)  # a previous run's: the lock says no live process writes them
     prelim = _preliminary_summary(pr, plan)
     write_json_atomic(run_dir / "summary.json", prelim)
     mlog.open(run_dir / "mavsdk.log")
@@ -542,7 +592,7 @@ async def _fly_one(pr: PlannedRun, plan: Plan, mlog: _MavsdkLog) -> RunResult:
                 relay = TlogRelay(plan.connect.scheme, plan.connect.host, plan.connect.port,
                                   run_dir / "flight.tlog")  # fmt: skip
             except RelayError as e:
-                _remove_run_dir(run_dir, created)
+                _remove_run_dir(pr)
                 raise UsageError(f"--connect {plan.connect.url}: {e}") from None
             url = relay.mavsdk_url
     ui.name = sc.name
@@ -575,7 +625,7 @@ async def _fly_one(pr: PlannedRun, plan: Plan, mlog: _MavsdkLog) -> RunResult:
     summary["run_dir"] = str(run_dir)
     connect_failed = plan.connect is not None and stage is not None and stage.value == "connect"
     if connect_failed:
-        _remove_run_dir(run_dir, created)
+        _remove_run_dir(pr)
         return RunResult(pr, summary, False, connect_failed=True)
     write_json_atomic(run_dir / "summary.json", summary)
     try:
@@ -678,11 +728,24 @@ def _mark_interrupted(plan: Plan, results: list[RunResult]) -> None:
 
 
 def _execute(plan: Plan) -> tuple[list[RunResult], int]:
+    # Ctrl-C / kill -INT cancel the flight (the vehicle is landed first), also when this process
+    # was started with SIGINT ignored (a background job of a non-interactive shell).
+    _lock_run_dirs(plan.runs)
+    old_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         results, interrupted = asyncio.run(_fly_all(plan))
     except KeyboardInterrupt:
         _mark_interrupted(plan, [])
         return [], EXIT_INTERRUPTED
+    finally:
+        if old_sigint is not None:
+            signal.signal(signal.SIGINT, old_sigint)
+        for pr in plan.runs:
+            if not pr.started:
+                _unplan(pr)
+            elif pr.lock is not None:
+                pr.lock.release()  # the lock file stays: removing it could race a waiter
+                pr.lock = None
     if interrupted:
         return results, EXIT_INTERRUPTED
     code = EXIT_OK if all(r.ok for r in results) else EXIT_FAILED
@@ -693,8 +756,10 @@ def _pick_metrics(summary: dict[str, Any], metrics: str | None) -> dict[str, Any
     """``truth`` / ``seen`` as asked; by default truth, or what the runner saw for a run
     without ground truth (an external vehicle)."""
     if metrics is None:
-        return summary.get("metrics_truth") or summary.get("metrics_seen")
-    return summary.get(f"metrics_{metrics}")
+        m = summary.get("metrics_truth") or summary.get("metrics_seen")
+    else:
+        m = summary.get(f"metrics_{metrics}")
+    return m if isinstance(m, dict) else None
 
 
 def _report_rows(results: list[RunResult], metrics: str | None = None):
@@ -847,20 +912,47 @@ def cmd_scenario_list(args: argparse.Namespace, argv: list[str]) -> int:
     return EXIT_OK
 
 
-def _expand_run_dirs(paths: list[str]) -> list[Path]:
-    out: list[Path] = []
-    for text in paths:
-        p = Path(text)
-        if not p.is_dir():
-            raise UsageError(f"{text}: no such run directory")
-        if (p / "summary.json").is_file():
-            out.append(p)
-            continue
+def _expand_run_dir(text: str) -> list[Path]:
+    """A run directory, or a directory holding run directories (all of them); raises
+    :class:`UsageError`."""
+    p = Path(text)
+    if not p.is_dir():
+        raise UsageError(f"{text}: no such run directory")
+    if (p / "summary.json").is_file():
+        return [p]
+    try:
         children = sorted(c for c in p.iterdir() if (c / "summary.json").is_file())
-        if not children:
-            raise UsageError(f"{text}: not a run directory (no summary.json in it or below it)")
-        out.extend(children)
-    return out
+    except OSError as e:
+        raise UsageError(f"{text}: cannot list: {e.strerror or e}") from None
+    if not children:
+        raise UsageError(f"{text}: not a run directory (no summary.json in it or below it)")
+    return children
+
+
+def _each_run_dir(paths: list[str], work) -> int:
+    """Call ``work(run_dir)`` for every run directory named; a bad one is reported (one line)
+    and skipped, the others are still done. The exit code: 0, or 2 if any input was bad, or 1
+    if the file system refused something."""
+    code = EXIT_OK
+    for text in paths:
+        try:
+            dirs = _expand_run_dir(text)
+        except UsageError as e:
+            print(f"{PROG}: error: {e}", file=sys.stderr, flush=True)
+            code = max(code, EXIT_USAGE)
+            continue
+        for d in dirs:
+            try:
+                work(d)
+            except UsageError as e:
+                print(f"{PROG}: error: {e}", file=sys.stderr, flush=True)
+                code = max(code, EXIT_USAGE)
+            except OSError as e:  # e.g. a read-only run directory for export
+                where = e.filename or d
+                print(f"{PROG}: error: {d}: cannot write {where}: {e.strerror or e}",
+                      file=sys.stderr, flush=True)  # fmt: skip
+                code = EXIT_USAGE if code == EXIT_USAGE else EXIT_FAILED
+    return code
 
 
 def cmd_report(args: argparse.Namespace, argv: list[str]) -> int:
@@ -868,7 +960,8 @@ def cmd_report(args: argparse.Namespace, argv: list[str]) -> int:
     from .report import ReportRow, render_report
 
     rows = []
-    for d in _expand_run_dirs(args.run_dirs):
+
+    def add_row(d: Path) -> None:
         try:
             s = load_summary(d)
             sc = scenario_from_summary(s, str(d / "summary.json"))
@@ -880,22 +973,24 @@ def cmd_report(args: argparse.Namespace, argv: list[str]) -> int:
         elif not s.get("ok"):
             err = f"{s.get('outcome')} at {s.get('failed_stage')}: {s.get('reason')}"
         rows.append(ReportRow(sc, _pick_metrics(s, args.metrics), err))
-    text = render_report(rows, args.format)
-    print(text.rstrip("\n"))
-    return EXIT_OK
+
+    code = _each_run_dir(args.run_dirs, add_row)
+    if rows:
+        print(render_report(rows, args.format).rstrip("\n"))
+    return code
 
 
 def cmd_export(args: argparse.Namespace, argv: list[str]) -> int:
     from .export import ExportError, export_run
 
-    dirs = _expand_run_dirs(args.run_dirs)
-    for d in dirs:
+    def export(d: Path) -> None:
         try:
             files = export_run(d, plots=not args.no_plots)
         except ExportError as e:
             raise UsageError(str(e)) from None
-        print(f"{d}: " + ", ".join(p.name for p in files.values()))
-    return EXIT_OK
+        print(f"{d}: " + ", ".join(p.name for p in files.values()), flush=True)
+
+    return _each_run_dir(args.run_dirs, export)
 
 
 # --- the parser ---------------------------------------------------------------------------------
@@ -958,7 +1053,7 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
         "--connect",
         metavar="URL",
         help="fly an external MAVLink vehicle instead of the bundled fake, e.g. PX4 "
-        "SITL: udpin://0.0.0.0:14540",
+        "SITL: udpin://0.0.0.0:14540 (udpin://:PORT listens on loopback only)",
     )
     g.add_argument(
         "--connect-timeout",
@@ -971,7 +1066,8 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
         type=argtypes.start_distance,
         metavar="M",
         help="refuse to start if A1 is further than this from the vehicle (m; default 100, "
-        "the scenario's mission.max_start_distance_m)",
+        "the scenario's mission.max_start_distance_m); the transit to A1 must still end within "
+        "the climb timeout (timeouts.climb_s, 30 sim s by default)",
     )
     g.add_argument(
         "--no-relay",
@@ -1023,7 +1119,12 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument(
         "--to", type=argtypes.latlon, required=True, metavar="LAT,LON", help="A2, decimal degrees"
     )
-    fly.add_argument("--name", default="fly", help="name of the flight (default: fly)")
+    fly.add_argument(
+        "--name",
+        type=argtypes.run_name,
+        default="fly",
+        help="name of the flight, part of the run directory's name (default: fly)",
+    )
     _add_flight_options(fly, fly_defaults=True)
     fly.set_defaults(func=cmd_fly)
 
@@ -1096,17 +1197,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _VALUE_OPTIONS = ("--from", "--to", "--wind", "--alt", "--speed-mps", "--sim-speed", "--seed",
-                  "--connect-timeout")  # fmt: skip
+                  "--connect-timeout", "--max-start-distance")  # fmt: skip
+
+
+def _takes_value(option: str) -> bool:
+    """``option`` is one of ``_VALUE_OPTIONS`` or an abbreviation of exactly one of them (argparse
+    accepts unique prefixes: ``--fro``)."""
+    if not option.startswith("--") or "=" in option or len(option) < 3:
+        return False
+    return sum(o.startswith(option) for o in _VALUE_OPTIONS) == 1 or option in _VALUE_OPTIONS
 
 
 def _join_negative_values(argv: list[str]) -> list[str]:
     """``--from -33.9,151.2`` -> ``--from=-33.9,151.2`` (argparse would take ``-33.9,151.2``
-    for an option)."""
+    for an option): a negative number or coordinate pair after an option that takes a value is
+    that option's value, never an option. Everything after ``--`` is left alone."""
     out: list[str] = []
     i = 0
     while i < len(argv):
         a = argv[i]
-        if a in _VALUE_OPTIONS and i + 1 < len(argv) and _NEG_VALUE.match(argv[i + 1]):
+        if a == "--":
+            out.extend(argv[i:])
+            break
+        if _takes_value(a) and i + 1 < len(argv) and _NEG_VALUE.match(argv[i + 1]):
             out.append(f"{a}={argv[i + 1]}")
             i += 2
             continue

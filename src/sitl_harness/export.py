@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .records import write_json_atomic
+from .records import atomic_file, read_csv_columns, write_json_atomic
 from .scenario import Scenario, ScenarioError, parse_scenario
 
 __all__ = [
@@ -44,7 +44,6 @@ __all__ = [
     "export_run",
     "load_summary",
     "merge_table",
-    "read_csv",
     "read_events",
     "scenario_from_summary",
     "stage_times_from_events",
@@ -79,32 +78,12 @@ class ExportError(RuntimeError):
 # --- reading ------------------------------------------------------------------------------------
 
 
-def read_csv(path: Path) -> dict[str, np.ndarray]:
-    """A CSV as columns: numbers as float arrays (empty = NaN), text as object arrays. Rows of
-    the wrong length (a line cut short by a kill) are skipped."""
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        try:
-            header = next(reader)
-        except StopIteration:
-            return {}
-        rows = [r for r in reader if len(r) == len(header)]
-    out: dict[str, np.ndarray] = {}
-    for i, key in enumerate(header):
-        col = [r[i] for r in rows]
-        try:
-            out[key] = np.array([float(x) if x != "" else math.nan for x in col], dtype=float)
-        except ValueError:
-            out[key] = np.array(col, dtype=object)
-    return out
-
-
 def read_events(path: Path) -> list[dict[str, Any]]:
     """``events.jsonl`` as a list (a line cut short by a kill is skipped)."""
     out = []
     if not path.exists():
         return out
-    for line in path.read_text().splitlines():
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
         try:
             out.append(json.loads(line))
         except json.JSONDecodeError:
@@ -129,9 +108,17 @@ def load_summary(run_dir: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ExportError(f"{run_dir}: no summary.json (not a run directory?)")
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as e:
+        raise ExportError(f"{path}: unreadable: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise ExportError(
+            f"{path}: unreadable: not UTF-8 text (a binary or damaged file)"
+        ) from None
+    except json.JSONDecodeError as e:
         raise ExportError(f"{path}: unreadable: {e}") from None
+    except RecursionError:
+        raise ExportError(f"{path}: unreadable: JSON nested too deeply") from None
     if not isinstance(data, dict):
         raise ExportError(f"{path}: expected a JSON object")
     return data
@@ -171,8 +158,12 @@ def merge_table(run_dir: Path, scenario: Scenario) -> dict[str, np.ndarray]:
     tel_path = run_dir / "telemetry.csv"
     if not tel_path.is_file():
         raise ExportError(f"{run_dir}: no telemetry.csv")
-    tel = read_csv(tel_path)
-    t = tel.get("t", np.zeros(0))
+    tel = read_csv_columns(tel_path)
+    t = tel.get("t")
+    if t is None or len(t) == 0:
+        raise ExportError(
+            f"{tel_path}: no telemetry rows (empty, or not a telemetry file); nothing exported"
+        )
     n = len(t)
     nan = np.full(n, math.nan)
     frame = scenario.frame
@@ -209,7 +200,7 @@ def merge_table(run_dir: Path, scenario: Scenario) -> dict[str, np.ndarray]:
 
     # Ground truth, nearest sample in sim time.
     truth_path = run_dir / "truth.csv"
-    truth = read_csv(truth_path) if truth_path.is_file() else {}
+    truth = read_csv_columns(truth_path) if truth_path.is_file() else {}
     if truth and len(truth.get("t", ())) >= 2 and n:
         tt = truth["t"]
         j = _nearest(tt, t)
@@ -257,14 +248,12 @@ def _fmt_column(a: np.ndarray) -> list[str]:
 
 
 def write_table(path: Path, cols: dict[str, np.ndarray]) -> None:
-    """Write the merged table as CSV (header ``TABLE_COLUMNS``), through a temporary file."""
+    """Write the merged table as CSV (header ``TABLE_COLUMNS``), atomically."""
     text = [_fmt_column(cols[k]) for k in TABLE_COLUMNS]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_file(path, newline="") as f:
         w = csv.writer(f)
         w.writerow(TABLE_COLUMNS)
         w.writerows(zip(*text, strict=True))
-    tmp.replace(path)
 
 
 # --- GeoJSON ------------------------------------------------------------------------------------
@@ -329,9 +318,9 @@ def write_geojson(
                          name=f"{stage} start", role="stage", stage=stage, t=round(t0, 3))
             )  # fmt: skip
     doc = {"type": "FeatureCollection", "name": scenario.name, "features": feats}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, allow_nan=False) + "\n")
-    tmp.replace(path)
+    text = json.dumps(doc, allow_nan=False) + "\n"
+    with atomic_file(path) as f:
+        f.write(text)
     return doc
 
 

@@ -5,7 +5,6 @@ run the mission, score it from ground truth and from what the runner saw, write 
 from __future__ import annotations
 
 import asyncio
-import csv
 import math
 import platform
 import time
@@ -22,7 +21,7 @@ from fake_autopilot.launcher import LaunchedAutopilot, LaunchError, LaunchOption
 from .drone import Drone
 from .faults import ScenarioFaults, plan_faults, timeline_entries
 from .metrics import FlightMetrics, compute_metrics
-from .records import RunRecorder
+from .records import RunRecorder, read_csv_columns
 from .runner import ExitStatus, MissionHooks, MissionResult, MissionRunner, Progress, Stage
 from .scenario import Scenario
 
@@ -144,21 +143,6 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
     return outcome
 
 
-def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return {}
-    out: dict[str, np.ndarray] = {}
-    for key in rows[0]:
-        col = [r[key] for r in rows]
-        try:
-            out[key] = np.array([float(x) if x != "" else np.nan for x in col])
-        except ValueError:
-            out[key] = np.array(col)
-    return out
-
-
 def _metrics(
     sc: Scenario, data: dict[str, np.ndarray], result: MissionResult, deg: bool
 ) -> FlightMetrics | None:
@@ -202,10 +186,10 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
     truth = seen = None
     if rec.dir is not None:
         if rec.truth_path and rec.truth_path.exists():
-            truth = _metrics(sc, _read_csv(rec.truth_path), result, deg=False)
+            truth = _metrics(sc, read_csv_columns(rec.truth_path), result, deg=False)
         tel = rec.dir / "telemetry.csv"
         if tel.exists():
-            seen = _metrics(sc, _read_csv(tel), result, deg=True)
+            seen = _metrics(sc, read_csv_columns(tel), result, deg=True)
     summary = {
         "scenario": sc.name,
         "source": str(sc.source) if sc.source else None,

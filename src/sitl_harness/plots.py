@@ -19,6 +19,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from .records import atomic_file
 from .scenario import Scenario
 
 __all__ = ["plot_run"]
@@ -34,9 +35,8 @@ _MAP_STAGES = {"track": "o", "hold": "s", "land": "v"}
 
 def _save(fig: Figure, path: Path) -> Path:
     FigureCanvasAgg(fig)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=_DPI)
-    tmp.replace(path)
+    with atomic_file(path, "wb") as f:
+        fig.savefig(f, dpi=_DPI, format="png")
     return path
 
 

@@ -21,16 +21,21 @@ from __future__ import annotations
 import contextlib
 import csv
 import errno
+import fcntl
 import json
 import math
 import os
+import secrets
 import selectors
 import socket
 import struct
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, BinaryIO, TextIO
+from typing import IO, Any, BinaryIO, TextIO
+
+import numpy as np
 
 TELEMETRY_COLUMNS = (
     "t", "stage", "lat", "lon", "alt", "rel_alt", "n", "e", "vn", "ve", "vd",
@@ -64,12 +69,143 @@ def _clean(v: Any) -> Any:
     return v
 
 
+def fsync_dir(path: Path) -> None:
+    """Make a rename or a new file in directory ``path`` durable (a crash after ``os.replace``
+    could otherwise bring back the old name). File systems that cannot fsync a directory are
+    let be."""
+    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        with contextlib.suppress(OSError):  # EINVAL on some file systems
+            os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_file(path: Path, mode: str = "w", **open_kw: Any) -> Iterator[IO[Any]]:
+    """Write ``path`` through a temporary file of its own: a reader, a kill or a crash sees the
+    old file or the new one, never half of one.
+
+    The temporary name is unique (``.NAME.PID.RANDOM.tmp`` beside ``path``), so two writers never
+    share it; on success the file is flushed and fsynced, renamed over ``path`` and the
+    directory fsynced; on any error the temporary file is removed and the old ``path`` kept.
+    """
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # umask applies
+    try:
+        with os.fdopen(fd, mode, **open_kw) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    fsync_dir(path.parent)
+
+
 def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` through a temporary file and ``os.replace``: a reader (or a kill)
-    sees the old file or the new one, never half of one."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    os.replace(tmp, path)
+    """Write JSON to ``path`` with :func:`atomic_file`."""
+    text = json.dumps(data, indent=2, default=str) + "\n"
+    with atomic_file(path) as f:
+        f.write(text)
+
+
+def is_temp_file(path: Path) -> bool:
+    """A temporary file of :func:`atomic_file` (left behind only by a kill mid-write)."""
+    return path.name.startswith(".") and path.name.endswith(".tmp")
+
+
+# --- the run directory lock ----------------------------------------------------------------------
+
+LOCK_FILE = ".sitl-harness.lock"
+"""Held (``flock``, exclusive) by the process writing a run directory; holds its pid."""
+
+
+class RunDirBusy(OSError):
+    """Another live process holds the run directory's lock."""
+
+
+class RunDirLock:
+    """An exclusive lock on a run directory, held while one process writes it: a second
+    process (another ``fly --out SAME``) is refused before it touches a file. The kernel drops
+    the lock when the holder dies, however it dies, so a killed run never leaves it stuck."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.dir = run_dir
+        path = run_dir / LOCK_FILE
+        self._fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(self._fd, 32, 0).decode("ascii", "replace").strip() or "?"
+            os.close(self._fd)
+            raise RunDirBusy(
+                errno.EBUSY, f"in use by another sitl-harness process (pid {holder})"
+            ) from None
+        except BaseException:
+            os.close(self._fd)
+            raise
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, f"{os.getpid()}\n".encode(), 0)
+
+    def release(self, remove: bool = False) -> None:
+        """Drop the lock (``remove``: and its file, when the directory is being removed)."""
+        if self._fd < 0:
+            return
+        if remove:
+            with contextlib.suppress(OSError):
+                (self.dir / LOCK_FILE).unlink()
+        os.close(self._fd)
+        self._fd = -1
+
+
+# --- reading the live CSV files ------------------------------------------------------------------
+
+
+TEXT_COLUMNS = frozenset({"stage", "mode", "gps_fault", "link_fault"})
+"""The columns of ``telemetry.csv`` and ``truth.csv`` that hold text; every other one holds
+numbers (``truth.csv``'s are ``fake_autopilot.autopilot.TRUTH_COLUMNS``)."""
+
+
+def read_csv_columns(
+    path: Path, text_columns: frozenset[str] = TEXT_COLUMNS
+) -> dict[str, np.ndarray]:
+    """A CSV file written by the harness or the fake as columns: numbers as float arrays (empty
+    = NaN), ``text_columns`` as object arrays. Never raises on content: rows of the wrong length
+    (a line cut short by a kill), rows with a non-number in a number column, lines holding NUL
+    or bytes that are not UTF-8 are skipped. ``{}`` for a file with no header."""
+    with open(path, encoding="utf-8", errors="replace", newline="") as f:
+        lines = [line for line in f if "\0" not in line and "\ufffd" not in line]
+    parsed: list[list[str]] = []
+    for line in lines:
+        try:
+            parsed.extend(csv.reader([line]))
+        except csv.Error:  # e.g. a field over the csv module's size limit
+            continue
+    if not parsed or not parsed[0]:
+        return {}
+    header, rows = parsed[0], [r for r in parsed[1:] if len(r) == len(parsed[0])]
+    values: list[list[float | None]] = []
+    for i in range(len(header)):
+        col: list[float | None] = []
+        for r in rows:
+            x = r[i]
+            try:
+                col.append(math.nan if x == "" else float(x))
+            except ValueError:
+                col.append(None)
+        values.append(col)
+    numeric = [i for i, k in enumerate(header) if k not in text_columns]
+    keep = [j for j in range(len(rows)) if all(values[i][j] is not None for i in numeric)]
+    out: dict[str, np.ndarray] = {}
+    for i, key in enumerate(header):
+        if key in text_columns:
+            out[key] = np.array([rows[j][i] for j in keep], dtype=object)
+        else:
+            out[key] = np.array([values[i][j] for j in keep], dtype=float)
+    return out
 
 
 def clear_run_files(run_dir: Path) -> None:
@@ -187,7 +323,8 @@ class TlogRelay:
     every datagram both ways into a tlog, so ``flight.tlog`` exists for any UDP vehicle.
 
     ``url`` is the user's MAVSDK URL: ``udpin://HOST:PORT`` / ``udp://HOST:PORT`` (listen there,
-    the vehicle sends to it: PX4 SITL's convention) or ``udpout://HOST:PORT`` (send to a
+    the vehicle sends to it: PX4 SITL's convention; no HOST means loopback, ``0.0.0.0`` every
+    interface) or ``udpout://HOST:PORT`` (send to a
     listening vehicle). MAVSDK then connects to :attr:`mavsdk_url` (a loopback port of the
     relay). One thread; the tlog is flushed after every batch of datagrams.
     """
@@ -201,7 +338,7 @@ class TlogRelay:
         self.datagrams_in = self.datagrams_out = 0
         try:
             if scheme in UDP_LISTEN_SCHEMES:
-                self._bind(self._ext, host or "0.0.0.0", port)
+                self._bind(self._ext, host or "127.0.0.1", port)  # all interfaces if asked
             else:
                 try:
                     addr = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
@@ -231,9 +368,15 @@ class TlogRelay:
             raise RelayError(f"cannot bind {host}:{port}: {e.strerror or e}") from None
 
     @property
+    def listen_address(self) -> tuple[str, int]:
+        """The relay's vehicle-side address (the URL's when listening)."""
+        host, port = self._ext.getsockname()[:2]
+        return host, port
+
+    @property
     def listen_port(self) -> int:
         """The relay's vehicle-side port (the URL's port when listening)."""
-        return self._ext.getsockname()[1]
+        return self.listen_address[1]
 
     @property
     def mavsdk_url(self) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import reprlib
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -18,6 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from . import argtypes
 from .geo import GeoPoint, TrackFrame
 from .guidance import GuidanceParams, LawVariant
 
@@ -381,44 +383,60 @@ def _type_name(v: Any) -> str:
     return type(v).__name__
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxlong, _REPR.maxstring = 3, 6, 24, 60
+MAX_NESTING = 16
+"""Deepest array/table nesting accepted in a free fault value (a TOML file can nest thousands)."""
+
+
+def _show(value: Any) -> str:
+    """``repr`` cut short: a value in an error line never makes it longer than a line (an
+    integer of 400 digits, an array nested 3,000 deep)."""
+    return _REPR.repr(value)
+
+
 def _check(label: str, key: str, spec: _Key, value: Any) -> Any:
     def err(problem: str) -> ScenarioError:
         return ScenarioError(f"{label}: {key}: {problem}")
 
     if spec.kind == "str" or spec.kind == "enum":
         if not isinstance(value, str):
-            raise err(f"expected a string, got {_type_name(value)} {value!r}")
+            raise err(f"expected a string, got {_type_name(value)} {_show(value)}")
         if spec.nonempty and not value.strip():
             raise err("must not be empty")
         if spec.kind == "enum" and value not in spec.choices:
-            raise err(f"must be one of {', '.join(repr(c) for c in spec.choices)}, got {value!r}")
+            choices = ", ".join(repr(c) for c in spec.choices)
+            raise err(f"must be one of {choices}, got {_show(value)}")
         return value
     if spec.kind == "latlon":
         if not isinstance(value, list | tuple) or len(value) != 2:
-            raise err(f"expected [lat, lon] (2 numbers), got {value!r}")
+            raise err(f"expected [lat, lon] (2 numbers), got {_show(value)}")
         lat = _check(label, f"{key}[0] (lat)", _f(-90.0, 90.0), value[0])
         lon = _check(label, f"{key}[1] (lon)", _f(-180.0, 180.0), value[1])
         return (lat, lon)
     if spec.kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
-            raise err(f"expected an integer, got {_type_name(value)} {value!r}")
+            raise err(f"expected an integer, got {_type_name(value)} {_show(value)}")
         num: float = value
     else:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise err(f"expected a number, got {_type_name(value)} {value!r}")
-        num = float(value)
+            raise err(f"expected a number, got {_type_name(value)} {_show(value)}")
+        try:
+            num = float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            raise err(f"out of range, got {_show(value)}") from None
         if not math.isfinite(num):
-            raise err(f"must be finite, got {value!r}")
+            raise err(f"must be finite, got {_show(value)}")
     if spec.lo is not None:
         if spec.lo_open and not num > spec.lo:
-            raise err(f"must be > {spec.lo:g}, got {value!r}")
+            raise err(f"must be > {spec.lo:g}, got {_show(value)}")
         if not spec.lo_open and not num >= spec.lo:
-            raise err(f"must be >= {spec.lo:g}, got {value!r}")
+            raise err(f"must be >= {spec.lo:g}, got {_show(value)}")
     if spec.hi is not None:
         if spec.hi_open and not num < spec.hi:
-            raise err(f"must be < {spec.hi:g}, got {value!r}")
+            raise err(f"must be < {spec.hi:g}, got {_show(value)}")
         if not spec.hi_open and not num <= spec.hi:
-            raise err(f"must be <= {spec.hi:g}, got {value!r}")
+            raise err(f"must be <= {spec.hi:g}, got {_show(value)}")
     return num
 
 
@@ -470,15 +488,19 @@ def _fault(label: str, idx: int, entry: Any) -> FaultSpec:
     return FaultSpec(params=params, **vals)
 
 
-def _check_free_value(label: str, key: str, val: Any) -> None:
+def _check_free_value(label: str, key: str, val: Any, depth: int = 0) -> None:
+    if depth > MAX_NESTING:
+        raise ScenarioError(f"{label}: {key}: nested more than {MAX_NESTING} deep")
     if isinstance(val, float) and not math.isfinite(val):
         raise ScenarioError(f"{label}: {key}: must be finite, got {val!r}")
+    if isinstance(val, int) and not isinstance(val, bool) and abs(val) >= 2**63:
+        raise ScenarioError(f"{label}: {key}: out of range, got {_show(val)}")
     if isinstance(val, list):
         for i, x in enumerate(val):
-            _check_free_value(label, f"{key}[{i}]", x)
+            _check_free_value(label, f"{key}[{i}]", x, depth + 1)
     elif isinstance(val, dict):
         for k, x in val.items():
-            _check_free_value(label, f"{key}.{k}", x)
+            _check_free_value(label, f"{key}.{k}", x, depth + 1)
 
 
 def parse_scenario(raw: Mapping[str, Any], label: str, source: Path | None = None) -> Scenario:
@@ -493,6 +515,9 @@ def parse_scenario(raw: Mapping[str, Any], label: str, source: Path | None = Non
             )
     t = {section: _table(label, raw, section) for section in _SCHEMA}
 
+    name_problem = argtypes.name_problem(t["scenario"]["name"])
+    if name_problem:
+        raise ScenarioError(f"{label}: scenario.name: {name_problem}")
     a1, a2 = t["paper"]["a1"], t["paper"]["a2"]
     if a1 == a2:
         raise ScenarioError(f"{label}: paper.a2: must differ from paper.a1, both are {list(a1)}")
@@ -608,6 +633,8 @@ def read_toml(path: Path, error: type[Exception], what: str = "") -> tuple[dict[
         return tomllib.loads(data.decode("utf-8")), data
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise error(f"{path.name}: invalid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays recursively
+        raise error(f"{path.name}: invalid TOML: arrays or tables nested too deeply") from None
 
 
 def scenario_dirs() -> list[Path]:

@@ -17,7 +17,9 @@ import json
 import math
 import os
 import pty
+import random
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -394,6 +396,16 @@ BAD_INPUTS = [
     (["scenario", "run", "flight_test_1", "--speed-mps", "6"], "guidance.delta_rad_s: reaching"),
     (["scenario", "run", "flight_test_1", "--speed-mps", "12"], "omega_rad_s: must be < omega_max"),
     (["scenario", "run", "flight_test_1", "--out", "{a_file}"], "exists and is not a directory"),
+    (["fly", "--fro", "-91,105.96", "--to", A2], "argument --from: latitude -91 is outside"),
+    (["fly", "--from", A1, "--to", A2, "--name", "../../../outside"],
+     "argument --name: name must not contain '/'"),
+    (["fly", "--from", A1, "--to", A2, "--name", ".."], "argument --name: name must not be '..'"),
+    (["fly", "--from", "89.999,0", "--to", "89.999,90"],
+     "m from the north pole; lines within 1000 m of a pole are refused"),
+    (["scenario", "run", "{slash_name}"], "slash.toml: scenario.name: must not contain '/'"),
+    (["scenario", "run", "{huge_number}"], "huge.toml: mission.speed_m_s: out of range, got 1000"),
+    (["scenario", "run", "{deep_array}"], "deep.toml: invalid TOML: arrays or tables nested too"),
+    (["scenario", "run", "{binary}"], "binary.toml: invalid TOML: 'utf-8' codec can't decode"),
     (["report", "{tmp}"], "not a run directory"),
     (["report", "/no/such/run"], "/no/such/run: no such run directory"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
@@ -408,11 +420,21 @@ def test_bad_input_one_line_exit_2_nothing_started(argv, message, tmp_path: Path
     fault = '\n[[faults]]\nkind = "bogus"\nat_s = 5.0\nduration_s = 1.0\n'
     (tmp_path / "bad_fault.toml").write_text(good + fault)
     (tmp_path / "a_file").write_text("")
+    (tmp_path / "slash.toml").write_text(good.replace('"flight_test_1"', '"../a/b"'))
+    (tmp_path / "huge.toml").write_text(
+        good.replace("speed_m_s = 2.0", "speed_m_s = 1" + "0" * 400)
+    )
+    deep = "[" * 3000 + "]" * 3000
+    (tmp_path / "deep.toml").write_text(good.replace("speed_m_s = 2.0", f"speed_m_s = {deep}"))
+    (tmp_path / "binary.toml").write_bytes(b"\xff\xd8\xff\xe0\x00\x10JFIF\x00")
     subs = {"{bad_toml}": str(tmp_path / "bad.toml"),
             "{bad_schema}": str(tmp_path / "bad_schema.toml"),
             "{bad_fault}": str(tmp_path / "bad_fault.toml"),
             "{missing}": str(tmp_path / "missing"), "{tmp}": str(tmp_path),
-            "{a_file}": str(tmp_path / "a_file")}  # fmt: skip
+            "{a_file}": str(tmp_path / "a_file"), "{slash_name}": str(tmp_path / "slash.toml"),
+            "{huge_number}": str(tmp_path / "huge.toml"),
+            "{deep_array}": str(tmp_path / "deep.toml"),
+            "{binary}": str(tmp_path / "binary.toml")}  # fmt: skip
     args = [subs.get(a, a.replace("{missing}", subs["{missing}"])) for a in argv]
     before = set(tmp_path.iterdir())
     tag = uuid.uuid4().hex
@@ -483,6 +505,84 @@ def test_a_failed_mission_exits_1_naming_stage_and_reason(tmp_path: Path):
     assert s["files"]["table"] == "table.csv"  # a failed flight is recorded like any other
 
 
+# --- records: bad files, locks, read-only directories -------------------------------------------
+
+
+def test_report_and_export_go_on_past_bad_directories(flown, tmp_path: Path):
+    """Non-UTF-8 summary.json, binary and empty telemetry.csv: one line each, the good run is
+    still done, exit 2 at the end; an export that cannot read telemetry keeps the good table."""
+    _, run, _ = flown
+    dirs = {k: shutil.copytree(run, tmp_path / k) for k in ("bin_sum", "bin_tel", "empty", "good")}
+    (dirs["bin_sum"] / "summary.json").write_bytes(b"\xff\xfe{\x00\x01 not json")
+    (dirs["bin_tel"] / "telemetry.csv").write_bytes(random.Random(1).randbytes(8192))
+    (dirs["empty"] / "telemetry.csv").write_text("")
+    table_before = (dirs["empty"] / "table.csv").read_bytes()
+    rep = run_cli("report", "bin_sum", "nope", "good", cwd=tmp_path)
+    assert rep.returncode == 2, rep.stderr
+    assert rep.stderr.splitlines() == [
+        "sitl-harness: error: bin_sum/summary.json: unreadable: not UTF-8 text (a binary or "
+        "damaged file)",
+        "sitl-harness: error: nope: no such run directory",
+    ]
+    assert re.search(r"(?m)^fly\s", rep.stdout)  # the good run's row
+    exp = run_cli("export", "bin_sum", "bin_tel", "empty", "good", "--no-plots", cwd=tmp_path)
+    assert exp.returncode == 2, exp.stderr
+    assert "Traceback" not in exp.stderr
+    assert exp.stderr.splitlines() == [
+        "sitl-harness: error: bin_sum/summary.json: unreadable: not UTF-8 text (a binary or "
+        "damaged file)",
+        "sitl-harness: error: bin_tel/telemetry.csv: no telemetry rows (empty, or not a "
+        "telemetry file); nothing exported",
+        "sitl-harness: error: empty/telemetry.csv: no telemetry rows (empty, or not a telemetry "
+        "file); nothing exported",
+    ]
+    assert exp.stdout.splitlines() == ["good: table.csv, track.geojson"]
+    assert (dirs["empty"] / "table.csv").read_bytes() == table_before  # not overwritten
+
+
+def test_a_second_fly_on_the_same_out_is_refused_and_the_first_is_untouched(tmp_path: Path):
+    first = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
+                              "--out", "same", "--no-plots", "--json"], cwd=tmp_path,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    tel = tmp_path / "same" / "telemetry.csv"
+    deadline = time.monotonic() + 60
+    while not (tel.exists() and tel.read_text().count("\n") > 5):
+        assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+        time.sleep(0.05)
+    second = run_cli("fly", "--from", A1, "--to", A2, "--out", "same", cwd=tmp_path, timeout=30)
+    assert second.returncode == 2
+    assert second.stderr.splitlines() == [
+        f"sitl-harness: error: --out same: in use by another sitl-harness process (pid {first.pid})"
+    ]
+    out, err = first.communicate(timeout=120)
+    assert first.returncode == 0, err
+    s = json.loads(out)
+    assert s["outcome"] == "completed"
+    with open(tel, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[0]["t"]) < 1.0 and rows[-1]["stage"] in ("land", "disarm")  # whole
+    assert s["table_rows"] == len(rows)
+
+
+@pytest.mark.skipif(os.geteuid() == 0 and not shutil.which("setpriv"), reason="needs setpriv")
+def test_read_only_out_is_one_line_naming_the_directory(tmp_path: Path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    # root writes anywhere: drop the capability that lets it, as a user would not have it
+    prefix = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search", "--"]
+    prefix = prefix if os.geteuid() == 0 else []
+    for out, line in (
+        ("ro", "sitl-harness: error: --out ro: ro is not writable (Permission denied)"),
+        ("ro/sub", "sitl-harness: error: --out ro/sub: ro is not writable"),
+    ):
+        proc = subprocess.run([*prefix, *CLI, "fly", "--from", A1, "--to", A2, "--out", out],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=30)  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.splitlines() == [line]
+    assert list(ro.iterdir()) == []
+
+
 # --- an external vehicle ------------------------------------------------------------------------
 
 
@@ -548,10 +648,15 @@ def test_external_vehicle_far_from_a1_is_refused_before_arming(tmp_path: Path):
 # --- killed, terminated -------------------------------------------------------------------------
 
 
-def _start_and_wait_for_track(cwd: Path, run: str, speed: str):
+def _ignore_sigint() -> None:  # what a non-interactive shell does for a background job
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _start_and_wait_for_track(cwd: Path, run: str, speed: str, ignore_sigint: bool = False):
     proc = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", speed,
                              "--out", run], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_ignore_sigint if ignore_sigint else None)  # fmt: skip
     events = cwd / run / "events.jsonl"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -603,9 +708,14 @@ def test_sigkill_mid_track_leaves_a_readable_tlog_and_table(tmp_path: Path):
     assert rep.returncode == 0 and "incomplete run (killed mid-flight?)" in rep.stdout
 
 
-def test_sigterm_mid_track_makes_safe_and_exits_130(tmp_path: Path):
-    proc, children = _start_and_wait_for_track(tmp_path, "term", "10")
-    proc.send_signal(signal.SIGTERM)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_sigterm_mid_track_makes_safe_and_exits_130(sig: signal.Signals, tmp_path: Path):
+    """SIGTERM, and SIGINT to a run started with SIGINT ignored (a background job of a
+    non-interactive shell: it used to fly on, deaf to kill -INT)."""
+    proc, children = _start_and_wait_for_track(
+        tmp_path, "term", "10", ignore_sigint=sig == signal.SIGINT
+    )
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, (out, err)
     assert err.splitlines() == ["sitl-harness: interrupted; partial records in term"]

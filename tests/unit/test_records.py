@@ -9,7 +9,10 @@ import argparse
 import csv
 import json
 import math
+import os
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -24,21 +27,27 @@ from sitl_harness import argtypes, cli
 from sitl_harness.export import (
     TABLE_COLUMNS,
     merge_table,
-    read_csv,
     stage_times_from_events,
     write_geojson,
     write_table,
 )
 from sitl_harness.mission import line_scenario
 from sitl_harness.records import (
+    LOCK_FILE,
     RUN_FILES,
     TELEMETRY_COLUMNS,
     RelayError,
+    RunDirBusy,
+    RunDirLock,
     RunRecorder,
     TlogFile,
     TlogRelay,
+    atomic_file,
     clear_run_files,
+    is_temp_file,
+    read_csv_columns,
     split_mavlink_frames,
+    write_json_atomic,
 )
 
 A1 = (10.250546006300228, 105.96175657854099)
@@ -128,6 +137,57 @@ def test_recorder_without_a_directory_records_nothing():
     assert rec.rows == 1 and rec.truth_path is None and rec.tlog_path is None
 
 
+def test_atomic_file_unique_temp_fsynced_and_nothing_left_on_error(tmp_path: Path, monkeypatch):
+    target = tmp_path / "summary.json"
+    target.write_text("old")
+    synced: list[int] = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
+    # two writers open at once never share a temporary file
+    with atomic_file(target) as a, atomic_file(target) as b:
+        assert a.name != b.name
+        temps = sorted(p.name for p in tmp_path.iterdir() if is_temp_file(p))
+        assert len(temps) == 2 and all(t.startswith(".summary.json.") for t in temps)
+        a.write("from a")
+        b.write("from b")
+    assert target.read_text() == "from a"  # b is closed first, a replaces it: whole files
+    assert len(synced) == 4  # each file and the directory after each rename
+    with pytest.raises(RuntimeError), atomic_file(target) as f:
+        f.write("half")
+        raise RuntimeError("disk full")
+    assert target.read_text() == "from a"  # the old file is kept
+    assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]  # no temporary left
+    write_json_atomic(target, {"x": 1})
+    assert json.loads(target.read_text()) == {"x": 1}
+    assert oct(target.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_run_dir_lock_is_exclusive_and_dies_with_its_holder(tmp_path: Path):
+    first = RunDirLock(tmp_path)
+    with pytest.raises(RunDirBusy, match=f"pid {os.getpid()}"):
+        RunDirLock(tmp_path)
+    first.release()
+    RunDirLock(tmp_path).release()
+    # a holder killed with SIGKILL leaves the file, not the lock
+    code = f"from sitl_harness.records import RunDirLock; RunDirLock(__import__('pathlib').Path({str(tmp_path)!r})); print('held', flush=True); __import__('time').sleep(60)"  # noqa: E501
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline() == "held\n"
+        with pytest.raises(RunDirBusy, match=f"pid {child.pid}"):
+            RunDirLock(tmp_path)
+    finally:
+        child.kill()
+        child.wait()
+    RunDirLock(tmp_path).release(remove=True)
+    assert not (tmp_path / LOCK_FILE).exists()
+
+
 def test_clear_run_files_removes_only_run_files(tmp_path: Path):
     for name in [*RUN_FILES, "notes.txt"]:
         (tmp_path / name).write_text("x")
@@ -179,10 +239,32 @@ def test_relay_reports_a_port_in_use():
 # --- exports ------------------------------------------------------------------------------------
 
 
+def test_read_csv_skips_junk_rows_of_every_kind(tmp_path: Path):
+    p = tmp_path / "t.csv"
+    p.write_bytes(
+        b"t,stage,x,gps_fault\n"
+        b"0.0,ready,1,\n"
+        b"0.05,tr\x00\x00ack,2,\n"  # NUL bytes (a torn write after a crash)
+        b"0.1,track,\xff\xfe,\n"  # not UTF-8
+        b"0.15,track,abc,\n"  # junk in a number column
+        b"0.2,track,3,stuck\n"  # text in a text column is fine
+        b'0.25,"track,4\n'  # an unterminated quote
+        b"0.3,track,5,\n"
+    )
+    cols = read_csv_columns(p)
+    assert cols["t"].tolist() == [0.0, 0.2, 0.3]
+    assert list(cols["stage"]) == ["ready", "track", "track"]
+    assert cols["x"].tolist() == [1.0, 3.0, 5.0] and list(cols["gps_fault"]) == ["", "stuck", ""]
+    p.write_bytes(b"\xff\xd8\xff\xe0 binary \x00\x01")
+    assert read_csv_columns(p) == {}
+    p.write_bytes(b"")
+    assert read_csv_columns(p) == {}
+
+
 def test_read_csv_skips_a_line_cut_short_by_a_kill(tmp_path: Path):
     p = tmp_path / "t.csv"
     p.write_text("t,stage,x\n0.0,ready,1\n0.05,track,\n0.1,tr")
-    cols = read_csv(p)
+    cols = read_csv_columns(p)
     assert cols["t"].tolist() == [0.0, 0.05]
     assert list(cols["stage"]) == ["ready", "track"]
     assert cols["x"][0] == 1.0 and math.isnan(cols["x"][1])
@@ -312,6 +394,22 @@ def test_negative_values_are_joined_to_their_option():
     assert cli._join_negative_values(argv) == [
         "fly", "--from=-33.86,151.21", "--to=-33.87,151.2", "--wind=-3,0", "--quiet"
     ]  # fmt: skip
+    # abbreviations argparse accepts, and every value option; "--" ends the options
+    argv = ["fly", "--fro", "-.5,-179.9", "--t", "-0.6,179.9", "--max-start", "-1", "--", "-1,2"]
+    assert cli._join_negative_values(argv) == [
+        "fly", "--fro=-.5,-179.9", "--t=-0.6,179.9", "--max-start=-1", "--", "-1,2"
+    ]  # fmt: skip
+    argv = ["fly", "--fro", "-33.86,151.21", "--to", "-33.87,-151.2", "--wind", "-1.5,0"]
+    args = cli.build_parser().parse_args(cli._join_negative_values(argv))
+    assert args.from_ == (-33.86, 151.21) and args.to == (-33.87, -151.2)
+    assert args.wind == (-1.5, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("name", ["../../../outside", "a/b", "a\\b", "..", ".", "x\0y", " "])
+def test_run_names_stay_one_path_component(name: str):
+    with pytest.raises(argparse.ArgumentTypeError, match="name must"):
+        argtypes.run_name(name)
+    assert argtypes.run_name("flight-3_ok.v2") == "flight-3_ok.v2"
 
 
 @pytest.mark.parametrize(
@@ -327,6 +425,16 @@ def test_connect_url_syntax(url: str, ok: bool):
     else:
         with pytest.raises(cli.UsageError, match="--connect"):
             cli.parse_connect_url(url)
+
+
+def test_a_url_without_host_listens_on_loopback_only(tmp_path: Path):
+    assert cli.parse_connect_url("udpin://:14540").host == "127.0.0.1"
+    assert cli.parse_connect_url("udpin://0.0.0.0:14540").host == "0.0.0.0"  # asked for
+    relay = TlogRelay("udpin", "", 0, None)
+    try:
+        assert relay.listen_address[0] == "127.0.0.1"
+    finally:
+        relay.close()
 
 
 def test_battery_range_follows_the_vehicle_model():
