@@ -13,7 +13,8 @@ from collections.abc import Callable
 
 from fake_autopilot import simspeed
 
-# Limits (the same as the scenario schema's; the bundled vehicle's MPC_XY_VEL_MAX is 12 m/s).
+# Limits, shared with the scenario schema (scenario.py); the bundled vehicle's MPC_XY_VEL_MAX is
+# 12 m/s.
 ALTITUDE_CEILING_M = 120.0
 MAX_SPEED_M_S = 12.0
 

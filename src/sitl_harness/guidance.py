@@ -58,6 +58,7 @@ __all__ = [
     "LawVariant",
     "convergence_time",
     "desired_relative_course",
+    "gains_for_speed",
     "guidance_step",
     "saturation_distance",
     "sign",
@@ -179,6 +180,19 @@ class GuidanceOutput:
     u: float
     ff: float
     tilt_saturated: bool
+
+
+def gains_for_speed(speed_m_s: float, tilt_max_deg: float = 30.0) -> tuple[float, float]:
+    """``(omega, delta)`` (rad/s) for a line flown at ``speed_m_s``: the flight tests' 0.5 / 0.6
+    where they satisfy the reaching condition ``omega + delta <= omega_max`` (see
+    :attr:`GuidanceParams.omega_max_rad_s`), scaled down at higher speeds (``omega <= 0.4
+    omega_max``, ``delta <= 0.8 (omega_max - omega)``, note §4.4)."""
+    w_max = GuidanceParams(
+        speed_m_s=speed_m_s, tilt_max_rad=math.radians(tilt_max_deg)
+    ).omega_max_rad_s
+    omega = min(0.5, 0.4 * w_max)
+    delta = min(0.6, 0.8 * (w_max - omega))
+    return omega, delta
 
 
 def sign(x: float) -> float:

@@ -22,7 +22,7 @@ from .geo import eq4_distance
 from .metrics import orbital_error
 from .scenario import Scenario
 
-__all__ = ["FORMATS", "ReportRow", "build_report", "render_report"]
+__all__ = ["FORMATS", "ReportRow", "build_report", "pick_metrics", "render_report"]
 
 FORMATS = ("text", "markdown", "md", "json")
 
@@ -39,6 +39,16 @@ _DIST_NOTE = (
     "(Er = 6378137 m); the paper's D is eq. (4) truncated to mm. Actual (run): eq. (4) from A1 to "
     "where the vehicle came to rest after tracking. Orbital error = (actual - setting) / actual."
 )
+
+
+def pick_metrics(summary: dict[str, Any], metrics: str | None) -> dict[str, Any] | None:
+    """``truth`` / ``seen`` as asked; by default truth, or what the runner saw for a run
+    without ground truth (an external vehicle)."""
+    if metrics is None:
+        m = summary.get("metrics_truth") or summary.get("metrics_seen")
+    else:
+        m = summary.get(f"metrics_{metrics}")
+    return m if isinstance(m, dict) else None
 
 
 @dataclass(frozen=True)

@@ -50,8 +50,8 @@ ENV_VAR = "SITL_HARNESS_SCENARIOS"
 STAGES = ("connect", "ready", "arm", "takeoff", "climb", "offboard", "track", "hold", "land")
 """Mission stages, in flight order (the keys of ``[timeouts]``, the values of ``at_stage``)."""
 
-ALTITUDE_CEILING_M = 120.0
-MAX_SPEED_M_S = 12.0
+ALTITUDE_CEILING_M = argtypes.ALTITUDE_CEILING_M  # one set of limits for the CLI and the files
+MAX_SPEED_M_S = argtypes.MAX_SPEED_M_S
 MIN_LINE_LENGTH_M = 1.0
 POLE_KEEP_OUT_M = 1000.0
 """A line passing closer than this to a pole is refused: north and longitude are undefined at

@@ -35,8 +35,8 @@ from geographiclib.geodesic import Geodesic
 from matplotlib.image import imread
 from pymavlink import mavutil
 
-from sitl_harness.cli import battery_range_m
 from sitl_harness.export import TABLE_COLUMNS
+from sitl_harness.feasibility import battery_range_m
 from sitl_harness.geo import GeoPoint, TrackFrame
 from sitl_harness.scenario import find_scenarios
 

@@ -23,7 +23,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fake_autopilot.battery import Battery
 from fake_autopilot.vehicle import QuadParams
-from sitl_harness import argtypes, cli
+from sitl_harness import argtypes
+from sitl_harness.cli.connect_url import parse_connect_url
+from sitl_harness.cli.execute import Plan
+from sitl_harness.cli.fly import common_plan
+from sitl_harness.cli.main import build_parser, join_negative_values
+from sitl_harness.cli.ui import Ui
+from sitl_harness.cli.usage import DEFAULT_SIM_SPEED, UsageError
 from sitl_harness.export import (
     TABLE_COLUMNS,
     merge_table,
@@ -31,6 +37,8 @@ from sitl_harness.export import (
     write_geojson,
     write_table,
 )
+from sitl_harness.feasibility import BATTERY_RESERVE, battery_range_m
+from sitl_harness.guidance import gains_for_speed
 from sitl_harness.mission import line_scenario
 from sitl_harness.records import (
     LOCK_FILE,
@@ -391,16 +399,16 @@ def test_parse_latlon_rejects(text: str, fragment: str):
 
 def test_negative_values_are_joined_to_their_option():
     argv = ["fly", "--from", "-33.86,151.21", "--to", "-33.87,151.2", "--wind", "-3,0", "--quiet"]
-    assert cli._join_negative_values(argv) == [
+    assert join_negative_values(argv) == [
         "fly", "--from=-33.86,151.21", "--to=-33.87,151.2", "--wind=-3,0", "--quiet"
     ]  # fmt: skip
     # abbreviations argparse accepts, and every value option; "--" ends the options
     argv = ["fly", "--fro", "-.5,-179.9", "--t", "-0.6,179.9", "--max-start", "-1", "--", "-1,2"]
-    assert cli._join_negative_values(argv) == [
+    assert join_negative_values(argv) == [
         "fly", "--fro=-.5,-179.9", "--t=-0.6,179.9", "--max-start=-1", "--", "-1,2"
     ]  # fmt: skip
     argv = ["fly", "--fro", "-33.86,151.21", "--to", "-33.87,-151.2", "--wind", "-1.5,0"]
-    args = cli.build_parser().parse_args(cli._join_negative_values(argv))
+    args = build_parser().parse_args(join_negative_values(argv))
     assert args.from_ == (-33.86, 151.21) and args.to == (-33.87, -151.2)
     assert args.wind == (-1.5, 0.0, 0.0)
 
@@ -421,15 +429,15 @@ def test_run_names_stay_one_path_component(name: str):
 )  # fmt: skip
 def test_connect_url_syntax(url: str, ok: bool):
     if ok:
-        assert cli.parse_connect_url(url).port > 0
+        assert parse_connect_url(url).port > 0
     else:
-        with pytest.raises(cli.UsageError, match="--connect"):
-            cli.parse_connect_url(url)
+        with pytest.raises(UsageError, match="--connect"):
+            parse_connect_url(url)
 
 
 def test_a_url_without_host_listens_on_loopback_only(tmp_path: Path):
-    assert cli.parse_connect_url("udpin://:14540").host == "127.0.0.1"
-    assert cli.parse_connect_url("udpin://0.0.0.0:14540").host == "0.0.0.0"  # asked for
+    assert parse_connect_url("udpin://:14540").host == "127.0.0.1"
+    assert parse_connect_url("udpin://0.0.0.0:14540").host == "0.0.0.0"  # asked for
     relay = TlogRelay("udpin", "", 0, None)
     try:
         assert relay.listen_address[0] == "127.0.0.1"
@@ -450,36 +458,36 @@ def test_battery_range_follows_the_vehicle_model():
     cruise = math.hypot(p.weight_n, p.horizontal_drag_n(v))
     ratio = Battery(p).electrical_power_w(p.weight_n) / Battery(p).electrical_power_w(cruise)
     off_line = alt / 1.5 + alt / 0.7 + 2.0 + 60.0
-    expect = v * ((1 - cli.BATTERY_RESERVE) * hover_s - off_line) * ratio
-    got = cli.battery_range_m(v, alt)
+    expect = v * ((1 - BATTERY_RESERVE) * hover_s - off_line) * ratio
+    got = battery_range_m(v, alt)
     assert got == pytest.approx(expect, rel=0.05)
     # Higher, windier, or a longer hold: shorter range. Faster: farther (less time hovering).
-    assert cli.battery_range_m(v, 100.0) < got
-    assert cli.battery_range_m(v, alt, wind_m_s=8.0) < got
-    assert cli.battery_range_m(v, alt, hold_s=120.0) < got
-    assert cli.battery_range_m(6.0, alt) > got
+    assert battery_range_m(v, 100.0) < got
+    assert battery_range_m(v, alt, wind_m_s=8.0) < got
+    assert battery_range_m(v, alt, hold_s=120.0) < got
+    assert battery_range_m(6.0, alt) > got
 
 
 def test_fly_gains_meet_the_reaching_condition_at_every_speed():
     for v in (0.1, 0.5, 2.0, 5.0, 8.0, 12.0):
-        omega, delta = cli._fly_gains(v)
+        omega, delta = gains_for_speed(v)
         w_max = 9.80665 * math.tan(math.radians(30.0)) / v
         assert 0 < omega < w_max and omega + delta <= w_max
         line_scenario(A1, A2, speed_m_s=v, guidance={"omega_rad_s": omega, "delta_rad_s": delta})
-    assert cli._fly_gains(2.0) == (0.5, 0.6)  # the flight tests' gains where they fit
+    assert gains_for_speed(2.0) == (0.5, 0.6)  # the flight tests' gains where they fit
 
 
 def test_planning_warns_above_the_safe_sim_speed_and_creates_nothing(tmp_path: Path, capsys):
-    def plan(*extra: str, ui: cli.Ui) -> cli.Plan:
+    def plan(*extra: str, ui: Ui) -> Plan:
         argv = ["fly", "--from", "10.25,105.96", "--to", "10.2501,105.96", "--out",
                 str(tmp_path / "r"), *extra]  # fmt: skip
-        args = cli.build_parser().parse_args(argv)
-        return cli._common_plan(args, [line_scenario((10.25, 105.96), (10.2501, 105.96))],
+        args = build_parser().parse_args(argv)
+        return common_plan(args, [line_scenario((10.25, 105.96), (10.2501, 105.96))],
                                 ["x"], argv, ui)  # fmt: skip
 
-    assert plan("--sim-speed", "30", ui=cli.Ui()).sim_speed == 30.0
+    assert plan("--sim-speed", "30", ui=Ui()).sim_speed == 30.0
     assert "warning: sim speed 30x is above 10x" in capsys.readouterr().err
-    assert plan(ui=cli.Ui()).sim_speed == cli.DEFAULT_SIM_SPEED == 10.0
-    plan("--sim-speed", "30", ui=cli.Ui(quiet=True))
+    assert plan(ui=Ui()).sim_speed == DEFAULT_SIM_SPEED == 10.0
+    plan("--sim-speed", "30", ui=Ui(quiet=True))
     assert capsys.readouterr().err == ""
     assert not (tmp_path / "r").exists()  # planning validates, it does not create

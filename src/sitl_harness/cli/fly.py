@@ -1,0 +1,225 @@
+"""The fly and scenario commands: ``fly`` (one line anywhere), ``scenario list``, ``scenario
+run``; every input checked (:func:`common_plan`) before anything starts."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from ..faults import plan_faults
+from ..feasibility import check_battery_range
+from ..geo import GeoPoint, TrackFrame
+from ..guidance import gains_for_speed
+from ..mission import SAFE_SPEED_FACTOR, line_scenario
+from ..report import ReportRow, build_report, pick_metrics, render_report
+from ..scenario import (
+    MIN_LINE_LENGTH_M,
+    ScenarioError,
+    find_scenarios,
+    load_scenario,
+    resolve_scenario,
+)
+from .connect_url import check_port_free, parse_connect_url
+from .execute import Plan, RunResult, execute
+from .rundirs import plan_run_dirs
+from .ui import Ui
+from .usage import DEFAULT_SIM_SPEED, EXIT_OK, PROG, UsageError
+
+__all__ = ["cmd_fly", "cmd_scenario_list", "cmd_scenario_run", "common_plan"]
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    o: dict[str, Any] = {}
+    if args.alt is not None:
+        o["mission.altitude_m"] = args.alt
+    if args.speed_mps is not None:
+        o["mission.speed_m_s"] = args.speed_mps
+    if args.law is not None:
+        o["guidance.variant"] = args.law
+    if args.control is not None:
+        o["mission.control"] = args.control
+    if args.wind is not None:
+        vn, ve, gust = args.wind
+        o.update({"environment.wind_north_m_s": vn, "environment.wind_east_m_s": ve,
+                  "environment.gust_std_m_s": gust})  # fmt: skip
+    if args.connect_timeout is not None:
+        o["timeouts.connect_s"] = args.connect_timeout
+    if args.max_start_distance is not None:
+        o["mission.max_start_distance_m"] = args.max_start_distance
+    return o
+
+
+def common_plan(args: argparse.Namespace, scenarios: list, names: list[str], argv, ui) -> Plan:
+    """Check everything a batch of flights needs (connection, battery range, faults, run
+    directories, the port) before anything starts; raises :class:`UsageError`."""
+    connect = parse_connect_url(args.connect) if args.connect else None
+    if connect:
+        given = [f for f, v in (("--sim-speed", args.sim_speed), ("--seed", args.seed),
+                                ("--wind", args.wind)) if v is not None]  # fmt: skip
+        if given:
+            verb = "applies" if len(given) == 1 else "apply"
+            raise UsageError(
+                f"{' and '.join(given)} only {verb} to the bundled fake autopilot, not to "
+                f"--connect {connect.url}"
+            )
+    for sc, label in zip(scenarios, names, strict=True):
+        try:
+            check_battery_range(sc, label)
+            plan_faults(sc)  # what fly() would refuse, refused before anything starts
+        except ScenarioError as e:
+            raise UsageError(str(e)) from None
+    runs = plan_run_dirs(scenarios, args.out, single=len(scenarios) == 1 and args.command == "fly")
+    if connect:
+        check_port_free(connect)
+    sim_speed = args.sim_speed if args.sim_speed is not None else DEFAULT_SIM_SPEED
+    if connect is None and sim_speed > SAFE_SPEED_FACTOR:
+        ui.warn(
+            f"{PROG}: warning: sim speed {sim_speed:g}x is above {SAFE_SPEED_FACTOR:g}x: MAVSDK "
+            "re-sends offboard setpoints on wall time, so a stall of this process can trip the "
+            "offboard-loss failsafe (measured: ~1 flight in 50 at 20x)"
+        )
+    return Plan(
+        runs=runs,
+        sim_speed=sim_speed,
+        seed=args.seed,
+        connect=connect,
+        relay=connect is not None and connect.udp and not args.no_relay,
+        plots=not args.no_plots,
+        argv=argv,
+        ui=ui,
+    )
+
+
+def _report_rows(results: list[RunResult], metrics: str | None = None):
+    rows = []
+    for r in results:
+        s = r.summary
+        m = pick_metrics(s, metrics)
+        err = None if r.ok else f"{s.get('outcome')} at {s.get('failed_stage')}: {s.get('reason')}"
+        rows.append(ReportRow(r.run.scenario, m, err))
+    return rows
+
+
+def cmd_fly(args: argparse.Namespace, argv: list[str]) -> int:
+    ui = Ui(args.quiet, args.json)
+    a1, a2 = args.from_, args.to
+    if a1 == a2:
+        raise UsageError(f"--from and --to are the same point ({a1[0]:g},{a1[1]:g})")
+
+    length = TrackFrame(GeoPoint(*a1), GeoPoint(*a2)).length_m
+    if length < MIN_LINE_LENGTH_M:
+        raise UsageError(
+            f"--from and --to are {length:.3f} m apart; the line must be at least "
+            f"{MIN_LINE_LENGTH_M:g} m long"
+        )
+    speed = args.speed_mps if args.speed_mps is not None else 2.0
+    omega, delta = gains_for_speed(speed)
+    env: dict[str, Any] = {}
+    if args.wind:
+        env = dict(zip(("wind_north_m_s", "wind_east_m_s", "gust_std_m_s"), args.wind,
+                       strict=True))  # fmt: skip
+    sections: dict[str, dict[str, Any]] = {
+        "guidance": {"omega_rad_s": omega, "delta_rad_s": delta,
+                     "variant": args.law or "soft_landing"},
+    }  # fmt: skip
+    if env:
+        sections["environment"] = env
+    if args.connect_timeout is not None:
+        sections["timeouts"] = {"connect_s": args.connect_timeout}
+    if args.max_start_distance is not None:
+        sections["mission"] = {"max_start_distance_m": args.max_start_distance}
+    try:
+        sc = line_scenario(
+            a1, a2, args.name,
+            altitude_m=args.alt if args.alt is not None else 5.0,
+            speed_m_s=speed, control=args.control or "velocity", **sections,
+        )  # fmt: skip
+    except ScenarioError as e:
+        raise UsageError(str(e)) from None
+    plan = common_plan(args, [sc], ["--from/--to"], argv, ui)
+    results, code = execute(plan)
+    if args.json and results:
+        s = dict(results[0].summary)
+        s["exit_code"] = code
+        print(json.dumps(s, indent=2, default=str))
+    return code
+
+
+def _load_named(names: list[str], use_all: bool) -> list:
+    if use_all and names:
+        raise UsageError("scenario run: give scenario names or --all, not both")
+    if not use_all and not names:
+        raise UsageError("scenario run: give one or more scenario names or files, or --all")
+    paths = list(find_scenarios().values()) if use_all else []
+    if use_all and not paths:
+        raise UsageError("scenario run --all: no scenario files found")
+    out = []
+    try:
+        for name in names:
+            paths.append(resolve_scenario(name))
+        for p in paths:
+            out.append(load_scenario(p))
+    except ScenarioError as e:
+        raise UsageError(str(e)) from None
+    return out
+
+
+def cmd_scenario_run(args: argparse.Namespace, argv: list[str]) -> int:
+    ui = Ui(args.quiet, args.json)
+    scenarios = _load_named(args.names, args.all)
+    ov = _overrides(args)
+    if ov:
+        try:
+            scenarios = [sc.with_overrides(**ov) for sc in scenarios]
+        except ScenarioError as e:
+            raise UsageError(str(e)) from None
+    labels = [sc.source.name if sc.source else sc.name for sc in scenarios]
+    plan = common_plan(args, scenarios, labels, argv, ui)
+    results, code = execute(plan)
+    rows = _report_rows(results, args.metrics)
+    if args.json:
+        print(json.dumps({"exit_code": code, "runs": [r.summary for r in results],
+                          "report": build_report(rows) if rows else None},
+                         indent=2, default=str))  # fmt: skip
+    elif rows and not args.quiet:
+        ui.out()
+        ui.out(render_report(rows, args.format).rstrip("\n"))
+    failed = [r for r in results if not r.ok]
+    if failed and not args.json:
+        ui.err(f"{PROG}: {len(failed)} of {len(plan.runs)} missions failed: "
+               + ", ".join(str(r.summary.get("scenario")) for r in failed))  # fmt: skip
+    return code
+
+
+def cmd_scenario_list(args: argparse.Namespace, argv: list[str]) -> int:
+    found = find_scenarios()
+    items = []
+    for name, path in found.items():
+        try:
+            sc = load_scenario(path)
+            items.append({
+                "name": name, "path": str(path), "length_m": round(sc.frame.length_m, 3),
+                "altitude_m": sc.mission.altitude_m, "speed_m_s": sc.mission.speed_m_s,
+                "control": sc.mission.control.value, "law": sc.guidance.variant.value,
+                "faults": len(sc.faults), "description": sc.description, "error": None,
+            })  # fmt: skip
+        except ScenarioError as e:
+            items.append({"name": name, "path": str(path), "error": str(e)})
+    if args.json:
+        print(json.dumps(items, indent=2))
+        return EXIT_OK
+    if not items:
+        print("no scenario files found (see scenarios/README.md)")
+        return EXIT_OK
+    w = max(len(i["name"]) for i in items)
+    print(f"{'name':<{w}}  {'line':>9}  {'alt':>5}  {'speed':>7}  {'control':<8}  "
+          f"{'law':<14}  description")  # fmt: skip
+    for i in items:
+        if i["error"]:
+            print(f"{i['name']:<{w}}  INVALID: {i['error']}")
+            continue
+        print(f"{i['name']:<{w}}  {i['length_m']:>7.2f} m  {i['altitude_m']:>3g} m  "
+              f"{i['speed_m_s']:>3g} m/s  {i['control']:<8}  {i['law']:<14}  "
+              f"{i['description']}")  # fmt: skip
+    return EXIT_OK
