@@ -28,6 +28,7 @@ Truth columns are empty for an external vehicle (no ``truth.csv``).
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 from pathlib import Path
@@ -42,6 +43,7 @@ __all__ = [
     "TABLE_COLUMNS",
     "ExportError",
     "export_run",
+    "line_geometry",
     "load_summary",
     "merge_table",
     "read_events",
@@ -274,6 +276,28 @@ def _line(lat: np.ndarray, lon: np.ndarray, alt: np.ndarray | None) -> list[list
     ]
 
 
+def line_geometry(coords: list[list[float]]) -> dict[str, Any]:
+    """A GeoJSON line through ``coords`` (``[lon, lat(, alt)]``): a LineString, or, where it
+    crosses the antimeridian, a MultiLineString cut there (RFC 7946 §3.1.9), so no segment
+    spans the globe the wrong way round. The cut point is interpolated on both sides."""
+    parts: list[list[list[float]]] = [[coords[0]]] if coords else [[]]
+    for p, q in itertools.pairwise(coords):
+        d = q[0] - p[0]
+        if abs(d) > 180.0:
+            edge = math.copysign(180.0, p[0])
+            q_lon = q[0] + (360.0 if d < 0 else -360.0)  # q beside p, past the edge
+            span = q_lon - p[0]  # 0 only for p and q both on the antimeridian (+-180)
+            f = (edge - p[0]) / span if span else 0.0
+            rest = [round(a + f * (b - a), 8 if k == 1 else 3) for k, (a, b) in
+                    enumerate(zip(p[1:], q[1:], strict=True), start=1)]  # fmt: skip
+            parts[-1].append([edge, *rest])
+            parts.append([[-edge, *rest]])
+        parts[-1].append(q)
+    if len(parts) == 1:
+        return {"type": "LineString", "coordinates": parts[0]}
+    return {"type": "MultiLineString", "coordinates": parts}
+
+
 def _feature(geometry: dict[str, Any], **props: Any) -> dict[str, Any]:
     return {"type": "Feature", "geometry": geometry, "properties": props}
 
@@ -285,11 +309,11 @@ def write_geojson(
     stage_times: dict[str, list[float]],
 ) -> dict[str, Any]:
     """RFC 7946 FeatureCollection: the planned A1->A2 line, A1 and A2, the flown track (truth and
-    estimate, [lon, lat, alt AMSL]) and the position at each stage start."""
+    estimate, [lon, lat, alt AMSL]) and the position at each stage start. Lines crossing the
+    antimeridian are MultiLineStrings cut there (:func:`line_geometry`)."""
     a1, a2 = scenario.a1, scenario.a2
     feats = [
-        _feature({"type": "LineString",
-                  "coordinates": [[a1.lon_deg, a1.lat_deg], [a2.lon_deg, a2.lat_deg]]},
+        _feature(line_geometry([[a1.lon_deg, a1.lat_deg], [a2.lon_deg, a2.lat_deg]]),
                  name=f"{scenario.name}: A1->A2 (planned)", role="planned",
                  length_m=round(scenario.frame.length_m, 3)),
         _feature({"type": "Point", "coordinates": [a1.lon_deg, a1.lat_deg]}, name="A1",
@@ -301,7 +325,7 @@ def write_geojson(
         coords = _line(cols[f"{key}_lat"], cols[f"{key}_lon"], cols[f"{key}_alt"])
         if len(coords) >= 2:
             feats.append(
-                _feature({"type": "LineString", "coordinates": coords},
+                _feature(line_geometry(coords),
                          name=f"{scenario.name}: flown ({who})", role=f"flown_{who}")
             )  # fmt: skip
     t = cols["t"]

@@ -13,6 +13,7 @@ progress on a terminal.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import os
@@ -345,6 +346,13 @@ def test_scenario_file_across_the_antimeridian_flies_and_scores_right(tmp_path: 
     # the metre figure is the degree figure times the metres of one degree of longitude here
     m_per_deg_lon = WGS84.Inverse(a1[0], 0.0, a1[0], 1e-5)["s12"] / 1e-5
     assert m["rmse_lo_foot_m"] == pytest.approx(m["rmse_lo_foot_deg"] * m_per_deg_lon, rel=0.05)
+    # the GeoJSON track is cut at 180 deg (RFC 7946 §3.1.9), not drawn round the globe
+    doc = json.loads((tmp_path / "runs" / "fiji" / "track.geojson").read_text())
+    geoms = {f["properties"]["role"]: f["geometry"] for f in doc["features"]}
+    for role in ("planned", "flown_truth", "flown_estimate"):
+        assert geoms[role]["type"] == "MultiLineString", role
+        for line in geoms[role]["coordinates"]:
+            assert all(abs(q[0] - p[0]) < 1e-3 for p, q in itertools.pairwise(line))
 
 
 # --- bad input ----------------------------------------------------------------------------------

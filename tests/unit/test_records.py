@@ -6,7 +6,9 @@ Real files, real sockets, real pymavlink decoding; no flight (those are in tests
 from __future__ import annotations
 
 import argparse
+import builtins
 import csv
+import itertools
 import json
 import math
 import os
@@ -32,6 +34,7 @@ from sitl_harness.cli.ui import Ui
 from sitl_harness.cli.usage import DEFAULT_SIM_SPEED, UsageError
 from sitl_harness.export import (
     TABLE_COLUMNS,
+    line_geometry,
     merge_table,
     stage_times_from_events,
     write_geojson,
@@ -136,13 +139,29 @@ def test_recorder_rows_and_events_are_on_disk_before_close(tmp_path: Path):
     rec.close()
 
 
-def test_recorder_without_a_directory_records_nothing():
-    rec = RunRecorder(None)
-    rec.sample({"t": 0.0})
-    rec.event(0.0, "stage")
-    rec.write_summary({})
-    rec.close()
+def test_recorder_without_a_directory_records_nothing(tmp_path: Path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a recorder that wrote relative paths would write here
+    opened: list[str] = []
+    real_open, real_os_open = builtins.open, os.open
+
+    def spy_open(path, *a, **k):
+        opened.append(str(path))
+        return real_open(path, *a, **k)
+
+    def spy_os_open(path, *a, **k):
+        opened.append(str(path))
+        return real_os_open(path, *a, **k)
+
+    with monkeypatch.context() as m:
+        m.setattr(builtins, "open", spy_open)
+        m.setattr(os, "open", spy_os_open)
+        rec = RunRecorder(None)
+        rec.sample({"t": 0.0, "stage": "track", "lat": 1.0})
+        rec.event(0.0, "stage", stage="track")
+        rec.write_summary({"outcome": "completed"})
+        rec.close()
     assert rec.rows == 1 and rec.truth_path is None and rec.tlog_path is None
+    assert opened == [] and list(tmp_path.iterdir()) == []  # no file, not even a temporary one
 
 
 def test_atomic_file_unique_temp_fsynced_and_nothing_left_on_error(tmp_path: Path, monkeypatch):
@@ -353,16 +372,60 @@ def test_geojson_is_valid_rfc7946(tmp_path: Path):
     assert {f["properties"].get("stage") for f in doc["features"]} >= {"climb", "track"}
 
 
+def test_geojson_across_the_antimeridian_is_cut_there(tmp_path: Path):
+    a1, a2 = (-16.5, 179.99995), (-16.5002, -179.99993)
+    sc = line_scenario(a1, a2, "fiji")
+    run = tmp_path / "run"
+    run.mkdir()
+    fr = sc.frame
+    t = np.arange(0.0, 10.0, 0.05)
+    n, e = fr.point_at_many(np.clip(2.5 * t, 0.0, fr.length_m))
+    lat, lon, _ = fr.to_geodetic_many(n, e, 0.0)
+    with open(run / "telemetry.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "stage", "lat", "lon", "alt"])
+        w.writerows([f"{t[i]:.2f}", "track", f"{lat[i]:.9f}", f"{lon[i]:.9f}", "5"]
+                    for i in range(len(t)))  # fmt: skip
+    cols = merge_table(run, sc)
+    doc = write_geojson(run / "track.geojson", sc, cols, {"track": [0.0, 10.0]})
+    _assert_geojson(doc)
+    by_role = {f["properties"]["role"]: f["geometry"] for f in doc["features"]}
+    for role in ("planned", "flown_estimate"):
+        g = by_role[role]
+        assert g["type"] == "MultiLineString" and len(g["coordinates"]) == 2, role
+        east, west = g["coordinates"]
+        assert east[-1][0] == 180.0 and west[0][0] == -180.0 and east[-1][1:] == west[0][1:]
+        assert all(p[0] > 0 for p in east) and all(p[0] < 0 for p in west)
+        # the cut is on the great circle: where the frame's line meets 180 deg
+        cut_lat = east[-1][1]
+        along = np.linspace(0.0, fr.length_m, 20001)
+        la, lo, _ = fr.to_geodetic_many(*fr.point_at_many(along), 0.0)
+        k = int(np.argmin(np.abs(np.abs(lo) - 180.0)))
+        assert cut_lat == pytest.approx(la[k], abs=2e-7)
+    assert by_role["planned"]["coordinates"][0][0] == [a1[1], a1[0]]
+    # samples exactly on the antimeridian (coordinates are rounded: 180.0 happens)
+    on = line_geometry([[179.9, 0.0], [180.0, 0.1], [-180.0, 0.2], [-179.9, 0.3]])
+    assert on["type"] == "MultiLineString"
+    assert all(
+        abs(q[0] - p[0]) <= 180 for ln in on["coordinates"] for p, q in itertools.pairwise(ln)
+    )
+    plain = [[1.0, 2.0], [3.0, 4.0]]
+    assert line_geometry(plain) == {"type": "LineString", "coordinates": plain}
+
+
 def _assert_geojson(doc: dict) -> None:
     """The RFC 7946 rules a map viewer relies on."""
     assert doc["type"] == "FeatureCollection" and isinstance(doc["features"], list)
     for f in doc["features"]:
         assert f["type"] == "Feature" and isinstance(f["properties"], dict)
         g = f["geometry"]
-        positions = [g["coordinates"]] if g["type"] == "Point" else g["coordinates"]
-        assert g["type"] in ("Point", "LineString")
-        if g["type"] == "LineString":
-            assert len(positions) >= 2
+        assert g["type"] in ("Point", "LineString", "MultiLineString")
+        lines = {"Point": [], "LineString": [g["coordinates"]]}.get(g["type"], g["coordinates"])
+        for line in lines:
+            assert len(line) >= 2
+            # RFC 7946 §3.1.9: no segment crosses the antimeridian (it is cut there)
+            assert all(abs(q[0] - p[0]) <= 180 for p, q in itertools.pairwise(line))
+        positions = [g["coordinates"]] if g["type"] == "Point" else list(itertools.chain(*lines))
         for pos in positions:
             assert 2 <= len(pos) <= 3 and all(isinstance(v, float | int) for v in pos)
             assert -180 <= pos[0] <= 180 and -90 <= pos[1] <= 90
