@@ -373,6 +373,8 @@ def export_run(
     write_geojson(run_dir / "track.geojson", scenario, cols, stage_times)
     files["geojson"] = run_dir / "track.geojson"
     if plots:
+        # Lazy: matplotlib adds ~0.3 s (measured, warm cache) to every import of this module,
+        # which `report` and `export --no-plots` never need.
         from .plots import plot_run
 
         files.update(plot_run(run_dir, scenario, cols, stage_times))

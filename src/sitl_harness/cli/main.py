@@ -141,6 +141,19 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
     g.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
 
 
+def _add_table_options(p: argparse.ArgumentParser, format_help: str) -> None:
+    """``--format`` and ``--metrics`` of the Table I comparison (``scenario run``, ``report``)."""
+    p.add_argument(
+        "--format", choices=("text", "markdown", "json"), default="text", help=format_help
+    )
+    p.add_argument(
+        "--metrics",
+        choices=("truth", "seen"),
+        help="score from ground truth or from what the runner saw (default: truth, or seen "
+        "for a run without ground truth, e.g. an external vehicle)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog=PROG,
@@ -196,18 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
                            formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     run.add_argument("names", nargs="*", metavar="NAME|FILE", help="scenario names or files")
     run.add_argument("--all", action="store_true", help="every scenario 'scenario list' shows")
-    run.add_argument(
-        "--format",
-        choices=("text", "markdown", "json"),
-        default="text",
-        help="format of the final table (default text)",
-    )
-    run.add_argument(
-        "--metrics",
-        choices=("truth", "seen"),
-        help="score from ground truth or from what the runner saw (default: truth, or seen "
-        "for a run without ground truth, e.g. an external vehicle)",
-    )
+    _add_table_options(run, "format of the final table (default text)")
     _add_flight_options(run, fly_defaults=False)
     run.set_defaults(func=_command("fly", "cmd_scenario_run"))
 
@@ -218,18 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
         "holding run directories (e.g. runs/paper) stands for all of them.",
     )
     rep.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
-    rep.add_argument(
-        "--format",
-        choices=("text", "markdown", "json"),
-        default="text",
-        help="output format (default text)",
-    )
-    rep.add_argument(
-        "--metrics",
-        choices=("truth", "seen"),
-        help="score from ground truth or from what the runner saw (default: truth, or seen "
-        "for a run without ground truth, e.g. an external vehicle)",
-    )
+    _add_table_options(rep, "output format (default text)")
     rep.set_defaults(func=_command("report_export", "cmd_report"))
 
     exp = sub.add_parser("export", help="(re)build table.csv, track.geojson and the plots",
