@@ -573,7 +573,7 @@ def test_a_second_fly_on_the_same_out_is_refused_and_the_first_is_untouched(tmp_
 
 
 @pytest.mark.skipif(os.geteuid() == 0 and not shutil.which("setpriv"), reason="needs setpriv")
-def test_read_only_out_is_one_line_naming_the_directory(tmp_path: Path):
+def test_read_only_out_is_one_line_naming_the_directory(flown, tmp_path: Path):
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o555)
@@ -589,6 +589,19 @@ def test_read_only_out_is_one_line_naming_the_directory(tmp_path: Path):
         assert proc.returncode == 2, proc.stderr
         assert proc.stderr.splitlines() == [line]
     assert list(ro.iterdir()) == []
+    # export into a read-only run directory: one line, exit 1, the other run still exported
+    run = shutil.copytree(flown[1], tmp_path / "ro_run")
+    shutil.copytree(flown[1], tmp_path / "rw_run")
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    run.chmod(0o555)
+    proc = subprocess.run([*prefix, *CLI, "export", "ro_run", "rw_run", "--no-plots"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.splitlines() == [
+        "sitl-harness: error: ro_run: cannot write in ro_run: Permission denied"
+    ]
+    assert proc.stdout.splitlines() == ["rw_run: table.csv, track.geojson"]
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # untouched
 
 
 # --- an external vehicle ------------------------------------------------------------------------

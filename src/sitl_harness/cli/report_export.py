@@ -50,8 +50,8 @@ def _each_run_dir(paths: list[str], work) -> int:
                 print(f"{PROG}: error: {e}", file=sys.stderr, flush=True)
                 code = max(code, EXIT_USAGE)
             except OSError as e:  # e.g. a read-only run directory for export
-                where = e.filename or d
-                print(f"{PROG}: error: {d}: cannot write {where}: {e.strerror or e}",
+                where = Path(e.filename).parent if e.filename else d
+                print(f"{PROG}: error: {d}: cannot write in {where}: {e.strerror or e}",
                       file=sys.stderr, flush=True)  # fmt: skip
                 code = EXIT_USAGE if code == EXIT_USAGE else EXIT_FAILED
     return code
