@@ -314,6 +314,29 @@ def test_fly_south_of_the_equator(tmp_path: Path):
     assert m["final_error_m"] == pytest.approx(rest_to_a2, abs=0.1)
 
 
+def test_fly_1_km_from_the_north_pole(tmp_path: Path):
+    """Near a pole the harness flies and scores correctly (within 1 km it refuses, see
+    BAD_INPUTS): a 19 m line 1.1 km from the pole, where 1 deg of longitude is 19 m."""
+    a1, a2 = (89.99, 0.0), (89.99, 1.0)
+    proc = run_cli("fly", "--from", f"{a1[0]},{a1[1]}", "--to", f"{a2[0]},{a2[1]}",
+                   "--sim-speed", "10", "--out", "polar", "--json", "--no-plots",
+                   cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    m = s["metrics_truth"]
+    assert m["setting_distance_wgs84_m"] == pytest.approx(WGS84.Inverse(*a1, *a2)["s12"], abs=1e-3)
+    _, cols, stages = read_table(tmp_path / "polar" / "table.csv")
+    lat_r, lon_r = _rest_point(cols, stages)
+    assert WGS84.Inverse(lat_r, lon_r, *a2)["s12"] < 0.5
+    assert m["cross_track_rmse_m"] < 0.1
+    # the metres say what the degrees hide: a cross-track error of centimetres is
+    # thousandths of a degree of longitude here
+    assert m["rmse_lo_foot_m"] < 0.1 and m["rmse_la_foot_m"] < 0.1
+    m_per_deg_lon = WGS84.Inverse(a1[0], 0.0, a1[0], 1e-3)["s12"] / 1e-3
+    assert 15.0 < m_per_deg_lon < 25.0
+    assert m["rmse_lo_time_m"] == pytest.approx(m["rmse_lo_time_deg"] * m_per_deg_lon, rel=0.1)
+
+
 def test_scenario_file_across_the_antimeridian_flies_and_scores_right(tmp_path: Path):
     """A scenario file south of the equator whose line crosses 180 deg (Fiji): it flies, and
     D, the orbital error and RMSE Lo are the short way round (they were 40,075 km and 253 deg)."""
