@@ -595,6 +595,43 @@ def test_a_second_fly_on_the_same_out_is_refused_and_the_first_is_untouched(tmp_
     assert s["table_rows"] == len(rows)
 
 
+def _spoil_row(path: Path, row: int) -> None:
+    """Overwrite, in place and at the same length, the first character of ``row``'s second
+    field with junk (what a torn write or a bad disk leaves): the file stays the same size, so
+    its live writer goes on undisturbed."""
+    with open(path, "r+b") as f:
+        data = f.read()
+        start = 0
+        for _ in range(row):
+            start = data.index(b"\n", start) + 1
+        comma = data.index(b",", start)
+        f.seek(comma + 1)
+        f.write(b"Z")
+
+
+def test_a_junk_row_in_the_live_csv_files_is_skipped_by_the_metrics(tmp_path: Path):
+    """mission's reader of truth.csv and telemetry.csv skips a junk row (it turned the whole
+    column into text and the metrics failed)."""
+    proc = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
+                             "--out", "junk", "--json", "--no-plots"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    events = tmp_path / "junk" / "events.jsonl"
+    deadline = time.monotonic() + 60
+    while not (events.exists() and '"stage": "hold"' in events.read_text()):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.02)
+    _spoil_row(tmp_path / "junk" / "truth.csv", 500)  # mid-track at 50 Hz
+    _spoil_row(tmp_path / "junk" / "telemetry.csv", 300)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err
+    s = json.loads(out)
+    for key in ("metrics_truth", "metrics_seen"):
+        m = s[key]
+        assert m is not None and m["n_tracking_samples"] > 100, key
+        assert m["cross_track_rmse_m"] < 0.2 and m["final_error_m"] < 0.5, key
+
+
 @pytest.mark.skipif(os.geteuid() == 0 and not shutil.which("setpriv"), reason="needs setpriv")
 def test_read_only_out_is_one_line_naming_the_directory(flown, tmp_path: Path):
     ro = tmp_path / "ro"
