@@ -102,7 +102,7 @@ def command_line(opts: LaunchOptions, faults_path: Path | None) -> list[str]:
            "--log-level", opts.log_level]  # fmt: skip
     cmd += ["--lockstep"] if opts.lockstep else ["--speed", repr(opts.speed)]
     if opts.home:
-        cmd += ["--home", ",".join(repr(float(x)) for x in opts.home)]
+        cmd += ["--home=" + ",".join(repr(float(x)) for x in opts.home)]  # -33.9 is data
     for k, v in opts.params.items():
         cmd += ["--param", f"{k}={v!r}"]
     if opts.truth_log:

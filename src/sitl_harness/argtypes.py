@@ -13,7 +13,8 @@ from collections.abc import Callable
 
 from fake_autopilot import simspeed
 
-# Limits (the same as the scenario schema's; the bundled vehicle's MPC_XY_VEL_MAX is 12 m/s).
+# Limits, shared with the scenario schema (scenario.py); the bundled vehicle's MPC_XY_VEL_MAX is
+# 12 m/s.
 ALTITUDE_CEILING_M = 120.0
 MAX_SPEED_M_S = 12.0
 
@@ -90,6 +91,26 @@ def positive_up_to(what: str, hi: float, unit: str) -> Callable[[str], float]:
 
 timeout = positive_up_to("timeout", 3600.0, "s")
 start_distance = positive_up_to("distance", 100_000.0, "m")
+
+
+def name_problem(name: str) -> str | None:
+    """What makes ``name`` unfit to name a run directory (it must stay one path component
+    under ``runs/`` or ``--out``), or None."""
+    if not name.strip():
+        return "must not be empty"
+    if any(c in name for c in "/\\\0"):
+        return f"must not contain '/', '\\' or NUL (it names a run directory), got {name!r}"
+    if name in (".", ".."):
+        return f"must not be {name!r} (it names a run directory)"
+    return None
+
+
+def run_name(text: str) -> str:
+    """A flight's name (``--name``): one path component, see :func:`name_problem`."""
+    problem = name_problem(text)
+    if problem:
+        raise argparse.ArgumentTypeError(f"name {problem}")
+    return text
 
 
 def wind(text: str) -> tuple[float, float, float]:

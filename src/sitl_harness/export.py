@@ -28,6 +28,7 @@ Truth columns are empty for an external vehicle (no ``truth.csv``).
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 from pathlib import Path
@@ -35,16 +36,16 @@ from typing import Any
 
 import numpy as np
 
-from .records import write_json_atomic
+from .records import atomic_file, read_csv_columns, write_json_atomic
 from .scenario import Scenario, ScenarioError, parse_scenario
 
 __all__ = [
     "TABLE_COLUMNS",
     "ExportError",
     "export_run",
+    "line_geometry",
     "load_summary",
     "merge_table",
-    "read_csv",
     "read_events",
     "scenario_from_summary",
     "stage_times_from_events",
@@ -79,32 +80,12 @@ class ExportError(RuntimeError):
 # --- reading ------------------------------------------------------------------------------------
 
 
-def read_csv(path: Path) -> dict[str, np.ndarray]:
-    """A CSV as columns: numbers as float arrays (empty = NaN), text as object arrays. Rows of
-    the wrong length (a line cut short by a kill) are skipped."""
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        try:
-            header = next(reader)
-        except StopIteration:
-            return {}
-        rows = [r for r in reader if len(r) == len(header)]
-    out: dict[str, np.ndarray] = {}
-    for i, key in enumerate(header):
-        col = [r[i] for r in rows]
-        try:
-            out[key] = np.array([float(x) if x != "" else math.nan for x in col], dtype=float)
-        except ValueError:
-            out[key] = np.array(col, dtype=object)
-    return out
-
-
 def read_events(path: Path) -> list[dict[str, Any]]:
     """``events.jsonl`` as a list (a line cut short by a kill is skipped)."""
     out = []
     if not path.exists():
         return out
-    for line in path.read_text().splitlines():
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
         try:
             out.append(json.loads(line))
         except json.JSONDecodeError:
@@ -129,9 +110,17 @@ def load_summary(run_dir: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ExportError(f"{run_dir}: no summary.json (not a run directory?)")
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as e:
+        raise ExportError(f"{path}: unreadable: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise ExportError(
+            f"{path}: unreadable: not UTF-8 text (a binary or damaged file)"
+        ) from None
+    except json.JSONDecodeError as e:
         raise ExportError(f"{path}: unreadable: {e}") from None
+    except RecursionError:
+        raise ExportError(f"{path}: unreadable: JSON nested too deeply") from None
     if not isinstance(data, dict):
         raise ExportError(f"{path}: expected a JSON object")
     return data
@@ -171,8 +160,12 @@ def merge_table(run_dir: Path, scenario: Scenario) -> dict[str, np.ndarray]:
     tel_path = run_dir / "telemetry.csv"
     if not tel_path.is_file():
         raise ExportError(f"{run_dir}: no telemetry.csv")
-    tel = read_csv(tel_path)
-    t = tel.get("t", np.zeros(0))
+    tel = read_csv_columns(tel_path)
+    t = tel.get("t")
+    if t is None or len(t) == 0:
+        raise ExportError(
+            f"{tel_path}: no telemetry rows (empty, or not a telemetry file); nothing exported"
+        )
     n = len(t)
     nan = np.full(n, math.nan)
     frame = scenario.frame
@@ -209,7 +202,7 @@ def merge_table(run_dir: Path, scenario: Scenario) -> dict[str, np.ndarray]:
 
     # Ground truth, nearest sample in sim time.
     truth_path = run_dir / "truth.csv"
-    truth = read_csv(truth_path) if truth_path.is_file() else {}
+    truth = read_csv_columns(truth_path) if truth_path.is_file() else {}
     if truth and len(truth.get("t", ())) >= 2 and n:
         tt = truth["t"]
         j = _nearest(tt, t)
@@ -257,14 +250,12 @@ def _fmt_column(a: np.ndarray) -> list[str]:
 
 
 def write_table(path: Path, cols: dict[str, np.ndarray]) -> None:
-    """Write the merged table as CSV (header ``TABLE_COLUMNS``), through a temporary file."""
+    """Write the merged table as CSV (header ``TABLE_COLUMNS``), atomically."""
     text = [_fmt_column(cols[k]) for k in TABLE_COLUMNS]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_file(path, newline="") as f:
         w = csv.writer(f)
         w.writerow(TABLE_COLUMNS)
         w.writerows(zip(*text, strict=True))
-    tmp.replace(path)
 
 
 # --- GeoJSON ------------------------------------------------------------------------------------
@@ -285,6 +276,28 @@ def _line(lat: np.ndarray, lon: np.ndarray, alt: np.ndarray | None) -> list[list
     ]
 
 
+def line_geometry(coords: list[list[float]]) -> dict[str, Any]:
+    """A GeoJSON line through ``coords`` (``[lon, lat(, alt)]``): a LineString, or, where it
+    crosses the antimeridian, a MultiLineString cut there (RFC 7946 §3.1.9), so no segment
+    spans the globe the wrong way round. The cut point is interpolated on both sides."""
+    parts: list[list[list[float]]] = [[coords[0]]] if coords else [[]]
+    for p, q in itertools.pairwise(coords):
+        d = q[0] - p[0]
+        if abs(d) > 180.0:
+            edge = math.copysign(180.0, p[0])
+            q_lon = q[0] + (360.0 if d < 0 else -360.0)  # q beside p, past the edge
+            span = q_lon - p[0]  # 0 only for p and q both on the antimeridian (+-180)
+            f = (edge - p[0]) / span if span else 0.0
+            rest = [round(a + f * (b - a), 8 if k == 1 else 3) for k, (a, b) in
+                    enumerate(zip(p[1:], q[1:], strict=True), start=1)]  # fmt: skip
+            parts[-1].append([edge, *rest])
+            parts.append([[-edge, *rest]])
+        parts[-1].append(q)
+    if len(parts) == 1:
+        return {"type": "LineString", "coordinates": parts[0]}
+    return {"type": "MultiLineString", "coordinates": parts}
+
+
 def _feature(geometry: dict[str, Any], **props: Any) -> dict[str, Any]:
     return {"type": "Feature", "geometry": geometry, "properties": props}
 
@@ -296,11 +309,11 @@ def write_geojson(
     stage_times: dict[str, list[float]],
 ) -> dict[str, Any]:
     """RFC 7946 FeatureCollection: the planned A1->A2 line, A1 and A2, the flown track (truth and
-    estimate, [lon, lat, alt AMSL]) and the position at each stage start."""
+    estimate, [lon, lat, alt AMSL]) and the position at each stage start. Lines crossing the
+    antimeridian are MultiLineStrings cut there (:func:`line_geometry`)."""
     a1, a2 = scenario.a1, scenario.a2
     feats = [
-        _feature({"type": "LineString",
-                  "coordinates": [[a1.lon_deg, a1.lat_deg], [a2.lon_deg, a2.lat_deg]]},
+        _feature(line_geometry([[a1.lon_deg, a1.lat_deg], [a2.lon_deg, a2.lat_deg]]),
                  name=f"{scenario.name}: A1->A2 (planned)", role="planned",
                  length_m=round(scenario.frame.length_m, 3)),
         _feature({"type": "Point", "coordinates": [a1.lon_deg, a1.lat_deg]}, name="A1",
@@ -312,7 +325,7 @@ def write_geojson(
         coords = _line(cols[f"{key}_lat"], cols[f"{key}_lon"], cols[f"{key}_alt"])
         if len(coords) >= 2:
             feats.append(
-                _feature({"type": "LineString", "coordinates": coords},
+                _feature(line_geometry(coords),
                          name=f"{scenario.name}: flown ({who})", role=f"flown_{who}")
             )  # fmt: skip
     t = cols["t"]
@@ -329,9 +342,9 @@ def write_geojson(
                          name=f"{stage} start", role="stage", stage=stage, t=round(t0, 3))
             )  # fmt: skip
     doc = {"type": "FeatureCollection", "name": scenario.name, "features": feats}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, allow_nan=False) + "\n")
-    tmp.replace(path)
+    text = json.dumps(doc, allow_nan=False) + "\n"
+    with atomic_file(path) as f:
+        f.write(text)
     return doc
 
 
@@ -360,6 +373,8 @@ def export_run(
     write_geojson(run_dir / "track.geojson", scenario, cols, stage_times)
     files["geojson"] = run_dir / "track.geojson"
     if plots:
+        # Lazy: matplotlib adds ~0.3 s (measured, warm cache) to every import of this module,
+        # which `report` and `export --no-plots` never need.
         from .plots import plot_run
 
         files.update(plot_run(run_dir, scenario, cols, stage_times))

@@ -22,7 +22,7 @@ from .geo import eq4_distance
 from .metrics import orbital_error
 from .scenario import Scenario
 
-__all__ = ["FORMATS", "ReportRow", "build_report", "render_report"]
+__all__ = ["FORMATS", "ReportRow", "build_report", "pick_metrics", "render_report"]
 
 FORMATS = ("text", "markdown", "md", "json")
 
@@ -30,13 +30,25 @@ _PAIRING_NOTE = (
     "RMSE La/Lo: eq. (27) on latitude/longitude (deg). 'time': each tracking sample paired with "
     "a reference point leaving A1 at tracking start and moving along A1->A2 at the nominal speed "
     "(captures the along-track lag, which for these north-south lines is La). 'foot': paired with "
-    "the closest point of A1A2 (cross-track only, La ~ 0). The paper does not state its pairing."
+    "the closest point of A1A2 (cross-track only, La ~ 0). The paper does not state its pairing. "
+    "'m': the same RMSE in metres, north (La) and east (Lo) in the tangent plane at A1; degrees "
+    "of longitude mislead away from the equator, metres do not."
 )
 _DIST_NOTE = (
     "D eq.(4): setting distance recomputed from the row's coordinates with eq. (4) "
     "(Er = 6378137 m); the paper's D is eq. (4) truncated to mm. Actual (run): eq. (4) from A1 to "
     "where the vehicle came to rest after tracking. Orbital error = (actual - setting) / actual."
 )
+
+
+def pick_metrics(summary: dict[str, Any], metrics: str | None) -> dict[str, Any] | None:
+    """``truth`` / ``seen`` as asked; by default truth, or what the runner saw for a run
+    without ground truth (an external vehicle)."""
+    if metrics is None:
+        m = summary.get("metrics_truth") or summary.get("metrics_seen")
+    else:
+        m = summary.get(f"metrics_{metrics}")
+    return m if isinstance(m, dict) else None
 
 
 @dataclass(frozen=True)
@@ -176,9 +188,13 @@ def _main_table(data: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]
         "RMSE La paper",
         "La run time",
         "La run foot",
+        "La time m",
+        "La foot m",
         "RMSE Lo paper",
         "Lo run time",
         "Lo run foot",
+        "Lo time m",
+        "Lo foot m",
     ]
     body = []
     for r in data:
@@ -196,9 +212,13 @@ def _main_table(data: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]
                 _fmt(p["rmse_la_deg"], "deg_e"),
                 _fmt(m.get("rmse_la_time_deg"), "deg_e"),
                 _fmt(m.get("rmse_la_foot_deg"), "deg_e"),
+                _fmt(m.get("rmse_la_time_m"), "m"),
+                _fmt(m.get("rmse_la_foot_m"), "m"),
                 _fmt(p["rmse_lo_deg"], "deg_e"),
                 _fmt(m.get("rmse_lo_time_deg"), "deg_e"),
                 _fmt(m.get("rmse_lo_foot_deg"), "deg_e"),
+                _fmt(m.get("rmse_lo_time_m"), "m"),
+                _fmt(m.get("rmse_lo_foot_m"), "m"),
             ]
         )
     return header, body

@@ -13,11 +13,14 @@ progress on a terminal.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import os
 import pty
+import random
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -29,11 +32,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from geographiclib.geodesic import Geodesic
 from matplotlib.image import imread
 from pymavlink import mavutil
 
-from sitl_harness.cli import battery_range_m
 from sitl_harness.export import TABLE_COLUMNS
+from sitl_harness.feasibility import battery_range_m
 from sitl_harness.geo import GeoPoint, TrackFrame
 from sitl_harness.scenario import find_scenarios
 
@@ -274,6 +278,106 @@ def test_scenario_run_all_prints_table_i_and_report_reads_the_runs(tmp_path: Pat
     assert txt.returncode == 0 and "flight_test_3" in txt.stdout
 
 
+# --- anywhere on Earth --------------------------------------------------------------------------
+
+WGS84 = Geodesic.WGS84
+SPHERE = Geodesic(6378137.0, 0.0)  # eq. (4)'s sphere: for lines of metres eq. (4) is its geodesic
+
+
+def _rest_point(cols: dict[str, np.ndarray], stages: list[str]) -> tuple[float, float]:
+    """The true position at the end of the hold at A2 (where the vehicle came to rest)."""
+    hold = [i for i, st in enumerate(stages) if st == "hold" and np.isfinite(cols["true_lat"][i])]
+    assert len(hold) > 5, "no hold rows"
+    return float(cols["true_lat"][hold[-1]]), float(cols["true_lon"][hold[-1]])
+
+
+def test_fly_south_of_the_equator(tmp_path: Path):
+    """``--from -33.86,151.21`` is a value, and the fake launches and flies there (the launcher
+    used to pass ``--home -33.86,...`` as two words: 'expected one argument' at connect)."""
+    a1, a2 = (-33.86, 151.21), (-33.86015, 151.21)
+    proc = run_cli("fly", "--from", f"{a1[0]},{a1[1]}", "--to", f"{a2[0]},{a2[1]}",
+                   "--sim-speed", "10", "--seed", "2", "--out", "south", "--json",
+                   cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    assert s["outcome"] == "completed", s["reason"]
+    _, cols, stages = read_table(tmp_path / "south" / "table.csv")
+    lat = cols["true_lat"][np.isfinite(cols["true_lat"])]
+    assert lat.size > 100 and lat.max() < -33.8599  # the vehicle really flew south of the equator
+    lat_r, lon_r = _rest_point(cols, stages)
+    rest_to_a2 = WGS84.Inverse(lat_r, lon_r, *a2)["s12"]
+    assert rest_to_a2 < 0.5, rest_to_a2
+    m = s["metrics_truth"]
+    length = WGS84.Inverse(*a1, *a2)["s12"]
+    assert m["setting_distance_wgs84_m"] == pytest.approx(length, abs=1e-3)
+    assert m["setting_distance_m"] == pytest.approx(SPHERE.Inverse(*a1, *a2)["s12"], abs=1e-3)
+    assert m["final_error_m"] == pytest.approx(rest_to_a2, abs=0.1)
+
+
+def test_fly_1_km_from_the_north_pole(tmp_path: Path):
+    """Near a pole the harness flies and scores correctly (within 1 km it refuses, see
+    BAD_INPUTS): a 19 m line 1.1 km from the pole, where 1 deg of longitude is 19 m."""
+    a1, a2 = (89.99, 0.0), (89.99, 1.0)
+    proc = run_cli("fly", "--from", f"{a1[0]},{a1[1]}", "--to", f"{a2[0]},{a2[1]}",
+                   "--sim-speed", "10", "--out", "polar", "--json", "--no-plots",
+                   cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    m = s["metrics_truth"]
+    assert m["setting_distance_wgs84_m"] == pytest.approx(WGS84.Inverse(*a1, *a2)["s12"], abs=1e-3)
+    _, cols, stages = read_table(tmp_path / "polar" / "table.csv")
+    lat_r, lon_r = _rest_point(cols, stages)
+    assert WGS84.Inverse(lat_r, lon_r, *a2)["s12"] < 0.5
+    assert m["cross_track_rmse_m"] < 0.1
+    # the metres say what the degrees hide: a cross-track error of centimetres is
+    # thousandths of a degree of longitude here
+    assert m["rmse_lo_foot_m"] < 0.1 and m["rmse_la_foot_m"] < 0.1
+    m_per_deg_lon = WGS84.Inverse(a1[0], 0.0, a1[0], 1e-3)["s12"] / 1e-3
+    assert 15.0 < m_per_deg_lon < 25.0
+    assert m["rmse_lo_time_m"] == pytest.approx(m["rmse_lo_time_deg"] * m_per_deg_lon, rel=0.1)
+
+
+def test_scenario_file_across_the_antimeridian_flies_and_scores_right(tmp_path: Path):
+    """A scenario file south of the equator whose line crosses 180 deg (Fiji): it flies, and
+    D, the orbital error and RMSE Lo are the short way round (they were 40,075 km and 253 deg)."""
+    a1, a2 = (-16.5, 179.99995), (-16.5002, -179.99993)
+    good = (Path(__file__).resolve().parents[2] / "scenarios" / "flight_test_2.toml").read_text()
+    text = re.sub(r"(?m)^a1 = .*$", f"a1 = [{a1[0]}, {a1[1]}]", good)
+    text = re.sub(r"(?m)^a2 = .*$", f"a2 = [{a2[0]}, {a2[1]}]", text)
+    text = text.replace('name = "flight_test_2"', 'name = "fiji"')
+    (tmp_path / "fiji.toml").write_text(text)
+    proc = run_cli("scenario", "run", "fiji.toml", "--sim-speed", "10", "--out", "runs",
+                   "--json", "--no-plots", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)["runs"][0]
+    assert s["outcome"] == "completed", s["reason"]
+    _, cols, stages = read_table(tmp_path / "runs" / "fiji" / "table.csv")
+    lon = cols["true_lon"][np.isfinite(cols["true_lon"])]
+    assert lon.max() > 179.99994 and lon.min() < -179.99992  # it really crossed 180 deg
+    lat_r, lon_r = _rest_point(cols, stages)
+    m = s["metrics_truth"]
+    setting = SPHERE.Inverse(*a1, *a2)["s12"]
+    actual = SPHERE.Inverse(*a1, lat_r, lon_r)["s12"]
+    assert 20.0 < setting < 30.0
+    assert m["setting_distance_m"] == pytest.approx(setting, abs=1e-3)
+    assert m["setting_distance_wgs84_m"] == pytest.approx(WGS84.Inverse(*a1, *a2)["s12"], abs=1e-3)
+    assert m["actual_distance_m"] == pytest.approx(actual, abs=0.1)
+    assert m["orbital_error_pct"] == pytest.approx(100 * (actual - setting) / actual, abs=0.5)
+    # RMSE in degrees and in metres: a flight metres off its reference is never 1e-3 deg off
+    assert m["rmse_lo_time_deg"] < 1e-4 and m["rmse_lo_foot_deg"] < 1e-5
+    assert 0 < m["rmse_lo_foot_m"] < 0.5 and 0 < m["rmse_lo_time_m"] < 5.0
+    # the metre figure is the degree figure times the metres of one degree of longitude here
+    m_per_deg_lon = WGS84.Inverse(a1[0], 0.0, a1[0], 1e-5)["s12"] / 1e-5
+    assert m["rmse_lo_foot_m"] == pytest.approx(m["rmse_lo_foot_deg"] * m_per_deg_lon, rel=0.05)
+    # the GeoJSON track is cut at 180 deg (RFC 7946 §3.1.9), not drawn round the globe
+    doc = json.loads((tmp_path / "runs" / "fiji" / "track.geojson").read_text())
+    geoms = {f["properties"]["role"]: f["geometry"] for f in doc["features"]}
+    for role in ("planned", "flown_truth", "flown_estimate"):
+        assert geoms[role]["type"] == "MultiLineString", role
+        for line in geoms[role]["coordinates"]:
+            assert all(abs(q[0] - p[0]) < 1e-3 for p, q in itertools.pairwise(line))
+
+
 # --- bad input ----------------------------------------------------------------------------------
 
 LONG_A2 = "10.35,105.96"  # 11 km south of A1: beyond the battery
@@ -323,6 +427,16 @@ BAD_INPUTS = [
     (["scenario", "run", "flight_test_1", "--speed-mps", "6"], "guidance.delta_rad_s: reaching"),
     (["scenario", "run", "flight_test_1", "--speed-mps", "12"], "omega_rad_s: must be < omega_max"),
     (["scenario", "run", "flight_test_1", "--out", "{a_file}"], "exists and is not a directory"),
+    (["fly", "--fro", "-91,105.96", "--to", A2], "argument --from: latitude -91 is outside"),
+    (["fly", "--from", A1, "--to", A2, "--name", "../../../outside"],
+     "argument --name: name must not contain '/'"),
+    (["fly", "--from", A1, "--to", A2, "--name", ".."], "argument --name: name must not be '..'"),
+    (["fly", "--from", "89.999,0", "--to", "89.999,90"],
+     "m from the north pole; lines within 1000 m of a pole are refused"),
+    (["scenario", "run", "{slash_name}"], "slash.toml: scenario.name: must not contain '/'"),
+    (["scenario", "run", "{huge_number}"], "huge.toml: mission.speed_m_s: out of range, got 1000"),
+    (["scenario", "run", "{deep_array}"], "deep.toml: invalid TOML: arrays or tables nested too"),
+    (["scenario", "run", "{binary}"], "binary.toml: invalid TOML: 'utf-8' codec can't decode"),
     (["report", "{tmp}"], "not a run directory"),
     (["report", "/no/such/run"], "/no/such/run: no such run directory"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
@@ -337,11 +451,21 @@ def test_bad_input_one_line_exit_2_nothing_started(argv, message, tmp_path: Path
     fault = '\n[[faults]]\nkind = "bogus"\nat_s = 5.0\nduration_s = 1.0\n'
     (tmp_path / "bad_fault.toml").write_text(good + fault)
     (tmp_path / "a_file").write_text("")
+    (tmp_path / "slash.toml").write_text(good.replace('"flight_test_1"', '"../a/b"'))
+    (tmp_path / "huge.toml").write_text(
+        good.replace("speed_m_s = 2.0", "speed_m_s = 1" + "0" * 400)
+    )
+    deep = "[" * 3000 + "]" * 3000
+    (tmp_path / "deep.toml").write_text(good.replace("speed_m_s = 2.0", f"speed_m_s = {deep}"))
+    (tmp_path / "binary.toml").write_bytes(b"\xff\xd8\xff\xe0\x00\x10JFIF\x00")
     subs = {"{bad_toml}": str(tmp_path / "bad.toml"),
             "{bad_schema}": str(tmp_path / "bad_schema.toml"),
             "{bad_fault}": str(tmp_path / "bad_fault.toml"),
             "{missing}": str(tmp_path / "missing"), "{tmp}": str(tmp_path),
-            "{a_file}": str(tmp_path / "a_file")}  # fmt: skip
+            "{a_file}": str(tmp_path / "a_file"), "{slash_name}": str(tmp_path / "slash.toml"),
+            "{huge_number}": str(tmp_path / "huge.toml"),
+            "{deep_array}": str(tmp_path / "deep.toml"),
+            "{binary}": str(tmp_path / "binary.toml")}  # fmt: skip
     args = [subs.get(a, a.replace("{missing}", subs["{missing}"])) for a in argv]
     before = set(tmp_path.iterdir())
     tag = uuid.uuid4().hex
@@ -412,6 +536,134 @@ def test_a_failed_mission_exits_1_naming_stage_and_reason(tmp_path: Path):
     assert s["files"]["table"] == "table.csv"  # a failed flight is recorded like any other
 
 
+# --- records: bad files, locks, read-only directories -------------------------------------------
+
+
+def test_report_and_export_go_on_past_bad_directories(flown, tmp_path: Path):
+    """Non-UTF-8 summary.json, binary and empty telemetry.csv: one line each, the good run is
+    still done, exit 2 at the end; an export that cannot read telemetry keeps the good table."""
+    _, run, _ = flown
+    dirs = {k: shutil.copytree(run, tmp_path / k) for k in ("bin_sum", "bin_tel", "empty", "good")}
+    (dirs["bin_sum"] / "summary.json").write_bytes(b"\xff\xfe{\x00\x01 not json")
+    (dirs["bin_tel"] / "telemetry.csv").write_bytes(random.Random(1).randbytes(8192))
+    (dirs["empty"] / "telemetry.csv").write_text("")
+    table_before = (dirs["empty"] / "table.csv").read_bytes()
+    rep = run_cli("report", "bin_sum", "nope", "good", cwd=tmp_path)
+    assert rep.returncode == 2, rep.stderr
+    assert rep.stderr.splitlines() == [
+        "sitl-harness: error: bin_sum/summary.json: unreadable: not UTF-8 text (a binary or "
+        "damaged file)",
+        "sitl-harness: error: nope: no such run directory",
+    ]
+    assert re.search(r"(?m)^fly\s", rep.stdout)  # the good run's row
+    exp = run_cli("export", "bin_sum", "bin_tel", "empty", "good", "--no-plots", cwd=tmp_path)
+    assert exp.returncode == 2, exp.stderr
+    assert "Traceback" not in exp.stderr
+    assert exp.stderr.splitlines() == [
+        "sitl-harness: error: bin_sum/summary.json: unreadable: not UTF-8 text (a binary or "
+        "damaged file)",
+        "sitl-harness: error: bin_tel/telemetry.csv: no telemetry rows (empty, or not a "
+        "telemetry file); nothing exported",
+        "sitl-harness: error: empty/telemetry.csv: no telemetry rows (empty, or not a telemetry "
+        "file); nothing exported",
+    ]
+    assert exp.stdout.splitlines() == ["good: table.csv, track.geojson"]
+    assert (dirs["empty"] / "table.csv").read_bytes() == table_before  # not overwritten
+
+
+def test_a_second_fly_on_the_same_out_is_refused_and_the_first_is_untouched(tmp_path: Path):
+    first = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
+                              "--out", "same", "--no-plots", "--json"], cwd=tmp_path,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    tel = tmp_path / "same" / "telemetry.csv"
+    deadline = time.monotonic() + 60
+    while not (tel.exists() and tel.read_text().count("\n") > 5):
+        assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+        time.sleep(0.05)
+    second = run_cli("fly", "--from", A1, "--to", A2, "--out", "same", cwd=tmp_path, timeout=30)
+    assert second.returncode == 2
+    assert second.stderr.splitlines() == [
+        f"sitl-harness: error: --out same: in use by another sitl-harness process (pid {first.pid})"
+    ]
+    out, err = first.communicate(timeout=120)
+    assert first.returncode == 0, err
+    s = json.loads(out)
+    assert s["outcome"] == "completed"
+    with open(tel, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[0]["t"]) < 1.0 and rows[-1]["stage"] in ("land", "disarm")  # whole
+    assert s["table_rows"] == len(rows)
+
+
+def _spoil_row(path: Path, row: int) -> None:
+    """Overwrite, in place and at the same length, the first character of ``row``'s second
+    field with junk (what a torn write or a bad disk leaves): the file stays the same size, so
+    its live writer goes on undisturbed."""
+    with open(path, "r+b") as f:
+        data = f.read()
+        start = 0
+        for _ in range(row):
+            start = data.index(b"\n", start) + 1
+        comma = data.index(b",", start)
+        f.seek(comma + 1)
+        f.write(b"Z")
+
+
+def test_a_junk_row_in_the_live_csv_files_is_skipped_by_the_metrics(tmp_path: Path):
+    """mission's reader of truth.csv and telemetry.csv skips a junk row (it turned the whole
+    column into text and the metrics failed)."""
+    proc = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
+                             "--out", "junk", "--json", "--no-plots"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    events = tmp_path / "junk" / "events.jsonl"
+    deadline = time.monotonic() + 60
+    while not (events.exists() and '"stage": "hold"' in events.read_text()):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.02)
+    _spoil_row(tmp_path / "junk" / "truth.csv", 500)  # mid-track at 50 Hz
+    _spoil_row(tmp_path / "junk" / "telemetry.csv", 300)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err
+    s = json.loads(out)
+    for key in ("metrics_truth", "metrics_seen"):
+        m = s[key]
+        assert m is not None and m["n_tracking_samples"] > 100, key
+        assert m["cross_track_rmse_m"] < 0.2 and m["final_error_m"] < 0.5, key
+
+
+@pytest.mark.skipif(os.geteuid() == 0 and not shutil.which("setpriv"), reason="needs setpriv")
+def test_read_only_out_is_one_line_naming_the_directory(flown, tmp_path: Path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    # root writes anywhere: drop the capability that lets it, as a user would not have it
+    prefix = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search", "--"]
+    prefix = prefix if os.geteuid() == 0 else []
+    for out, line in (
+        ("ro", "sitl-harness: error: --out ro: ro is not writable (Permission denied)"),
+        ("ro/sub", "sitl-harness: error: --out ro/sub: ro is not writable"),
+    ):
+        proc = subprocess.run([*prefix, *CLI, "fly", "--from", A1, "--to", A2, "--out", out],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=30)  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.splitlines() == [line]
+    assert list(ro.iterdir()) == []
+    # export into a read-only run directory: one line, exit 1, the other run still exported
+    run = shutil.copytree(flown[1], tmp_path / "ro_run")
+    shutil.copytree(flown[1], tmp_path / "rw_run")
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    run.chmod(0o555)
+    proc = subprocess.run([*prefix, *CLI, "export", "ro_run", "rw_run", "--no-plots"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.splitlines() == [
+        "sitl-harness: error: ro_run: cannot write in ro_run: Permission denied"
+    ]
+    assert proc.stdout.splitlines() == ["rw_run: table.csv, track.geojson"]
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # untouched
+
+
 # --- an external vehicle ------------------------------------------------------------------------
 
 
@@ -477,10 +729,15 @@ def test_external_vehicle_far_from_a1_is_refused_before_arming(tmp_path: Path):
 # --- killed, terminated -------------------------------------------------------------------------
 
 
-def _start_and_wait_for_track(cwd: Path, run: str, speed: str):
+def _ignore_sigint() -> None:  # what a non-interactive shell does for a background job
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _start_and_wait_for_track(cwd: Path, run: str, speed: str, ignore_sigint: bool = False):
     proc = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", speed,
                              "--out", run], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_ignore_sigint if ignore_sigint else None)  # fmt: skip
     events = cwd / run / "events.jsonl"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -532,9 +789,14 @@ def test_sigkill_mid_track_leaves_a_readable_tlog_and_table(tmp_path: Path):
     assert rep.returncode == 0 and "incomplete run (killed mid-flight?)" in rep.stdout
 
 
-def test_sigterm_mid_track_makes_safe_and_exits_130(tmp_path: Path):
-    proc, children = _start_and_wait_for_track(tmp_path, "term", "10")
-    proc.send_signal(signal.SIGTERM)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_sigterm_mid_track_makes_safe_and_exits_130(sig: signal.Signals, tmp_path: Path):
+    """SIGTERM, and SIGINT to a run started with SIGINT ignored (a background job of a
+    non-interactive shell: it used to fly on, deaf to kill -INT)."""
+    proc, children = _start_and_wait_for_track(
+        tmp_path, "term", "10", ignore_sigint=sig == signal.SIGINT
+    )
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, (out, err)
     assert err.splitlines() == ["sitl-harness: interrupted; partial records in term"]

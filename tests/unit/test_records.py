@@ -6,10 +6,15 @@ Real files, real sockets, real pymavlink decoding; no flight (those are in tests
 from __future__ import annotations
 
 import argparse
+import builtins
 import csv
+import itertools
 import json
 import math
+import os
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -20,25 +25,40 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fake_autopilot.battery import Battery
 from fake_autopilot.vehicle import QuadParams
-from sitl_harness import argtypes, cli
+from sitl_harness import argtypes
+from sitl_harness.cli.connect_url import parse_connect_url
+from sitl_harness.cli.execute import Plan
+from sitl_harness.cli.fly import common_plan
+from sitl_harness.cli.main import build_parser, join_negative_values
+from sitl_harness.cli.ui import Ui
+from sitl_harness.cli.usage import DEFAULT_SIM_SPEED, UsageError
 from sitl_harness.export import (
     TABLE_COLUMNS,
+    line_geometry,
     merge_table,
-    read_csv,
     stage_times_from_events,
     write_geojson,
     write_table,
 )
+from sitl_harness.feasibility import BATTERY_RESERVE, battery_range_m
+from sitl_harness.guidance import gains_for_speed
 from sitl_harness.mission import line_scenario
 from sitl_harness.records import (
+    LOCK_FILE,
     RUN_FILES,
     TELEMETRY_COLUMNS,
     RelayError,
+    RunDirBusy,
+    RunDirLock,
     RunRecorder,
     TlogFile,
     TlogRelay,
+    atomic_file,
     clear_run_files,
+    is_temp_file,
+    read_csv_columns,
     split_mavlink_frames,
+    write_json_atomic,
 )
 
 A1 = (10.250546006300228, 105.96175657854099)
@@ -119,13 +139,80 @@ def test_recorder_rows_and_events_are_on_disk_before_close(tmp_path: Path):
     rec.close()
 
 
-def test_recorder_without_a_directory_records_nothing():
-    rec = RunRecorder(None)
-    rec.sample({"t": 0.0})
-    rec.event(0.0, "stage")
-    rec.write_summary({})
-    rec.close()
+def test_recorder_without_a_directory_records_nothing(tmp_path: Path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a recorder that wrote relative paths would write here
+    opened: list[str] = []
+    real_open, real_os_open = builtins.open, os.open
+
+    def spy_open(path, *a, **k):
+        opened.append(str(path))
+        return real_open(path, *a, **k)
+
+    def spy_os_open(path, *a, **k):
+        opened.append(str(path))
+        return real_os_open(path, *a, **k)
+
+    with monkeypatch.context() as m:
+        m.setattr(builtins, "open", spy_open)
+        m.setattr(os, "open", spy_os_open)
+        rec = RunRecorder(None)
+        rec.sample({"t": 0.0, "stage": "track", "lat": 1.0})
+        rec.event(0.0, "stage", stage="track")
+        rec.write_summary({"outcome": "completed"})
+        rec.close()
     assert rec.rows == 1 and rec.truth_path is None and rec.tlog_path is None
+    assert opened == [] and list(tmp_path.iterdir()) == []  # no file, not even a temporary one
+
+
+def test_atomic_file_unique_temp_fsynced_and_nothing_left_on_error(tmp_path: Path, monkeypatch):
+    target = tmp_path / "summary.json"
+    target.write_text("old")
+    synced: list[int] = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
+    # two writers open at once never share a temporary file
+    with atomic_file(target) as a, atomic_file(target) as b:
+        assert a.name != b.name
+        temps = sorted(p.name for p in tmp_path.iterdir() if is_temp_file(p))
+        assert len(temps) == 2 and all(t.startswith(".summary.json.") for t in temps)
+        a.write("from a")
+        b.write("from b")
+    assert target.read_text() == "from a"  # b is closed first, a replaces it: whole files
+    assert len(synced) == 4  # each file and the directory after each rename
+    with pytest.raises(RuntimeError), atomic_file(target) as f:
+        f.write("half")
+        raise RuntimeError("disk full")
+    assert target.read_text() == "from a"  # the old file is kept
+    assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]  # no temporary left
+    write_json_atomic(target, {"x": 1})
+    assert json.loads(target.read_text()) == {"x": 1}
+    assert oct(target.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_run_dir_lock_is_exclusive_and_dies_with_its_holder(tmp_path: Path):
+    first = RunDirLock(tmp_path)
+    with pytest.raises(RunDirBusy, match=f"pid {os.getpid()}"):
+        RunDirLock(tmp_path)
+    first.release()
+    RunDirLock(tmp_path).release()
+    # a holder killed with SIGKILL leaves the file, not the lock
+    code = f"from sitl_harness.records import RunDirLock; RunDirLock(__import__('pathlib').Path({str(tmp_path)!r})); print('held', flush=True); __import__('time').sleep(60)"  # noqa: E501
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline() == "held\n"
+        with pytest.raises(RunDirBusy, match=f"pid {child.pid}"):
+            RunDirLock(tmp_path)
+    finally:
+        child.kill()
+        child.wait()
+    RunDirLock(tmp_path).release(remove=True)
+    assert not (tmp_path / LOCK_FILE).exists()
 
 
 def test_clear_run_files_removes_only_run_files(tmp_path: Path):
@@ -179,10 +266,32 @@ def test_relay_reports_a_port_in_use():
 # --- exports ------------------------------------------------------------------------------------
 
 
+def test_read_csv_skips_junk_rows_of_every_kind(tmp_path: Path):
+    p = tmp_path / "t.csv"
+    p.write_bytes(
+        b"t,stage,x,gps_fault\n"
+        b"0.0,ready,1,\n"
+        b"0.05,tr\x00\x00ack,2,\n"  # NUL bytes (a torn write after a crash)
+        b"0.1,track,\xff\xfe,\n"  # not UTF-8
+        b"0.15,track,abc,\n"  # junk in a number column
+        b"0.2,track,3,stuck\n"  # text in a text column is fine
+        b'0.25,"track,4\n'  # an unterminated quote
+        b"0.3,track,5,\n"
+    )
+    cols = read_csv_columns(p)
+    assert cols["t"].tolist() == [0.0, 0.2, 0.3]
+    assert list(cols["stage"]) == ["ready", "track", "track"]
+    assert cols["x"].tolist() == [1.0, 3.0, 5.0] and list(cols["gps_fault"]) == ["", "stuck", ""]
+    p.write_bytes(b"\xff\xd8\xff\xe0 binary \x00\x01")
+    assert read_csv_columns(p) == {}
+    p.write_bytes(b"")
+    assert read_csv_columns(p) == {}
+
+
 def test_read_csv_skips_a_line_cut_short_by_a_kill(tmp_path: Path):
     p = tmp_path / "t.csv"
     p.write_text("t,stage,x\n0.0,ready,1\n0.05,track,\n0.1,tr")
-    cols = read_csv(p)
+    cols = read_csv_columns(p)
     assert cols["t"].tolist() == [0.0, 0.05]
     assert list(cols["stage"]) == ["ready", "track"]
     assert cols["x"][0] == 1.0 and math.isnan(cols["x"][1])
@@ -263,16 +372,60 @@ def test_geojson_is_valid_rfc7946(tmp_path: Path):
     assert {f["properties"].get("stage") for f in doc["features"]} >= {"climb", "track"}
 
 
+def test_geojson_across_the_antimeridian_is_cut_there(tmp_path: Path):
+    a1, a2 = (-16.5, 179.99995), (-16.5002, -179.99993)
+    sc = line_scenario(a1, a2, "fiji")
+    run = tmp_path / "run"
+    run.mkdir()
+    fr = sc.frame
+    t = np.arange(0.0, 10.0, 0.05)
+    n, e = fr.point_at_many(np.clip(2.5 * t, 0.0, fr.length_m))
+    lat, lon, _ = fr.to_geodetic_many(n, e, 0.0)
+    with open(run / "telemetry.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "stage", "lat", "lon", "alt"])
+        w.writerows([f"{t[i]:.2f}", "track", f"{lat[i]:.9f}", f"{lon[i]:.9f}", "5"]
+                    for i in range(len(t)))  # fmt: skip
+    cols = merge_table(run, sc)
+    doc = write_geojson(run / "track.geojson", sc, cols, {"track": [0.0, 10.0]})
+    _assert_geojson(doc)
+    by_role = {f["properties"]["role"]: f["geometry"] for f in doc["features"]}
+    for role in ("planned", "flown_estimate"):
+        g = by_role[role]
+        assert g["type"] == "MultiLineString" and len(g["coordinates"]) == 2, role
+        east, west = g["coordinates"]
+        assert east[-1][0] == 180.0 and west[0][0] == -180.0 and east[-1][1:] == west[0][1:]
+        assert all(p[0] > 0 for p in east) and all(p[0] < 0 for p in west)
+        # the cut is on the great circle: where the frame's line meets 180 deg
+        cut_lat = east[-1][1]
+        along = np.linspace(0.0, fr.length_m, 20001)
+        la, lo, _ = fr.to_geodetic_many(*fr.point_at_many(along), 0.0)
+        k = int(np.argmin(np.abs(np.abs(lo) - 180.0)))
+        assert cut_lat == pytest.approx(la[k], abs=2e-7)
+    assert by_role["planned"]["coordinates"][0][0] == [a1[1], a1[0]]
+    # samples exactly on the antimeridian (coordinates are rounded: 180.0 happens)
+    on = line_geometry([[179.9, 0.0], [180.0, 0.1], [-180.0, 0.2], [-179.9, 0.3]])
+    assert on["type"] == "MultiLineString"
+    assert all(
+        abs(q[0] - p[0]) <= 180 for ln in on["coordinates"] for p, q in itertools.pairwise(ln)
+    )
+    plain = [[1.0, 2.0], [3.0, 4.0]]
+    assert line_geometry(plain) == {"type": "LineString", "coordinates": plain}
+
+
 def _assert_geojson(doc: dict) -> None:
     """The RFC 7946 rules a map viewer relies on."""
     assert doc["type"] == "FeatureCollection" and isinstance(doc["features"], list)
     for f in doc["features"]:
         assert f["type"] == "Feature" and isinstance(f["properties"], dict)
         g = f["geometry"]
-        positions = [g["coordinates"]] if g["type"] == "Point" else g["coordinates"]
-        assert g["type"] in ("Point", "LineString")
-        if g["type"] == "LineString":
-            assert len(positions) >= 2
+        assert g["type"] in ("Point", "LineString", "MultiLineString")
+        lines = {"Point": [], "LineString": [g["coordinates"]]}.get(g["type"], g["coordinates"])
+        for line in lines:
+            assert len(line) >= 2
+            # RFC 7946 §3.1.9: no segment crosses the antimeridian (it is cut there)
+            assert all(abs(q[0] - p[0]) <= 180 for p, q in itertools.pairwise(line))
+        positions = [g["coordinates"]] if g["type"] == "Point" else list(itertools.chain(*lines))
         for pos in positions:
             assert 2 <= len(pos) <= 3 and all(isinstance(v, float | int) for v in pos)
             assert -180 <= pos[0] <= 180 and -90 <= pos[1] <= 90
@@ -309,9 +462,25 @@ def test_parse_latlon_rejects(text: str, fragment: str):
 
 def test_negative_values_are_joined_to_their_option():
     argv = ["fly", "--from", "-33.86,151.21", "--to", "-33.87,151.2", "--wind", "-3,0", "--quiet"]
-    assert cli._join_negative_values(argv) == [
+    assert join_negative_values(argv) == [
         "fly", "--from=-33.86,151.21", "--to=-33.87,151.2", "--wind=-3,0", "--quiet"
     ]  # fmt: skip
+    # abbreviations argparse accepts, and every value option; "--" ends the options
+    argv = ["fly", "--fro", "-.5,-179.9", "--t", "-0.6,179.9", "--max-start", "-1", "--", "-1,2"]
+    assert join_negative_values(argv) == [
+        "fly", "--fro=-.5,-179.9", "--t=-0.6,179.9", "--max-start=-1", "--", "-1,2"
+    ]  # fmt: skip
+    argv = ["fly", "--fro", "-33.86,151.21", "--to", "-33.87,-151.2", "--wind", "-1.5,0"]
+    args = build_parser().parse_args(join_negative_values(argv))
+    assert args.from_ == (-33.86, 151.21) and args.to == (-33.87, -151.2)
+    assert args.wind == (-1.5, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("name", ["../../../outside", "a/b", "a\\b", "..", ".", "x\0y", " "])
+def test_run_names_stay_one_path_component(name: str):
+    with pytest.raises(argparse.ArgumentTypeError, match="name must"):
+        argtypes.run_name(name)
+    assert argtypes.run_name("flight-3_ok.v2") == "flight-3_ok.v2"
 
 
 @pytest.mark.parametrize(
@@ -323,10 +492,20 @@ def test_negative_values_are_joined_to_their_option():
 )  # fmt: skip
 def test_connect_url_syntax(url: str, ok: bool):
     if ok:
-        assert cli.parse_connect_url(url).port > 0
+        assert parse_connect_url(url).port > 0
     else:
-        with pytest.raises(cli.UsageError, match="--connect"):
-            cli.parse_connect_url(url)
+        with pytest.raises(UsageError, match="--connect"):
+            parse_connect_url(url)
+
+
+def test_a_url_without_host_listens_on_loopback_only(tmp_path: Path):
+    assert parse_connect_url("udpin://:14540").host == "127.0.0.1"
+    assert parse_connect_url("udpin://0.0.0.0:14540").host == "0.0.0.0"  # asked for
+    relay = TlogRelay("udpin", "", 0, None)
+    try:
+        assert relay.listen_address[0] == "127.0.0.1"
+    finally:
+        relay.close()
 
 
 def test_battery_range_follows_the_vehicle_model():
@@ -342,36 +521,36 @@ def test_battery_range_follows_the_vehicle_model():
     cruise = math.hypot(p.weight_n, p.horizontal_drag_n(v))
     ratio = Battery(p).electrical_power_w(p.weight_n) / Battery(p).electrical_power_w(cruise)
     off_line = alt / 1.5 + alt / 0.7 + 2.0 + 60.0
-    expect = v * ((1 - cli.BATTERY_RESERVE) * hover_s - off_line) * ratio
-    got = cli.battery_range_m(v, alt)
+    expect = v * ((1 - BATTERY_RESERVE) * hover_s - off_line) * ratio
+    got = battery_range_m(v, alt)
     assert got == pytest.approx(expect, rel=0.05)
     # Higher, windier, or a longer hold: shorter range. Faster: farther (less time hovering).
-    assert cli.battery_range_m(v, 100.0) < got
-    assert cli.battery_range_m(v, alt, wind_m_s=8.0) < got
-    assert cli.battery_range_m(v, alt, hold_s=120.0) < got
-    assert cli.battery_range_m(6.0, alt) > got
+    assert battery_range_m(v, 100.0) < got
+    assert battery_range_m(v, alt, wind_m_s=8.0) < got
+    assert battery_range_m(v, alt, hold_s=120.0) < got
+    assert battery_range_m(6.0, alt) > got
 
 
 def test_fly_gains_meet_the_reaching_condition_at_every_speed():
     for v in (0.1, 0.5, 2.0, 5.0, 8.0, 12.0):
-        omega, delta = cli._fly_gains(v)
+        omega, delta = gains_for_speed(v)
         w_max = 9.80665 * math.tan(math.radians(30.0)) / v
         assert 0 < omega < w_max and omega + delta <= w_max
         line_scenario(A1, A2, speed_m_s=v, guidance={"omega_rad_s": omega, "delta_rad_s": delta})
-    assert cli._fly_gains(2.0) == (0.5, 0.6)  # the flight tests' gains where they fit
+    assert gains_for_speed(2.0) == (0.5, 0.6)  # the flight tests' gains where they fit
 
 
 def test_planning_warns_above_the_safe_sim_speed_and_creates_nothing(tmp_path: Path, capsys):
-    def plan(*extra: str, ui: cli.Ui) -> cli.Plan:
+    def plan(*extra: str, ui: Ui) -> Plan:
         argv = ["fly", "--from", "10.25,105.96", "--to", "10.2501,105.96", "--out",
                 str(tmp_path / "r"), *extra]  # fmt: skip
-        args = cli.build_parser().parse_args(argv)
-        return cli._common_plan(args, [line_scenario((10.25, 105.96), (10.2501, 105.96))],
+        args = build_parser().parse_args(argv)
+        return common_plan(args, [line_scenario((10.25, 105.96), (10.2501, 105.96))],
                                 ["x"], argv, ui)  # fmt: skip
 
-    assert plan("--sim-speed", "30", ui=cli.Ui()).sim_speed == 30.0
+    assert plan("--sim-speed", "30", ui=Ui()).sim_speed == 30.0
     assert "warning: sim speed 30x is above 10x" in capsys.readouterr().err
-    assert plan(ui=cli.Ui()).sim_speed == cli.DEFAULT_SIM_SPEED == 10.0
-    plan("--sim-speed", "30", ui=cli.Ui(quiet=True))
+    assert plan(ui=Ui()).sim_speed == DEFAULT_SIM_SPEED == 10.0
+    plan("--sim-speed", "30", ui=Ui(quiet=True))
     assert capsys.readouterr().err == ""
     assert not (tmp_path / "r").exists()  # planning validates, it does not create
