@@ -32,9 +32,9 @@ def parse_speed(text: str) -> float:
     return v
 
 
-def format_speed(v: float) -> str:
-    """The command-line spelling of a speed: ``max`` or the number."""
-    return "max" if v == MAX else repr(float(v))
+def format_speed(v: float) -> str | float:
+    """A speed as records and command lines spell it: ``"max"`` or the number."""
+    return "max" if v == MAX else float(v)
 
 
 def parse_seed(text: str) -> int:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from fake_autopilot.launcher import LaunchedAutopilot, LaunchError, LaunchOptions, launch
+from fake_autopilot.simspeed import format_speed
 
 from .drone import Drone
 from .faults import LINK_KINDS, ScenarioFaults, plan_faults, timeline_entries
@@ -53,11 +54,6 @@ class FlightOutcome:
     @property
     def ok(self) -> bool:
         return self.result.ok
-
-
-# Free-running (an external vehicle), MAVSDK's wall-clock setpoint re-send keeps setpoints fresh
-# within half of PX4's COM_OF_LOSS_T only up to this speed factor.
-SAFE_SPEED_FACTOR = 10.0
 
 
 def sim_params(sc: Scenario) -> dict[str, float]:
@@ -197,7 +193,8 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
         "source": str(sc.source) if sc.source else None,
         "parameters": sc.to_dict(),
         "seed": sc.environment.seed if opts.seed is None else opts.seed,
-        "sim_speed_requested": opts.sim_speed if ap or opts.connect_url is None else None,
+        "sim_speed_requested": format_speed(opts.sim_speed) if opts.connect_url is None else None,
+        "lockstep": ap is not None,
         "connect_url": opts.connect_url,
         "versions": versions(),
         "outcome": result.status.value,

@@ -540,7 +540,7 @@ def test_fly_gains_meet_the_reaching_condition_at_every_speed():
     assert gains_for_speed(2.0) == (0.5, 0.6)  # the flight tests' gains where they fit
 
 
-def test_planning_warns_above_the_safe_sim_speed_and_creates_nothing(tmp_path: Path, capsys):
+def test_planning_takes_the_sim_speed_and_creates_nothing(tmp_path: Path, capsys):
     def plan(*extra: str, ui: Ui) -> Plan:
         argv = ["fly", "--from", "10.25,105.96", "--to", "10.2501,105.96", "--out",
                 str(tmp_path / "r"), *extra]  # fmt: skip
@@ -549,8 +549,7 @@ def test_planning_warns_above_the_safe_sim_speed_and_creates_nothing(tmp_path: P
                                 ["x"], argv, ui)  # fmt: skip
 
     assert plan("--sim-speed", "30", ui=Ui()).sim_speed == 30.0
-    assert "warning: sim speed 30x is above 10x" in capsys.readouterr().err
-    assert plan(ui=Ui()).sim_speed == DEFAULT_SIM_SPEED == 10.0
-    plan("--sim-speed", "30", ui=Ui(quiet=True))
-    assert capsys.readouterr().err == ""
+    assert plan("--sim-speed", "max", ui=Ui()).sim_speed == math.inf
+    assert plan(ui=Ui()).sim_speed == DEFAULT_SIM_SPEED == math.inf  # lockstep, full speed
+    assert capsys.readouterr().err == ""  # lockstep: no speed is unsafe, nothing to warn of
     assert not (tmp_path / "r").exists()  # planning validates, it does not create

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fake_autopilot.simspeed import format_speed
+
 from ..export import export_run
 from ..mission import FlightOptions, fly, versions
 from ..records import RelayError, TlogRelay, clear_run_files, write_json_atomic
@@ -52,7 +54,7 @@ def _preliminary_summary(pr: PlannedRun, plan: Plan) -> dict[str, Any]:
         "source": str(sc.source) if sc.source else None,
         "parameters": sc.to_dict(),
         "seed": sc.environment.seed if plan.seed is None else plan.seed,
-        "sim_speed_requested": None if plan.connect else plan.sim_speed,
+        "sim_speed_requested": None if plan.connect else format_speed(plan.sim_speed),
         "connect_url": plan.connect.url if plan.connect else None,
         "versions": versions(),
         "outcome": "running",

@@ -11,7 +11,7 @@ from ..faults import plan_faults
 from ..feasibility import check_battery_range
 from ..geo import GeoPoint, TrackFrame
 from ..guidance import gains_for_speed
-from ..mission import SAFE_SPEED_FACTOR, line_scenario
+from ..mission import line_scenario
 from ..report import ReportRow, build_report, pick_metrics, render_report
 from ..scenario import (
     MIN_LINE_LENGTH_M,
@@ -73,12 +73,6 @@ def common_plan(args: argparse.Namespace, scenarios: list, names: list[str], arg
     if connect:
         check_port_free(connect)
     sim_speed = args.sim_speed if args.sim_speed is not None else DEFAULT_SIM_SPEED
-    if connect is None and sim_speed > SAFE_SPEED_FACTOR:
-        ui.warn(
-            f"{PROG}: warning: sim speed {sim_speed:g}x is above {SAFE_SPEED_FACTOR:g}x: MAVSDK "
-            "re-sends offboard setpoints on wall time, so a stall of this process can trip the "
-            "offboard-loss failsafe (measured: ~1 flight in 50 at 20x)"
-        )
     return Plan(
         runs=runs,
         sim_speed=sim_speed,

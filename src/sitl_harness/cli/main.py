@@ -12,6 +12,8 @@ import re
 import sys
 from collections.abc import Callable
 
+from fake_autopilot.simspeed import format_speed
+
 from .. import argtypes
 from .soak_hook import add_parser as add_soak_parser
 from .usage import (
@@ -82,8 +84,10 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
     g.add_argument(
         "--sim-speed",
         type=argtypes.sim_speed,
-        metavar="X",
-        help=f"sim speed factor of the bundled fake autopilot (default {DEFAULT_SIM_SPEED:g})",
+        metavar="X|max",
+        help="at most X times real time: the bundled fake autopilot runs in lockstep with the "
+        "harness, so the flight is the same at any speed "
+        f"(default {format_speed(DEFAULT_SIM_SPEED)})",
     )
     g.add_argument(
         "--seed",
