@@ -241,7 +241,9 @@ class FakeAutopilot:
         wall = time.monotonic()
         self._queue_state_changes()
         if wall - self.telemetry.last_heartbeat_wall >= 1.0 / HEARTBEAT_MIN_WALL_HZ:
-            self._outbox.append(self.telemetry.heartbeat_now(wall))
+            # Keeps MAVSDK connected while time stands; the link model (sim time) is frozen
+            # too, so this one is not subject to its faults (a latency would hold it forever).
+            self.link.send(self.telemetry.heartbeat_now(wall), self.sim.t, faulted=False)
         self._queue_rebroadcasts(wall)
         t = self.sim.t
         for msg in self._outbox:

@@ -147,7 +147,9 @@ def test_summary_holds_what_the_issue_lists(flown):
     assert all(name in st for name in order)
     assert [st[n][0] for n in order] == sorted(st[n][0] for n in order)
     assert s["outcome"] == "completed" and s["reason"] == "mission completed"
-    assert s["mavsdk_request_timeout_wall_s"] == 0.05  # 0.5 s of sim time at 10x
+    # Lockstep: sim time stands while a request waits, so MAVSDK keeps its own 0.5 s per send.
+    assert s["lockstep"] is True and s["sim_speed_requested"] == 10.0
+    assert s["mavsdk_request_timeout_wall_s"] == 0.5
     assert s["tlog"] == "fake autopilot" and s["command"][:2] == ["sitl-harness", "fly"]
     assert set(s["files"].values()) == {"table.csv", "track.geojson", "track.png",
                                         "cross_track.png", "attitude.png"}  # fmt: skip
