@@ -21,7 +21,7 @@ from .drone import Drone
 from .geo import GeoPoint, TrackFrame
 from .mission import line_scenario
 from .records import RunRecorder
-from .runner import MissionError, MissionRunner, Stage
+from .runner import MissionError, MissionRunner
 
 Point = GeoPoint | tuple[float, float]
 
@@ -58,13 +58,9 @@ class FlightCard:
         sc = line_scenario((p1.lat_deg, p1.lon_deg), (p2.lat_deg, p2.lon_deg), **scenario)
         runner = MissionRunner(sc, self.drone, self.drone.url, self.rec)
         self.last_runner = runner
-        runner.hover_thrust = await self.drone.hover_thrust()
         try:
-            await runner._stage(Stage.CLIMB, runner._climb())
-            await runner._stage(Stage.OFFBOARD, runner._start_offboard())
-            runner._begin(Stage.TRACK)
-            await runner._track()
-            await runner._stage(Stage.HOLD, runner._hold())
+            runner.check_start_distance()
+            await runner.fly_line()
         except MissionError as e:
             raise AssertionError(f"track {p1} -> {p2} failed at {e}") from None
         return runner

@@ -39,6 +39,8 @@ class FlightOptions:
     extra_params: dict[str, float] = field(default_factory=dict)
     # Builds the runner's hooks (e.g. stage-relative GPS faults); None = no hooks.
     hooks: Callable[[Scenario, Drone, RunRecorder], MissionHooks] | None = None
+    # Where the bundled fake writes truth.csv and flight.tlog; None = the run directory.
+    fake_logs_dir: Path | None = None
 
 
 @dataclass
@@ -96,7 +98,7 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
     fault engine cannot fire raises ``ScenarioError`` before anything is launched."""
     plan_faults(sc)
     wall0 = time.monotonic()
-    rec = RunRecorder(opts.run_dir)
+    rec = RunRecorder(opts.run_dir, opts.fake_logs_dir)
     ap: LaunchedAutopilot | None = None
     if opts.connect_url is None:
         try:
@@ -145,8 +147,8 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    with open(path, newline="") as f:  # a torn row (a kill, a full disk) is skipped
+        rows = [r for r in csv.DictReader(f) if None not in r and None not in r.values()]
     if not rows:
         return {}
     out: dict[str, np.ndarray] = {}
@@ -199,6 +201,8 @@ def versions() -> dict[str, str]:
 
 
 def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> FlightOutcome:
+    if rec.errors and result.ok:  # the flight went well, its records did not
+        result.status, result.reason = ExitStatus.RECORDS_FAILED, f"records: {rec.unwritten()}"
     truth = seen = None
     if rec.dir is not None:
         if rec.truth_path and rec.truth_path.exists():
@@ -226,7 +230,9 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
         "metrics_truth": truth.to_dict() if truth else None,
         "metrics_seen": seen.to_dict() if seen else None,
     }
-    rec.write_summary(summary)
+    summary["unwritten"] = dict(rec.errors)
+    if not rec.write_summary(summary):
+        summary["unwritten"] = dict(rec.errors)
     return FlightOutcome(sc, result, truth, seen, rec.dir, summary, wall_s)
 
 

@@ -81,13 +81,21 @@ def clear_run_files(run_dir: Path) -> None:
 
 
 class RunRecorder:
-    """Writes one run's records; with ``run_dir=None`` it records nothing."""
+    """Writes one run's records; with ``run_dir=None`` it records nothing.
 
-    def __init__(self, run_dir: Path | None) -> None:
+    A write that fails (a full disk, a vanished directory) never raises into the flight: the
+    file is closed, written no more, and named with its error in :attr:`errors`, which the
+    runner turns into a failed mission and the summary lists as ``unwritten``.
+    ``fake_logs_dir`` puts the bundled fake's ``truth.csv`` and ``flight.tlog`` elsewhere
+    (default: the run directory)."""
+
+    def __init__(self, run_dir: Path | None, fake_logs_dir: Path | None = None) -> None:
         self.dir = run_dir
+        self.fake_logs_dir = fake_logs_dir if fake_logs_dir is not None else run_dir
         self._csv: TextIO | None = None
         self._events: TextIO | None = None
         self.rows = 0
+        self.errors: dict[str, str] = {}
         if run_dir is not None:
             run_dir.mkdir(parents=True, exist_ok=True)
             self._csv = open(run_dir / "telemetry.csv", "w", newline="")  # noqa: SIM115
@@ -98,33 +106,67 @@ class RunRecorder:
 
     @property
     def truth_path(self) -> Path | None:
-        return self.dir / "truth.csv" if self.dir else None
+        return self.fake_logs_dir / "truth.csv" if self.fake_logs_dir else None
 
     @property
     def tlog_path(self) -> Path | None:
-        return self.dir / "flight.tlog" if self.dir else None
+        return self.fake_logs_dir / "flight.tlog" if self.fake_logs_dir else None
+
+    def failed(self, name: str, error: BaseException) -> None:
+        """Note that ``name`` could not be written (the first error per file is kept)."""
+        self.errors.setdefault(name, f"{type(error).__name__}: {error}")
+
+    def unwritten(self) -> str:
+        """What could not be written, as one line (empty if everything was)."""
+        if not self.errors:
+            return ""
+        return "could not write " + "; ".join(f"{n} ({e})" for n, e in self.errors.items())
 
     def sample(self, row: dict[str, Any]) -> None:
         self.rows += 1
         if self._csv:
-            self._writer.writerow({k: _clean(v) for k, v in row.items()})
-            self._csv.flush()
+            try:
+                self._writer.writerow({k: _clean(v) for k, v in row.items()})
+                self._csv.flush()
+            except OSError as e:
+                self.failed("telemetry.csv", e)
+                self._csv = _discard(self._csv)
 
     def event(self, t: float, kind: str, **data: Any) -> None:
         if self._events:
-            self._events.write(json.dumps({"t": round(t, 4), "kind": kind, **data}) + "\n")
-            self._events.flush()
+            try:
+                self._events.write(json.dumps({"t": round(t, 4), "kind": kind, **data}) + "\n")
+                self._events.flush()
+            except OSError as e:
+                self.failed("events.jsonl", e)
+                self._events = _discard(self._events)
 
-    def write_summary(self, summary: dict[str, Any]) -> None:
+    def write_summary(self, summary: dict[str, Any]) -> bool:
+        """Write ``summary.json``; False (and noted in :attr:`errors`) if it could not be."""
         if self.dir is None:
-            return
-        write_json_atomic(self.dir / "summary.json", summary)
+            return True
+        try:
+            write_json_atomic(self.dir / "summary.json", summary)
+        except OSError as e:
+            self.failed("summary.json", e)
+            return False
+        return True
 
     def close(self) -> None:
-        for f in (self._csv, self._events):
+        for name, f in (("telemetry.csv", self._csv), ("events.jsonl", self._events)):
             if f:
-                f.close()
+                try:
+                    f.close()
+                except OSError as e:  # the last flush hit the full disk
+                    self.failed(name, e)
         self._csv = self._events = None
+
+
+def _discard(f: TextIO) -> None:
+    """Close a file whose write failed, dropping what its buffer still holds."""
+    with contextlib.suppress(OSError):
+        f.close()
+    return None
 
 
 # --- MAVLink framing and tlog ------------------------------------------------------------------

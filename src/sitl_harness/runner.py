@@ -58,6 +58,12 @@ class ExitStatus(StrEnum):
     GPS_ABORT = "gps_abort"  # aborted by the GPS-loss policy
     CANCELLED = "cancelled"
     HARNESS_ERROR = "harness_error"  # a bug or an unexpected exception in the harness
+    RECORDS_FAILED = "records_failed"  # a record could not be written (e.g. a full disk)
+
+
+class RecordsFailed(RuntimeError):
+    """A flight record could not be written: the flight stops (a flight without its records
+    proves nothing)."""
 
 
 class MissionError(RuntimeError):
@@ -319,6 +325,8 @@ class MissionRunner:
         self._gps_lost = False
         self._guidance: dict[str, float] = {}
         self._sampler: asyncio.Task | None = None
+        self.hover_thrust: float | None = None  # the vehicle's (MPC_THR_HOVER), read before use
+        self._after_safe: list[tuple[str, dict[str, Any]]] = []  # events the safety path logs
 
     # -- stage bookkeeping ---------------------------------------------------------------------
     def _begin(self, stage: Stage) -> None:
@@ -345,88 +353,144 @@ class MissionRunner:
 
     # -- the mission ---------------------------------------------------------------------------
     async def run(self) -> MissionResult:
+        """Fly the whole mission. Whatever fails (a stage, the vehicle, the records, a bug, a
+        cancellation), the vehicle is commanded safe first; the records are written after."""
         d, sc, to = self.drone, self.sc, self.sc.timeouts
         try:
             await self._stage(Stage.CONNECT, d.connect(self.url, to.connect_s))
             await d.set_rates_for(sc.mission.control_rate_hz)
             self._sampler = asyncio.create_task(self._sample_loop())
-            await self._stage(Stage.READY, self._ready())
-            takeoff_alt = min(2.5, sc.mission.altitude_m)
-            await self._stage(Stage.TAKEOFF_ALT, d.set_takeoff_altitude(takeoff_alt))
-            self.hover_thrust = await d.hover_thrust()
-            await self._stage(Stage.ARM, d.arm(to.arm_s))
-            await self._stage(Stage.TAKEOFF, d.takeoff(None, to.takeoff_s, target=takeoff_alt))
-            await self._stage(Stage.CLIMB, self._climb())
-            await self._stage(Stage.OFFBOARD, self._start_offboard())
-            self._begin(Stage.TRACK)
-            await self._track()
-            await self._stage(Stage.HOLD, self._hold())
-            await self._stage(Stage.LAND, d.land(to.land_s))
-            await self._stage(Stage.DISARM, d.wait_until_disarmed(15.0))
+            await self._supervised(self._fly())
             self.result.status, self.result.reason = ExitStatus.COMPLETED, "mission completed"
             self.result.stage = None
-        except MissionError as e:
-            self.result.status, self.result.stage, self.result.reason = e.status, e.stage, e.reason
-            await self._make_safe()
-        except (VehicleError, SimTimeout) as e:  # a wait outside a stage wrapper (e.g. tracking)
-            self.result.status, self.result.stage = ExitStatus.STAGE_FAILED, self.stage
-            self.result.reason = f"{self.stage.value if self.stage else '?'}: {e}"
-            await self._make_safe()
-        except Exception as e:  # never let a harness bug leave the vehicle flying
-            self.result.status, self.result.stage = ExitStatus.HARNESS_ERROR, self.stage
-            self.result.reason = f"{type(e).__name__}: {e}"
-            self.rec.event(self.drone.clock.now(), "harness_error", error=repr(e))
-            await self._make_safe()
         except asyncio.CancelledError:
-            self.result.status, self.result.stage = ExitStatus.CANCELLED, self.stage
-            self.result.reason = "cancelled"
+            self._failed(ExitStatus.CANCELLED, "cancelled")
             await asyncio.shield(self._make_safe())
             raise
+        except Exception as e:  # never let anything leave the vehicle flying
+            self._failed_on(e)
+            await self._make_safe()
         finally:
-            with contextlib.suppress(Exception):
-                await self.hooks.close()
-            if self._sampler:
-                self._sampler.cancel()
-                with contextlib.suppress(BaseException):
-                    await self._sampler
-            t = d.clock.now()
-            if self.stage is not None and self.stage.value in self.result.stage_times:
-                self.result.stage_times[self.stage.value][1] = t
-            self.result.achieved_speed = d.clock.achieved_speed()
-            self.rec.event(
-                t,
-                "end",
-                status=self.result.status.value,
-                reason=self.result.reason,
-                stage=self.result.stage.value if self.result.stage else None,
-            )
+            await self._close()
         return self.result
+
+    async def _fly(self) -> None:
+        """The stages after connect, through to disarmed on the ground."""
+        d, sc, to = self.drone, self.sc, self.sc.timeouts
+        await self._stage(Stage.READY, self._ready())
+        takeoff_alt = min(2.5, sc.mission.altitude_m)
+        await self._stage(Stage.TAKEOFF_ALT, d.set_takeoff_altitude(takeoff_alt))
+        self.hover_thrust = await d.hover_thrust()
+        await self._stage(Stage.ARM, d.arm(to.arm_s))
+        await self._stage(Stage.TAKEOFF, d.takeoff(None, to.takeoff_s, target=takeoff_alt))
+        await self.fly_line()
+        await self._stage(Stage.LAND, d.land(to.land_s))
+        await self._stage(Stage.DISARM, d.wait_until_disarmed(15.0))
+
+    async def _supervised(self, coro: Any) -> None:
+        """Await ``coro`` while the sampler lives: a sampler that dies (a record it could not
+        write, or a bug) stops the flight and fails the mission, naming why."""
+        body = asyncio.ensure_future(coro)
+        sampler = self._sampler
+        waiting = {body} if sampler is None else {body, sampler}
+        try:
+            await asyncio.wait(waiting, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            if not body.done():
+                body.cancel()
+                with contextlib.suppress(BaseException):
+                    await body
+        if body.done() and not body.cancelled():
+            return body.result()
+        raise self._sampler_failure()
+
+    def _sampler_failure(self) -> MissionError:
+        stage = self.stage or Stage.CONNECT
+        sampler = self._sampler
+        err = (
+            sampler.exception() if sampler and sampler.done() and not sampler.cancelled() else None
+        )
+        if isinstance(err, RecordsFailed):
+            return MissionError(stage, str(err), ExitStatus.RECORDS_FAILED)
+        what = f"{type(err).__name__}: {err}" if err else "it stopped"
+        return MissionError(stage, f"telemetry sampler died ({what})", ExitStatus.HARNESS_ERROR)
+
+    def _failed(self, status: ExitStatus, reason: str, stage: Stage | None = None) -> None:
+        """Record why the mission ended (in memory only: the safety path writes nothing)."""
+        self.result.status, self.result.reason = status, reason
+        self.result.stage = stage if stage is not None else self.stage
+
+    def _failed_on(self, e: Exception) -> None:
+        if isinstance(e, MissionError):
+            self._failed(e.status, e.reason, e.stage)
+        elif isinstance(e, VehicleError | SimTimeout):  # a wait outside a stage wrapper
+            self._failed(ExitStatus.STAGE_FAILED, f"{self.stage.value if self.stage else '?'}: {e}")
+        else:  # a bug or an unexpected exception in the harness
+            self._failed(ExitStatus.HARNESS_ERROR, f"{type(e).__name__}: {e}")
+            self._after_safe.append(("harness_error", {"error": repr(e)}))
+
+    async def _close(self) -> None:
+        """After the vehicle is safe: stop the hooks and the sampler, then write the events."""
+        d = self.drone
+        with contextlib.suppress(Exception):
+            await self.hooks.close()
+        if self._sampler:
+            self._sampler.cancel()
+            with contextlib.suppress(BaseException):
+                await self._sampler
+        t = d.clock.now()
+        if self.stage is not None and self.stage.value in self.result.stage_times:
+            self.result.stage_times[self.stage.value][1] = t
+        self.result.achieved_speed = d.clock.achieved_speed()
+        for kind, data in self._after_safe:
+            self.rec.event(data.pop("t", t), kind, **data)
+        self._after_safe.clear()
+        self.rec.event(
+            t,
+            "end",
+            status=self.result.status.value,
+            reason=self.result.reason,
+            stage=self.result.stage.value if self.result.stage else None,
+        )
 
     async def _make_safe(self) -> None:
         """Offboard stopped, then land and wait until down and disarmed (bounded by the land
-        timeout); nothing to do if the vehicle is on the ground."""
+        timeout); nothing to do if the vehicle is on the ground. Writes nothing: what it did is
+        logged by ``_close`` afterwards."""
         d = self.drone
         if d.system is None:
             return
-        with contextlib.suppress(Exception):
-            if await d.offboard.is_active():
-                await d.stop_offboard()
-        if not d.tel.in_air:
-            return
         t = d.clock.now()
         try:
+            with contextlib.suppress(Exception):
+                if await d.offboard.is_active():
+                    await d.stop_offboard()
+            if not d.tel.in_air:
+                return
+            t = d.clock.now()
             await d.land(wait=False)
-            self.rec.event(t, "safe", action="land")
+            self._after_safe.append(("safe", {"t": t, "action": "land"}))
             await d.wait_until(lambda: not d.tel.armed, self.sc.timeouts.land_s, "safe landing")
         except Exception as e:  # the vehicle may refuse or be gone; say so, never hide it
-            self.rec.event(d.clock.now(), "safe_failed", reason=str(e))
+            self._after_safe.append(("safe_failed", {"t": d.clock.now(), "reason": str(e)}))
+
+    async def fly_line(self) -> None:
+        """From in the air near A1: climb to the start point, start offboard, track A1->A2
+        with the guidance law, hold at A2 (the stages the flight card flies too)."""
+        if self.hover_thrust is None:
+            self.hover_thrust = await self.drone.hover_thrust()
+        await self._stage(Stage.CLIMB, self._climb())
+        await self._stage(Stage.OFFBOARD, self._start_offboard())
+        self._begin(Stage.TRACK)
+        await self._track()
+        await self._stage(Stage.HOLD, self._hold())
 
     # -- stages --------------------------------------------------------------------------------
     async def _ready(self) -> None:
         """PX4's readiness (health_all_ok, is_armable, home), then the start point within
         ``mission.max_start_distance_m`` of the vehicle: the runner never flies an unplanned
         transit to a far-away A1 (a vehicle whose home is elsewhere, or wrong coordinates)."""
-        d, to, m = self.drone, self.sc.timeouts, self.sc.mission
+        d, to = self.drone, self.sc.timeouts
         deadline = d.clock.now() + to.ready_s
         await d.wait_until_ready(to.ready_s)
         await d.wait_until(
@@ -434,6 +498,12 @@ class MissionRunner:
             max(0.0, deadline - d.clock.now()),
             "global position",
         )
+        self.check_start_distance()
+
+    def check_start_distance(self) -> None:
+        """Refuse (``MissionError`` at ``ready``) a start point farther than
+        ``mission.max_start_distance_m`` from the vehicle's reported position."""
+        d, m = self.drone, self.sc.mission
         lat, lon = self.start_point()
         here = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
         dist = math.dist(here, self.frame.to_ned(lat, lon, 0.0))  # chord: exact at any range
@@ -710,3 +780,5 @@ class MissionRunner:
                 row.update(self._guidance)
                 row.update(self._setpoint)
             self.rec.sample(row)
+            if self.rec.errors:
+                raise RecordsFailed(f"records: {self.rec.unwritten()}")

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import errno
 import json
+import subprocess
+from pathlib import Path
 
 import pytest
 
+from fake_autopilot.launcher import LaunchOptions, launch
+from sitl_harness.drone import Drone
 from sitl_harness.mission import FlightOptions, fly
-from sitl_harness.runner import ExitStatus, Stage
+from sitl_harness.records import RunRecorder
+from sitl_harness.runner import ExitStatus, MissionRunner, Stage
 from sitl_harness.scenario import find_scenarios, load_scenario
 
 pytestmark = pytest.mark.sitl
@@ -96,3 +102,91 @@ async def test_vehicle_gone_mid_track_is_a_stage_failure_not_a_hang(tmp_path, si
     assert out.result.stage == Stage.TRACK
     assert "no timestamp from the vehicle" in out.result.reason
     assert json.loads((tmp_path / "summary.json").read_text())["outcome"] == "stage_failed"
+
+
+@pytest.fixture
+def small_fs(tmp_path):
+    """A 2 MiB tmpfs mounted for the test (root only), unmounted after it."""
+    mnt = tmp_path / "small_fs"
+    mnt.mkdir()
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True, text=True
+    )
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs for the full-disk test: {r.stderr.strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
+
+
+def _fill(fs: Path) -> None:
+    """Write a file until the file system is full (ENOSPC), down to the last byte."""
+    with open(fs / "filler", "wb", buffering=0) as f:
+        for chunk in (1 << 16, 1 << 10, 1):
+            try:
+                while True:
+                    f.write(b"\0" * chunk)
+            except OSError as e:
+                assert e.errno == errno.ENOSPC, e
+
+
+def _assert_landed_and_disarmed(truth: Path) -> list[dict]:
+    with open(truth, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows[-1]["armed"] == "0" and abs(float(rows[-1]["d"])) < 0.05, "not landed, disarmed"
+    assert any(r["mode"] == "Land" for r in rows), "the runner did not command a landing"
+    return rows
+
+
+async def test_full_disk_mid_track_lands_first_and_names_what_was_not_written(
+    small_fs, tmp_path, sitl_config
+):
+    """The run directory fills up while tracking: the mission fails naming the write, the
+    vehicle is landed and disarmed (the fake's truth log, kept off the full file system,
+    shows it), and the outcome's summary lists every file that could not be written."""
+    logs = tmp_path / "fake_logs"
+    logs.mkdir()
+    run = small_fs / "run"
+    opts = FlightOptions(sim_speed=sitl_config.speed, run_dir=run, fake_logs_dir=logs)
+    task = asyncio.ensure_future(fly(_scenario(), opts))
+    await _until_tracking(run)
+    _fill(small_fs)
+    out = await asyncio.wait_for(task, 120.0)
+    assert out.result.status == ExitStatus.RECORDS_FAILED, out.result.reason
+    assert out.result.stage == Stage.TRACK
+    assert "No space left on device" in out.result.reason
+    assert "telemetry.csv" in out.result.reason or "events.jsonl" in out.result.reason
+    _assert_landed_and_disarmed(logs / "truth.csv")
+    unwritten = out.summary["unwritten"]
+    assert "summary.json" in unwritten and "No space left" in unwritten["summary.json"]
+    assert {"telemetry.csv", "events.jsonl"} & set(unwritten)
+    assert out.summary["outcome"] == "records_failed"
+
+
+class _RecorderWithABug(RunRecorder):
+    """A recorder whose sample() raises after a while (not an OSError: a bug)."""
+
+    def sample(self, row):
+        super().sample(row)
+        if row.get("stage") == "track" and self.rows > 0:
+            raise RuntimeError("a bug in the sampler")
+
+
+async def test_dead_sampler_fails_the_mission_and_lands(tmp_path, sitl_config):
+    sc = _scenario()
+    truth = tmp_path / "truth.csv"
+    home = (sc.a1.lat_deg, sc.a1.lon_deg, sc.a1.alt_m)
+    with launch(LaunchOptions(speed=sitl_config.speed, home=home, truth_log=truth)) as ap:
+        drone = Drone(sitl_config.speed)
+        try:
+            runner = MissionRunner(sc, drone, ap.mavsdk_url, _RecorderWithABug(tmp_path / "run"))
+            result = await asyncio.wait_for(runner.run(), 120.0)
+        finally:
+            await drone.close()
+    assert result.status == ExitStatus.HARNESS_ERROR and result.stage == Stage.TRACK
+    assert "telemetry sampler died (RuntimeError: a bug in the sampler)" in result.reason
+    _assert_landed_and_disarmed(truth)
+    events = [json.loads(x) for x in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    kinds = [e["kind"] for e in events]
+    assert "arrived" not in kinds and kinds[-2:] == ["safe", "end"]
