@@ -85,6 +85,13 @@ class TelemetryCache:
     home_ok: bool = False
     gps_fix: int = 0
     gps_sats: int = 0
+    # The receiver's last fix (GPS_RAW_INT), stamped by the vehicle: fix_t (s, its time_usec),
+    # position, ground speed and course over ground.
+    fix_t: float = NAN
+    fix_lat: float = NAN
+    fix_lon: float = NAN
+    fix_speed: float = NAN
+    fix_cog_deg: float = NAN
     home_lat: float = NAN
     home_lon: float = NAN
     home_alt: float = NAN
@@ -200,6 +207,14 @@ class Drone:
         def on_gps(g):
             c.gps_fix, c.gps_sats = int(g.fix_type), g.num_satellites
 
+        def on_raw_gps(g):
+            if not g.timestamp_us:
+                return
+            fix = g.hdop < 655.0  # eph = UINT16_MAX (hdop 655.35): no fix, lat/lon are 0
+            c.fix_t = g.timestamp_us * 1e-6
+            c.fix_lat, c.fix_lon = (g.latitude_deg, g.longitude_deg) if fix else (NAN, NAN)
+            c.fix_speed, c.fix_cog_deg = g.velocity_m_s, g.cog_deg
+
         def on_home(h):
             c.home_lat, c.home_lon, c.home_alt = (
                 h.latitude_deg,
@@ -230,6 +245,7 @@ class Drone:
             (t.subscribe_health(), on_health),
             (t.subscribe_health_all_ok(), lambda v: setattr(c, "health_all_ok", v)),
             (t.subscribe_gps_info(), on_gps),
+            (t.subscribe_raw_gps(), on_raw_gps),
             (t.subscribe_home(), on_home),
             (t.subscribe_battery(), lambda b: setattr(c, "battery_pct", b.remaining_percent)),
             (t.subscribe_status_text(), on_text),

@@ -16,7 +16,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -26,6 +25,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from .drone import Drone, VehicleError
 from .geo import wrap_pi
+from .gpswatch import GpsWatch
 from .guidance import GuidanceInput, guidance_step
 from .records import RunRecorder
 from .scenario import ControlMode, GpsLossPolicy, Scenario
@@ -122,167 +122,6 @@ class AttitudeLoops:
         acc = self.kp_z * alt_err - self.kd_z * climb + self.ki_z * self.i_z
         tilt = max(0.5, math.cos(roll) * math.cos(pitch))
         return max(0.05, min(1.0, self.hover_thrust * (1.0 + acc / G) / tilt))
-
-
-class GpsWatch:
-    """The runner's GPS-loss detector and dead reckoner, one control period at a time.
-
-    The reported position is *lost* when MAVSDK says the global position is not OK (the GPS
-    health bit), the fix is below 3D, no position arrived for ``stale_s``, or the position
-    moved differently from what the reported velocity integrates to over ``window_s`` by more
-    than ``max(inconsistency_m, 3 gps_noise) + 20 %`` (a stuck or jumping fix). While lost, the
-    position is dead-reckoned from the last trusted one (for an inconsistency: the one before
-    the window) with the vehicle's velocity while it still arrives (unless the loss is an
-    inconsistency: the velocity may be the wrong one), else with the commanded velocity. It
-    is *regained* after ``regain_s`` of good, consistent reports that are within
-    ``plausible_m`` of the dead reckoning. ``update`` returns the transitions ("lost", "stale",
-    "suspect", "regained"); ``n, e, vn, ve`` is what to fly on.
-    """
-
-    stale_s = 0.5
-    window_s = 1.0
-    inconsistency_m = 1.0
-    regain_s = 1.0
-
-    def __init__(self, frame: Any, noise_m: float = 0.0) -> None:
-        self.frame = frame
-        self.threshold_m = max(self.inconsistency_m, 3.0 * noise_m)
-        self.hist: deque[tuple[float, float, float, float, float]] = deque()
-        self.lost = False
-        self.reason = ""
-        self.fresh = False
-        self.n = self.e = self.vn = self.ve = math.nan
-        self.anchor_t = math.nan
-        self.lost_since = math.nan
-        self.lost_s = 0.0
-        self.regain_jump_m = math.nan
-        self._dr_t = math.nan
-        self._good_since: float | None = None
-        self._stale_logged = False
-        self._suspect_logged = False
-        self.suspect_m = math.nan
-        self._last_pos_t = math.nan
-        self._was_old = False
-
-    def _inconsistency(self) -> float:
-        """|displacement - integral of velocity| over the last ``window_s`` of reports."""
-        h = self.hist
-        if len(h) < 3 or h[-1][0] - h[0][0] < self.window_s:
-            return 0.0
-        i0 = max(i for i, s in enumerate(h) if s[0] <= h[-1][0] - self.window_s)
-        integ_n = integ_e = 0.0
-        for a, b in zip(list(h)[i0:-1], list(h)[i0 + 1 :], strict=True):
-            step = b[0] - a[0]
-            integ_n += 0.5 * (a[3] + b[3]) * step
-            integ_e += 0.5 * (a[4] + b[4]) * step
-        err = math.hypot(h[-1][1] - h[i0][1] - integ_n, h[-1][2] - h[i0][2] - integ_e)
-        return err / (self.threshold_m + 0.2 * math.hypot(integ_n, integ_e))
-
-    def update(
-        self, tel: Any, t: float, vn_cmd: float, ve_cmd: float, newest: float | None = None
-    ) -> list[str]:
-        """One control period at sim time ``t``; ``newest``: sim time of the newest message from
-        the vehicle (default ``t``). A position is stale when it is ``stale_s`` older than that
-        on two periods in a row (the loop yields between them, so queued messages land)."""
-        out: list[str] = []
-        ref = t if newest is None else newest
-        old = not math.isfinite(tel.position_t) or ref - tel.position_t > self.stale_s
-        self.fresh = not (old and self._was_old)
-        self._was_old = old
-        if self.fresh and tel.position_t != self._last_pos_t and math.isfinite(tel.lat):
-            self._last_pos_t = tel.position_t
-            n, e, _ = self.frame.to_ned(tel.lat, tel.lon, 0.0)
-            self.hist.append((tel.position_t, n, e, tel.vn, tel.ve))
-            while self.hist and self.hist[0][0] < tel.position_t - self.window_s - 0.5:
-                self.hist.popleft()
-        ratio = self._inconsistency()
-        if not tel.global_position_ok:
-            reason = "GPS unhealthy"
-        elif tel.gps_fix < 3:
-            reason = "no 3D fix"
-        elif not self.fresh:
-            reason = "stale position"
-        elif ratio > 1.0:
-            reason = f"position inconsistent with velocity (x{ratio:.1f})"
-        else:
-            reason = ""
-        if not self.lost and reason:
-            self.lost, self.reason, self.lost_since = True, reason, t
-            self._good_since = None
-            self._stale_logged = self._suspect_logged = False
-            self._anchor(tel, t, before_window=reason.startswith("position inconsistent"))
-            out.append("lost")
-        elif self.lost:
-            self._dead_reckon(t, vn_cmd, ve_cmd)
-            if not self.fresh and not self._stale_logged:
-                self._stale_logged = True
-                out.append("stale")
-            if reason:
-                self._good_since = None
-            else:
-                self._good_since = t if self._good_since is None else self._good_since
-                rn, re, _ = self.frame.to_ned(tel.lat, tel.lon, 0.0)
-                jump = math.hypot(rn - self.n, re - self.e)
-                plausible = jump <= self.plausible_m(t - self.lost_since)
-                if not plausible and not self._suspect_logged:
-                    self._suspect_logged = True
-                    self.suspect_m = jump
-                    out.append("suspect")
-                if plausible and t - self._good_since >= self.regain_s:
-                    self.regain_jump_m = jump
-                    self.lost_s = t - self.lost_since
-                    self.lost = False
-                    out.append("regained")
-        if not self.lost:
-            self._report(tel)
-        return out
-
-    @staticmethod
-    def plausible_m(lost_s: float) -> float:
-        """How far the vehicle's position may be from the dead reckoning, ``lost_s`` into a
-        loss, for tracking to resume on it (a generous bound on dead-reckoning error). A report
-        farther away (e.g. the estimator reset to a jumped fix) is waited out."""
-        return 1.5 + 0.2 * lost_s + 0.08 * lost_s * lost_s
-
-    def _report(self, tel: Any) -> None:
-        n, e, _ = self.frame.to_ned(tel.lat, tel.lon, 0.0)
-        self.n, self.e, self.vn, self.ve = n, e, tel.vn, tel.ve
-
-    def _anchor(self, tel: Any, t: float, before_window: bool) -> None:
-        """Start dead reckoning from the last trusted report."""
-        h = list(self.hist)
-        if not h:  # nothing fresh since tracking began: the last report, however old
-            if not math.isfinite(self.n) and math.isfinite(tel.lat):
-                self._report(tel)
-            self._dr_t = t
-            self.anchor_t = t
-            return
-        if before_window:
-            k = max((i for i, s in enumerate(h) if s[0] <= h[-1][0] - self.window_s), default=0)
-        else:
-            k = len(h) - 1
-        self.anchor_t, self.n, self.e, self.vn, self.ve = h[k]
-        for a, b in zip(h[k:-1], h[k + 1 :], strict=True):  # replay the reports since
-            step = b[0] - a[0]
-            self.n += 0.5 * (a[3] + b[3]) * step
-            self.e += 0.5 * (a[4] + b[4]) * step
-            self.vn, self.ve = b[3], b[4]
-        self._dr_t = h[-1][0]
-        self._dead_reckon(t, math.nan, math.nan)
-
-    def _dead_reckon(self, t: float, vn_cmd: float, ve_cmd: float) -> None:
-        # The vehicle's velocity while it arrives, unless it is the one in question (a position
-        # inconsistent with it): then, like a stale one, the setpoint.
-        inconsistent = self.reason.startswith("position inconsistent")
-        if self.fresh and self.hist and not (inconsistent and math.isfinite(vn_cmd)):
-            self.vn, self.ve = self.hist[-1][3], self.hist[-1][4]
-        elif math.isfinite(vn_cmd):
-            self.vn, self.ve = vn_cmd, ve_cmd
-        if math.isfinite(self._dr_t) and math.isfinite(self.vn):
-            step = max(0.0, t - self._dr_t)
-            self.n += self.vn * step
-            self.e += self.ve * step
-        self._dr_t = t
 
 
 class MissionHooks:
@@ -719,6 +558,8 @@ class MissionRunner:
             if m.control == ControlMode.VELOCITY:
                 vd = max(-1.0, min(1.0, -1.0 * alt_err))
                 vn, ve = vn_cmd, ve_cmd
+                if watch.lost and watch.frozen:  # PX4 flies its estimate: offset by its error
+                    vn, ve = vn + tel.vn - nav_vn, ve + tel.ve - nav_ve
                 self._setpoint = {"sp_vn": vn, "sp_ve": ve, "sp_vd": vd, "sp_yaw": yaw_deg}
                 await d.set_velocity_ned(vn, ve, vd, yaw_deg)
             else:

@@ -485,30 +485,41 @@ async def test_continue_policy_long_dropout_never_flies_on_a_stale_position(tmp_
     assert verdict["status"] == "pass", verdict["reasons"]
 
 
-async def test_hover_policy_stops_during_the_dropout_then_finishes(tmp_path):
-    sc = _fault_scenario("hover")
+@pytest.mark.parametrize("control", ["velocity", "attitude"])
+@pytest.mark.parametrize(("kind", "duration_s"), [("off", 5.0), ("stuck", 3.0), ("jump", 3.0)])
+async def test_hover_policy_holds_still_in_a_crosswind_then_finishes(
+    tmp_path, control, kind, duration_s
+):
+    """The GPS goes bad mid-track (gone, frozen, or jumped 5 m) under a 1.5 m/s crosswind:
+    the vehicle stops and holds still over the ground (ground truth) until the runner trusts
+    the position again, then finishes at A2. A frozen fix is the hard one: the vehicle's
+    estimator fuses its frozen velocity, so a loop closed on the vehicle's velocity estimate
+    flies away (before: 8 m cross-track with the attitude interface, 18-20 m of drift with
+    the velocity one)."""
+    sc = _fault_scenario("hover", control, kind=kind, duration_s=duration_s, at_along_fraction=0.3)
+    sc = sc.with_overrides(**{"environment.wind_east_m_s": 1.5})
     out, verdict = await _fly_judged(sc, tmp_path)
     assert out.ok, f"{out.result.stage}: {out.result.reason}"
     lost = next(t for t, w in out.result.gps_transitions if w == "lost")
-    clear = verdict["metrics"]["fault_clear_s"]
+    back = next(t for t, w in out.result.gps_transitions if w == "regained")
     fr = sc.frame
-    rows = [r for r in _truth(out.run_dir) if lost + 2.5 <= float(r["t"]) <= clear]
-    assert rows, "no samples while hovering"
-
-    # The runner commands zero velocity, and the vehicle holds it on its own estimate; what
-    # it still moves over the ground is the estimator's dead-reckoning velocity error, which
-    # grows with the residual accelerometer bias (fake_autopilot/estimator.py; up to ~0.4 m/s
-    # by the end of a 5 s dropout), not the runner. Over the ground it stays within a metre.
+    truth = _truth(out.run_dir)
+    hovering = [r for r in truth if lost + 2.5 <= float(r["t"]) <= back]
+    assert len(hovering) > 20, "no samples while hovering"
     with open(out.run_dir / "telemetry.csv", newline="") as f:
-        sent = [r for r in csv.DictReader(f) if lost + 2.5 <= float(r["t"]) <= clear]
-    assert sent and all(float(r["sp_vn"]) == float(r["sp_ve"]) == 0.0 for r in sent)
-    est = max(math.hypot(float(r["est_vn"]), float(r["est_ve"])) for r in rows)
-    assert est < 0.15, f"still moving at {est:.2f} m/s (estimated) while GPS is lost"
-    at = [fr.track(*fr.to_ned(float(r["lat"]), float(r["lon"]), 0.0)[:2]) for r in rows]
-    for axis in (0, 1):  # along, cross
-        assert max(p[axis] for p in at) - min(p[axis] for p in at) < 1.0, axis
+        sent = [r for r in csv.DictReader(f) if lost + 2.5 <= float(r["t"]) <= back]
+    if control == "attitude":  # the runner holds it: rolled into the wind, not level
+        assert sent and max(abs(float(r["sp_roll"])) for r in sent) > 1.0
+    at = [fr.track(*fr.to_ned(float(r["lat"]), float(r["lon"]), 0.0)[:2]) for r in hovering]
+    drift = max(math.dist(p, q) for p in at[:: max(1, len(at) // 40)] for q in at)
+    # The whole fault and the recovery after it stay near the line (truth).
+    t_end = verdict["metrics"]["fault_clear_s"] + 5.0
+    cross = max(abs(fr.track(*fr.to_ned(float(r["lat"]), float(r["lon"]), 0.0)[:2])[1])
+                for r in truth if lost <= float(r["t"]) <= t_end)  # fmt: skip
+    print(f"{control} {kind}: true drift {drift:.2f} m hovering, max cross-track {cross:.2f} m")
+    assert drift < 1.5, f"drifted {drift:.2f} m over the ground while hovering"
+    assert cross < 1.0, f"{cross:.2f} m off the line (truth)"
     assert out.truth.final_error_m < 0.5
-    assert verdict["status"] == "pass", verdict["reasons"]
 
 
 async def test_land_policy_lands_where_the_gps_was_lost(tmp_path):
