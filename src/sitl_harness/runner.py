@@ -25,7 +25,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from .drone import Drone, VehicleError
 from .geo import wrap_pi
-from .gpswatch import GpsWatch
+from .gpswatch import AirModel, GpsWatch
 from .guidance import GuidanceInput, guidance_step
 from .records import RunRecorder
 from .scenario import ControlMode, GpsLossPolicy, Scenario
@@ -102,7 +102,7 @@ class AttitudeLoops:
 
     hover_thrust: float
     kp_v: float = 2.0
-    ki_v: float = 0.4
+    ki_v: float = 1.0
     kp_z: float = 1.5
     kd_z: float = 1.8
     ki_z: float = 0.4
@@ -111,10 +111,17 @@ class AttitudeLoops:
 
     def pitch(self, v_ref: float, a_ref: float, v_fwd: float, dt: float, limit: float) -> float:
         """Pitch (rad, nose down negative) for forward speed ``v_ref`` with feed-forward
-        acceleration ``a_ref``."""
+        acceleration ``a_ref`` and the rotor drag at ``v_ref``; the integrator holds the rest
+        of the drag (it may reach the whole tilt limit, and stops while the pitch is saturated
+        the way it would push: no wind-up)."""
         err = v_ref - v_fwd
-        self.i_v = max(-3.0, min(3.0, self.i_v + err * dt))
-        acc = a_ref + self.kp_v * err + self.ki_v * self.i_v
+        acc_max = G * math.tan(limit)
+        ff = a_ref + AirModel.drag_per_s * v_ref
+        i_v = self.i_v + err * dt
+        acc = ff + self.kp_v * err + self.ki_v * i_v
+        if abs(acc) <= acc_max or (acc > 0) != (err > 0):
+            self.i_v = max(-acc_max / self.ki_v, min(acc_max / self.ki_v, i_v))
+        acc = ff + self.kp_v * err + self.ki_v * self.i_v
         return -max(-limit, min(limit, math.atan2(acc, G)))
 
     def thrust(self, alt_err: float, climb: float, roll: float, pitch: float, dt: float) -> float:
