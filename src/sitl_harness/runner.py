@@ -131,6 +131,14 @@ class AttitudeLoops:
         return max(0.05, min(1.0, self.hover_thrust * (1.0 + acc / G) / tilt))
 
 
+def transit_timeout_s(climb_s: float, distance_m: float, cruise_m_s: float) -> float:
+    """The climb stage's budget: ``climb_s`` plus ``distance_m`` at 2/3 of ``cruise_m_s``
+    (a goto accelerates, brakes and turns; no cruise speed below 1 m/s is believed)."""
+    if not (math.isfinite(cruise_m_s) and cruise_m_s >= 1.0):
+        cruise_m_s = 5.0
+    return climb_s + 1.5 * max(0.0, distance_m) / cruise_m_s
+
+
 class MissionHooks:
     """Extension points the runner calls (the default does nothing): GPS-fault triggers
     relative to a stage or an along-track fraction plug in here (``sitl_harness.faults``)."""
@@ -375,23 +383,33 @@ class MissionRunner:
         return lat, lon
 
     async def _climb(self) -> None:
+        """Go to the start point at the mission altitude, facing A2. The timeout is
+        ``timeouts.climb_s`` plus the transit there at 2/3 of the vehicle's cruise speed
+        (``MPC_XY_CRUISE``, 5 m/s if it cannot be read), so any start within
+        ``mission.max_start_distance_m`` can be reached."""
         d, sc = self.drone, self.sc
         lat, lon = self.start_point()
         alt = d.tel.home_alt + sc.mission.altitude_m
         yaw = math.degrees(self.frame.bearing_rad)
+        here = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
+        target = self.frame.to_ned(lat, lon, 0.0)
+        distance = math.dist(here[:2], target[:2])
+        cruise = 5.0
+        with contextlib.suppress(Exception):  # not every vehicle has it
+            cruise = await d.param.get_param_float("MPC_XY_CRUISE")
         await d.goto(lat, lon, alt, yaw)
 
         def arrived() -> bool:
             n, e, _ = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
-            tn, te, _ = self.frame.to_ned(lat, lon, 0.0)
             return (
-                math.hypot(n - tn, e - te) < 0.2
+                math.hypot(n - target[0], e - target[1]) < 0.2
                 and abs(d.tel.rel_alt - sc.mission.altitude_m) < 0.2
                 and math.hypot(d.tel.vn, d.tel.ve) < 0.2
                 and abs(wrap_pi(math.radians(d.tel.yaw_deg) - self.frame.bearing_rad)) < 0.1
             )
 
-        await d.wait_until(arrived, sc.timeouts.climb_s, "climb to the start point")
+        timeout = transit_timeout_s(sc.timeouts.climb_s, distance, cruise)
+        await d.wait_until(arrived, timeout, "climb to the start point")
 
     async def _start_offboard(self, lead_in_s: float = 0.5) -> None:
         """Stream the hover setpoint for ``lead_in_s`` of sim time, then switch to offboard.

@@ -13,6 +13,7 @@ import pytest
 
 from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness.drone import Drone
+from sitl_harness.geo import GeoPoint, TrackFrame
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.records import RunRecorder
 from sitl_harness.runner import ExitStatus, MissionRunner, Stage
@@ -190,3 +191,27 @@ async def test_dead_sampler_fails_the_mission_and_lands(tmp_path, sitl_config):
     events = [json.loads(x) for x in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
     kinds = [e["kind"] for e in events]
     assert "arrived" not in kinds and kinds[-2:] == ["safe", "end"]
+
+
+async def test_a_start_550_m_away_within_the_limit_is_flown_to(tmp_path, sitl_config):
+    """``max_start_distance_m`` means what it says: A1 550 m from the vehicle's home, with the
+    limit at 1 km, is flown to (about 2 min of transit at 5 m/s), not failed after the 30 s
+    climb timeout."""
+    sc = _scenario(**{"mission.max_start_distance_m": 1000.0})
+    a1 = sc.a1
+    home = TrackFrame(a1, GeoPoint(a1.lat_deg + 1e-3, a1.lon_deg)).to_geodetic(-550.0, 0.0, 0.0)
+    truth = tmp_path / "truth.csv"
+    opts = LaunchOptions(
+        speed=sitl_config.speed, home=(home[0], home[1], a1.alt_m), truth_log=truth
+    )
+    with launch(opts) as ap:
+        drone = Drone(sitl_config.speed)
+        try:
+            runner = MissionRunner(sc, drone, ap.mavsdk_url, RunRecorder(tmp_path / "run"))
+            result = await asyncio.wait_for(runner.run(), 240.0)
+        finally:
+            await drone.close()
+    assert result.ok, f"{result.stage}: {result.reason}"
+    t0, t1 = result.stage_times["climb"]
+    assert t1 - t0 > sc.timeouts.climb_s, "a 550 m transit in under 30 s?"
+    _assert_landed_and_disarmed(truth)
