@@ -1,11 +1,17 @@
 """pytest plugin (entry point ``pytest11: sitl_harness``): fly tests against a fake autopilot.
 
-Options: ``--sitl-speed``, ``--sitl-seed``, ``--sitl-connect``, ``--sitl-runs``.
+Options: ``--sitl-speed``, ``--sitl-seed``, ``--sitl-connect``, ``--sitl-runs``,
+``--sitl-destructive``. Markers: ``sitl_home(lat, lon, alt=0)`` (where ``sitl_vehicle``'s fake
+starts), ``sitl_scenarios(*patterns)``, ``sitl_destructive`` (kills, disarms in the air or
+injects failures: skipped against ``--sitl-connect`` unless ``--sitl-destructive``).
 Fixtures:
 
 * ``sitl_config`` — the options above, as a dataclass.
-* ``sitl_vehicle`` — a fake autopilot process on a free port (home at PX4 SITL's), or the
-  external ``--sitl-connect`` URL; yields the MAVSDK URL.
+* ``sitl_vehicle_factory`` — ``sitl_vehicle_factory(home=(lat, lon, alt), seed=..,
+  params={..})`` launches one more fake autopilot and returns its MAVSDK URL (all stopped
+  after the test); with ``--sitl-connect`` it returns that URL.
+* ``sitl_vehicle`` — a fake autopilot process on a free port (home at ``sitl_home``'s, else
+  PX4 SITL's), or the external ``--sitl-connect`` URL; the MAVSDK URL.
 * ``drone`` — a connected :class:`~sitl_harness.drone.Drone`.
 * ``card`` — a :class:`~sitl_harness.flightcard.FlightCard` on that drone.
 * ``sitl_scenario`` — parametrised over the scenario files (narrow it with
@@ -13,14 +19,20 @@ Fixtures:
 * ``fly_scenario`` — ``await fly_scenario(scenario, **overrides)`` flies a whole mission and
   returns its :class:`~sitl_harness.mission.FlightOutcome` (records in a tmp dir, or under
   ``--sitl-runs``).
+
+An ``async def`` test that uses these fixtures runs on pytest-asyncio without any asyncio
+configuration of the user's (the plugin marks it ``asyncio``).
 """
 
 from __future__ import annotations
 
 import fnmatch
+import inspect
 import re
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 import pytest_asyncio
@@ -39,6 +51,7 @@ class SitlConfig:
     seed: int | None
     connect: str | None
     runs: Path | None
+    destructive: bool = False
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -66,6 +79,12 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     )
     g.addoption("--sitl-runs", type=Path, default=None, metavar="DIR",
                 help="keep each flight's run directory under DIR")  # fmt: skip
+    g.addoption(
+        "--sitl-destructive",
+        action="store_true",
+        help="also run the tests marked sitl_destructive (kill, disarm in the air, injected "
+        "failures) against the --sitl-connect vehicle; without it they are skipped there",
+    )
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -74,6 +93,47 @@ def pytest_configure(config: pytest.Config) -> None:
         "markers", "sitl_scenarios(*patterns): scenario names/globs for the sitl_scenario fixture"
     )
     config.addinivalue_line("markers", "soak: long soak campaigns (run with -m soak)")
+    config.addinivalue_line(
+        "markers", "sitl_home(lat, lon, alt=0): where the sitl_vehicle fixture's fake starts"
+    )
+    config.addinivalue_line(
+        "markers",
+        "sitl_destructive: kills, disarms in the air or injects failures; skipped against "
+        "--sitl-connect unless --sitl-destructive",
+    )
+
+
+# The fixtures an async test of a vehicle uses; such a test is marked asyncio for the user.
+ASYNC_FIXTURES = frozenset({"drone", "card", "fly_scenario"})
+
+
+@pytest.hookimpl(hookwrapper=True, trylast=True)
+def pytest_pycollect_makeitem(collector: Any, name: str, obj: object) -> Generator[None]:
+    """Mark ``async def`` tests that use the plugin's vehicle fixtures ``asyncio`` (inside
+    pytest-asyncio's own wrapper, which then runs them in its strict mode as well)."""
+    outcome = yield
+    result = outcome.get_result()
+    items = result if isinstance(result, list) else [result]
+    for item in items:
+        if (
+            isinstance(item, pytest.Function)
+            and inspect.iscoroutinefunction(getattr(item, "obj", None))
+            and ASYNC_FIXTURES & set(item.fixturenames)
+            and item.get_closest_marker("asyncio") is None
+        ):
+            item.add_marker(pytest.mark.asyncio)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not config.getoption("--sitl-connect") or config.getoption("--sitl-destructive"):
+        return
+    skip = pytest.mark.skip(
+        reason="destructive (kill / disarm in the air / injected failure): not run against "
+        "--sitl-connect without --sitl-destructive"
+    )
+    for item in items:
+        if item.get_closest_marker("sitl_destructive"):
+            item.add_marker(skip)
 
 
 def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
@@ -94,6 +154,7 @@ def sitl_config(pytestconfig: pytest.Config) -> SitlConfig:
         seed=pytestconfig.getoption("--sitl-seed"),
         connect=pytestconfig.getoption("--sitl-connect"),
         runs=pytestconfig.getoption("--sitl-runs"),
+        destructive=pytestconfig.getoption("--sitl-destructive"),
     )
 
 
@@ -103,13 +164,40 @@ def sitl_scenario(request: pytest.FixtureRequest) -> Scenario:
 
 
 @pytest.fixture
-def sitl_vehicle(sitl_config: SitlConfig):
-    if sitl_config.connect:
-        yield sitl_config.connect
-        return
-    opts = LaunchOptions(speed=sitl_config.speed, seed=sitl_config.seed or 0)
-    with launch(opts) as ap:
-        yield ap.mavsdk_url
+def sitl_vehicle_factory(sitl_config: SitlConfig) -> Generator[Callable[..., str]]:
+    launched: list[Any] = []
+
+    def make(
+        home: tuple[float, ...] | None = None,
+        seed: int | None = None,
+        params: dict[str, float] | None = None,
+    ) -> str:
+        """Launch a fake autopilot (home ``(lat, lon[, alt])``); its MAVSDK URL."""
+        if sitl_config.connect:
+            return sitl_config.connect
+        if home is not None:
+            home = (float(home[0]), float(home[1]), float(home[2]) if len(home) > 2 else 0.0)
+        opts = LaunchOptions(
+            speed=sitl_config.speed,
+            seed=(sitl_config.seed or 0) if seed is None else seed,
+            home=home,  # type: ignore[arg-type]
+            params=dict(params or {}),
+        )
+        ap = launch(opts)
+        launched.append(ap)
+        return ap.mavsdk_url
+
+    try:
+        yield make
+    finally:
+        for ap in launched:
+            ap.stop()
+
+
+@pytest.fixture
+def sitl_vehicle(request: pytest.FixtureRequest, sitl_vehicle_factory: Callable[..., str]) -> str:
+    marker = request.node.get_closest_marker("sitl_home")
+    return sitl_vehicle_factory(home=tuple(marker.args) if marker else None)
 
 
 @pytest_asyncio.fixture

@@ -147,6 +147,7 @@ async def test_params_round_trip_and_refusals(drone: Drone):
         assert required in names
 
 
+@pytest.mark.sitl_destructive
 async def test_gps_failure_injection_is_visible(card, drone: Drone):
     await card.wait_until_ready()
     # SYS_FAILURE_EN gates injection as in PX4 (0 by default).
@@ -173,6 +174,7 @@ async def test_gps_failure_injection_is_visible(card, drone: Drone):
     await drone.wait_until_ready(timeout_s=15.0)
 
 
+@pytest.mark.sitl_destructive
 async def test_wrong_commands_are_refused(card, drone: Drone):
     await card.wait_until_ready()
     with pytest.raises(ActionError) as err:

@@ -136,6 +136,7 @@ async def test_goto_set_speed_and_return_to_launch(card, drone: Drone):
     card.assert_home_within(1.0)
 
 
+@pytest.mark.sitl_destructive
 async def test_kill_disarms_in_the_air(card, drone: Drone):
     await _airborne(card, drone, alt=2.0)
     await drone.action.kill()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from sitl_harness.geo import GeoPoint, TrackFrame
@@ -19,7 +21,16 @@ async def test_flight_card_reads_like_a_flight(card):
     await card.takeoff(2.5)
     runner = await card.track(home, a2, altitude_m=4.0, speed_m_s=3.0, control="velocity")
     card.assert_within(a2, 0.5)
-    assert runner.result.stage_times["track"][0] > 0
+    # The card flew the runner's stages, in order, back to back, each taking sim time.
+    st = runner.result.stage_times
+    names = ["climb", "offboard", "track", "hold"]
+    assert list(st) == names, st
+    for a, b in itertools.pairwise(names):
+        assert st[a][1] == st[b][0] and st[a][0] < st[a][1], st
+    # 20 m at up to 3 m/s, with a 1 m/s^2 ramp and braking into A2: no faster than the speed
+    # allows, not much slower.
+    track_s = st["track"][1] - st["track"][0]
+    assert 20.0 / 3.0 < track_s < 3 * 20.0 / 3.0, track_s
     await card.land()
     await card.wait_until_disarmed()
     card.assert_within(a2, 0.5)

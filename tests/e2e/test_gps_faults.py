@@ -122,6 +122,7 @@ def _truth(run_dir: Path) -> list[dict]:
 # -- each fault kind, as MAVSDK sees it --------------------------------------------------------
 
 
+@pytest.mark.sitl_destructive
 async def test_off_no_fix_unhealthy_then_position_stops_and_comes_back(drone: Drone):
     await drone.wait_until_ready(30.0)
     await _enable(drone)
@@ -153,6 +154,7 @@ async def test_off_no_fix_unhealthy_then_position_stops_and_comes_back(drone: Dr
     assert drone.saw_status("EKF: GPS fusion resumed", since=t1)
 
 
+@pytest.mark.sitl_destructive
 async def test_stuck_freezes_the_raw_fix(drone: Drone):
     await drone.wait_until_ready(30.0)
     await _enable(drone, SIM_GPS_NOISE=0.3)  # so that a live fix visibly moves on the ground
@@ -176,6 +178,7 @@ async def test_stuck_freezes_the_raw_fix(drone: Drone):
         await gps.close()
 
 
+@pytest.mark.sitl_destructive
 async def test_jump_steps_the_fix_then_the_estimator_resets_to_it(drone: Drone):
     await drone.wait_until_ready(30.0)
     await _enable(drone, SIM_GPS_JUMP=8.0, SIM_GPS_BEAR=90.0, SIM_GPS_DRIFT=0.0)
@@ -200,6 +203,7 @@ async def test_jump_steps_the_fix_then_the_estimator_resets_to_it(drone: Drone):
         await gps.close()
 
 
+@pytest.mark.sitl_destructive
 async def test_drift_walks_the_fix_and_the_estimate_follows_unnoticed(drone: Drone):
     await drone.wait_until_ready(30.0)
     await _enable(drone, SIM_GPS_DRIFT=1.0, SIM_GPS_BEAR=0.0)
@@ -214,6 +218,7 @@ async def test_drift_walks_the_fix_and_the_estimate_follows_unnoticed(drone: Dro
     assert drone.tel.global_position_ok and drone.tel.gps_fix >= int(FixType.FIX_3D)
 
 
+@pytest.mark.sitl_destructive
 async def test_degraded_grows_hdop_loses_satellites_drops_to_2d(drone: Drone):
     await drone.wait_until_ready(30.0)
     await _enable(drone, SIM_GPS_EPH_RT=1.0)
@@ -232,6 +237,7 @@ async def test_degraded_grows_hdop_loses_satellites_drops_to_2d(drone: Drone):
         await gps.close()
 
 
+@pytest.mark.sitl_destructive
 async def test_intermittent_flaps(drone: Drone):
     await drone.wait_until_ready(30.0)
     await _enable(drone, SIM_GPS_PERIOD=2.0, SIM_GPS_DUTY=0.5)
@@ -348,6 +354,7 @@ async def test_timeline_faults_from_the_launch():
 # -- the estimator's position-loss failsafe ------------------------------------------------------
 
 
+@pytest.mark.sitl_destructive
 @pytest.mark.parametrize(
     ("navl", "text", "mode"),
     [
@@ -397,6 +404,7 @@ async def test_position_loss_failsafe_after_the_noaid_timeout(drone: Drone, navl
 # -- link faults ------------------------------------------------------------------------------
 
 
+@pytest.mark.sitl_destructive
 async def test_link_outage_fires_the_offboard_loss_failsafe(drone: Drone):
     await _airborne(drone)
     await drone.set_velocity_ned(0.0, 0.0, 0.0, 0.0)
