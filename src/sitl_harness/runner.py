@@ -4,11 +4,14 @@ connect -> ready -> takeoff altitude -> arm -> takeoff -> climb (goto A1 at the 
 altitude, facing A2) -> offboard (a setpoint first) -> track A1->A2 with the guidance law at a
 fixed rate of sim time -> hold at A2 -> land -> disarmed.
 
-Two offboard interfaces: ``attitude`` (the paper's: roll = Delta, yaw along the course, pitch
-for speed and thrust for altitude, those loops closed here) and ``velocity`` (course integrated
-from the law's course rate, altitude by down velocity). Every stage has a sim-time timeout and
-fails with a ``MissionError`` naming it; on any error or cancellation the vehicle is left safe
-(offboard stopped, then land) and the records are closed.
+Two offboard interfaces (``setpoints.py``): ``attitude`` (the paper's: roll = Delta, yaw along
+the course, pitch for speed and thrust for altitude, those loops closed here) and ``velocity``
+(course integrated from the law's course rate, altitude by down velocity); the GPS-loss
+detector and dead reckoner is ``gpswatch.py``. ``fly_line`` (climb, offboard, track, hold) and
+``check_start_distance`` are public: the flight card flies the same stages. Every stage has a
+sim-time timeout and fails with a ``MissionError`` naming it; on any error, a record that
+cannot be written, a dead sampler or a cancellation the vehicle is commanded safe (offboard
+stopped, then land) before anything is written, and the records are closed.
 """
 
 from __future__ import annotations
@@ -25,10 +28,11 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from .drone import Drone, VehicleError
 from .geo import wrap_pi
-from .gpswatch import AirModel, GpsWatch
+from .gpswatch import GpsWatch
 from .guidance import GuidanceInput, guidance_step
 from .records import RunRecorder
-from .scenario import ControlMode, GpsLossPolicy, Scenario
+from .scenario import GpsLossPolicy, Scenario
+from .setpoints import SetpointInterface, TrackState, interface_for
 from .simclock import SimTimeout
 
 G = 9.80665
@@ -95,48 +99,16 @@ class Progress:
     speed_factor: float = math.nan
 
 
-@dataclass
-class AttitudeLoops:
-    """The loops the attitude interface closes on the runner: speed by pitch, height by
-    thrust (PI-D, plain floats)."""
-
-    hover_thrust: float
-    kp_v: float = 2.0
-    ki_v: float = 1.0
-    kp_z: float = 1.5
-    kd_z: float = 1.8
-    ki_z: float = 0.4
-    i_v: float = 0.0
-    i_z: float = 0.0
-
-    def pitch(self, v_ref: float, a_ref: float, v_fwd: float, dt: float, limit: float) -> float:
-        """Pitch (rad, nose down negative) for forward speed ``v_ref`` with feed-forward
-        acceleration ``a_ref`` and the rotor drag at ``v_ref``; the integrator holds the rest
-        of the drag (it may reach the whole tilt limit, and stops while the pitch is saturated
-        the way it would push: no wind-up)."""
-        err = v_ref - v_fwd
-        acc_max = G * math.tan(limit)
-        ff = a_ref + AirModel.drag_per_s * v_ref
-        i_v = self.i_v + err * dt
-        acc = ff + self.kp_v * err + self.ki_v * i_v
-        if abs(acc) <= acc_max or (acc > 0) != (err > 0):
-            self.i_v = max(-acc_max / self.ki_v, min(acc_max / self.ki_v, i_v))
-        acc = ff + self.kp_v * err + self.ki_v * self.i_v
-        return -max(-limit, min(limit, math.atan2(acc, G)))
-
-    def thrust(self, alt_err: float, climb: float, roll: float, pitch: float, dt: float) -> float:
-        self.i_z = max(-2.0, min(2.0, self.i_z + alt_err * dt))
-        acc = self.kp_z * alt_err - self.kd_z * climb + self.ki_z * self.i_z
-        tilt = max(0.5, math.cos(roll) * math.cos(pitch))
-        return max(0.05, min(1.0, self.hover_thrust * (1.0 + acc / G) / tilt))
+TRANSIT_FREE_M = 5.0  # a start this close is part of the climb itself
 
 
 def transit_timeout_s(climb_s: float, distance_m: float, cruise_m_s: float) -> float:
-    """The climb stage's budget: ``climb_s`` plus ``distance_m`` at 2/3 of ``cruise_m_s``
-    (a goto accelerates, brakes and turns; no cruise speed below 1 m/s is believed)."""
+    """The climb stage's budget: ``climb_s`` (the climb and the last metres) plus the transit
+    beyond the first ``TRANSIT_FREE_M`` at 2/3 of ``cruise_m_s`` (a goto accelerates, brakes
+    and turns; no cruise speed below 1 m/s is believed)."""
     if not (math.isfinite(cruise_m_s) and cruise_m_s >= 1.0):
         cruise_m_s = 5.0
-    return climb_s + 1.5 * max(0.0, distance_m) / cruise_m_s
+    return climb_s + 1.5 * max(0.0, distance_m - TRANSIT_FREE_M) / cruise_m_s
 
 
 class MissionHooks:
@@ -180,6 +152,7 @@ class MissionRunner:
         self._guidance: dict[str, float] = {}
         self._sampler: asyncio.Task | None = None
         self.hover_thrust: float | None = None  # the vehicle's (MPC_THR_HOVER), read before use
+        self.interface: SetpointInterface | None = None  # made by fly_line (needs hover_thrust)
         self._after_safe: list[tuple[str, dict[str, Any]]] = []  # events the safety path logs
 
     # -- stage bookkeeping ---------------------------------------------------------------------
@@ -198,7 +171,7 @@ class MissionRunner:
         if self.progress:
             self.progress(p)
 
-    async def _stage(self, stage: Stage, coro, timeout_s: float | None = None) -> Any:
+    async def _stage(self, stage: Stage, coro: Any) -> Any:
         self._begin(stage)
         try:
             return await coro
@@ -333,6 +306,9 @@ class MissionRunner:
         with the guidance law, hold at A2 (the stages the flight card flies too)."""
         if self.hover_thrust is None:
             self.hover_thrust = await self.drone.hover_thrust()
+        self.interface = interface_for(
+            self.sc.mission.control, self.hover_thrust, self.params.tilt_max_rad
+        )
         await self._stage(Stage.CLIMB, self._climb())
         await self._stage(Stage.OFFBOARD, self._start_offboard())
         self._begin(Stage.TRACK)
@@ -421,11 +397,10 @@ class MissionRunner:
         yaw = math.degrees(self.frame.bearing_rad)
         dt = 1.0 / self.sc.mission.control_rate_hz
 
+        iface = self._interface()
+
         async def send() -> None:
-            if self.sc.mission.control == ControlMode.ATTITUDE:
-                await d.set_attitude(0.0, 0.0, yaw, self.hover_thrust)
-            else:
-                await d.set_velocity_ned(0.0, 0.0, 0.0, yaw)
+            await iface.hold(yaw).send(d)
 
         async def stream(seconds: float) -> None:
             t_end = d.clock.now() + seconds
@@ -470,19 +445,17 @@ class MissionRunner:
         await d.clock.sleep(sc.mission.hold_s)
 
     # -- tracking ------------------------------------------------------------------------------
+    def _interface(self) -> SetpointInterface:
+        if self.interface is None:
+            raise RuntimeError("the setpoint interface is made by fly_line()")
+        return self.interface
+
     def _newest_message_t(self) -> float:
         """Sim time of the newest message from the vehicle (its last attitude timestamp):
         a position is stale against *that*, not against the extrapolated clock, so a stall of
         the harness itself (everything late together) is not taken for a position loss."""
         clock = self.drone.clock
         return clock.newest() if clock.synced else clock.now()
-
-    def _gps_ok(self) -> bool:
-        """The reported position is usable right now (health, 3D fix, fresh); the tracking
-        loop's ``GpsWatch`` adds the position/velocity consistency check and hysteresis."""
-        tel = self.drone.tel
-        stale = self._newest_message_t() - tel.position_t > GpsWatch.stale_s
-        return tel.global_position_ok and tel.gps_fix >= 3 and not stale
 
     def _gps_transition(self, t: float, what: str, watch: GpsWatch, policy: GpsLossPolicy) -> None:
         """Log a GPS transition and apply the policy (land / abort end the tracking here)."""
@@ -512,23 +485,19 @@ class MissionRunner:
             )
 
     async def _track(self) -> None:
-        d, sc, fr = self.drone, self.sc, self.frame
+        """The law at the control rate until A2: what to fly on (``GpsWatch``), the law, the
+        course and speed reference, the interface's setpoint, the logging, the stop rule."""
+        d, sc, fr, iface = self.drone, self.sc, self.frame, self._interface()
         m = sc.mission
         dt = 1.0 / m.control_rate_hz
         chi_p = fr.bearing_rad
         length = fr.length_m
         chi_cmd = chi_p
-        loops = AttitudeLoops(self.hover_thrust)
         a_accel, a_brake = 1.0, 0.8  # m/s^2: the speed reference's ramp up and braking into A2
         v_cmd = 0.0
-        # Course-response time constant of the vehicle under each interface: PX4's velocity
-        # loop (1 / MPC_XY_VEL_P_ACC ~ 0.55 s), or the yaw/attitude loop (~0.25 s).
-        lead = 0.55 if m.control == ControlMode.VELOCITY else 0.25
         policy = sc.gps_loss.policy
         watch = GpsWatch(fr, noise_m=sc.environment.gps_noise_m)
         vn_cmd = ve_cmd = 0.0
-        i_lat = 0.0  # hover with the attitude interface: integral of the lateral velocity
-        hover_roll = 0.0
         t_next = d.clock.now()
         deadline = t_next + sc.track_timeout_s()
         while True:
@@ -549,10 +518,10 @@ class MissionRunner:
             newest = self._newest_message_t()
             for what in watch.update(tel, t, vn_cmd, ve_cmd, newest):
                 self._gps_transition(t, what, watch, policy)
-            n, e, nav_vn, nav_ve = watch.n, watch.e, watch.vn, watch.ve
-            along, cross = fr.track(n, e)
-            speed = math.hypot(nav_vn, nav_ve)
-            course = math.atan2(nav_ve, nav_vn) if speed > self.params.min_speed_m_s else chi_cmd
+            along, cross = fr.track(watch.n, watch.e)
+            speed = math.hypot(watch.vn, watch.ve)
+            moving = speed > self.params.min_speed_m_s
+            course = math.atan2(watch.ve, watch.vn) if moving else chi_cmd
             out = guidance_step(self.params, GuidanceInput(cross, along, course, chi_p, speed))
             # Logged as soon as computed, not after the send (which may take a while).
             self._guidance = {
@@ -564,10 +533,10 @@ class MissionRunner:
             self.hooks.tracking(along / length, t)
             hover = self._gps_lost and policy == GpsLossPolicy.HOVER
             if not hover:
-                if speed > self.params.min_speed_m_s:
+                if moving:
                     # Anchor on the measured course: a first-order course response with time
-                    # constant ``lead`` then turns at exactly the law's rate chi' (eq. 17).
-                    chi_cmd = wrap_pi(course + out.course_rate_rad_s * lead)
+                    # constant ``lead_s`` then turns at exactly the law's rate chi' (eq. 17).
+                    chi_cmd = wrap_pi(course + out.course_rate_rad_s * iface.lead_s)
                 else:
                     chi_cmd = wrap_pi(chi_cmd + out.course_rate_rad_s * dt)
             profile = (
@@ -575,41 +544,15 @@ class MissionRunner:
             )
             v_prev = v_cmd
             v_cmd = max(v_cmd - a_brake * 2 * dt, min(v_cmd + a_accel * dt, profile))
-            a_ref = (v_cmd - v_prev) / dt
+            vn_cmd, ve_cmd = v_cmd * math.cos(chi_cmd), v_cmd * math.sin(chi_cmd)
             # A stale altitude/velocity is not flown on: hold the trim (errors taken as 0).
             alt_err = m.altitude_m - tel.rel_alt if watch.fresh else 0.0
-            yaw_deg = math.degrees(chi_cmd)
-            vn_cmd, ve_cmd = v_cmd * math.cos(chi_cmd), v_cmd * math.sin(chi_cmd)
-            if m.control == ControlMode.VELOCITY:
-                vd = max(-1.0, min(1.0, -1.0 * alt_err))
-                vn, ve = vn_cmd, ve_cmd
-                if watch.lost and watch.frozen:  # PX4 flies its estimate: offset by its error
-                    vn, ve = vn + tel.vn - nav_vn, ve + tel.ve - nav_ve
-                self._setpoint = {"sp_vn": vn, "sp_ve": ve, "sp_vd": vd, "sp_yaw": yaw_deg}
-                await d.set_velocity_ned(vn, ve, vd, yaw_deg)
-            else:
-                heading = math.radians(tel.yaw_deg)
-                v_fwd = nav_vn * math.cos(heading) + nav_ve * math.sin(heading)
-                if not watch.fresh:
-                    v_fwd = v_cmd
-                roll = 0.0 if hover else out.tilt_rad
-                if hover and watch.fresh:
-                    # Hold still sideways too (a crosswind would carry a level vehicle away):
-                    # the pitch loop's PI on the lateral velocity, rolled into.
-                    v_lat = -nav_vn * math.sin(heading) + nav_ve * math.cos(heading)
-                    i_lat = max(-3.0, min(3.0, i_lat + v_lat * dt))
-                    a_lat = -(loops.kp_v * v_lat + loops.ki_v * i_lat)
-                    lim = self.params.tilt_max_rad
-                    roll = hover_roll = max(-lim, min(lim, math.atan2(a_lat, G)))
-                elif hover:  # no velocity any more: keep the roll that held it against the wind
-                    roll = hover_roll
-                pitch = loops.pitch(v_cmd, a_ref, v_fwd, dt, self.params.tilt_max_rad)
-                thrust = loops.thrust(alt_err, -tel.vd if watch.fresh else 0.0, roll, pitch, dt)
-                self._setpoint = {
-                    "sp_roll": math.degrees(roll), "sp_pitch": math.degrees(pitch),
-                    "sp_yaw": yaw_deg, "sp_thrust": thrust,
-                }  # fmt: skip
-                await d.set_attitude(math.degrees(roll), math.degrees(pitch), yaw_deg, thrust)
+            state = TrackState(
+                tel, watch, out, chi_cmd, v_cmd, (v_cmd - v_prev) / dt, alt_err, hover, dt
+            )
+            setpoint = iface.step(state)
+            self._setpoint = setpoint.log()
+            await setpoint.send(d)
             if t_next % 0.25 < dt:
                 self._report(Progress(Stage.TRACK.value, t, 100 * along / length, cross))
             if self._gps_lost:
