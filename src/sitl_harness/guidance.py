@@ -14,7 +14,7 @@ The law (note §2)::
     chi' = ff - delta * sw(s)                   (17), chi_p' = 0 on a line
     u    = (v/g) chi',  Delta = clamp(atan u, +-Delta_max)      (15)-(16)
 
-Variants (:class:`LawVariant`):
+Variants (:class:`LawVariant`, each a :class:`LawForm` strategy in ``LAW_FORMS``):
 
 * ``PAPER``: ``h(x) = x/r``, ``sw = sign``, no feed-forward cap (as printed);
 * ``BOUNDARY_LAYER``: ``h(x) = x/r``, ``sw(s) = sat(s/phi)``, ``|ff| <= omega`` (note §4.1-4.2);
@@ -51,10 +51,12 @@ import numpy as np
 from .geo import wrap_pi
 
 __all__ = [
+    "LAW_FORMS",
     "GuidanceInput",
     "GuidanceOutput",
     "GuidanceParams",
     "KinematicTrace",
+    "LawForm",
     "LawVariant",
     "convergence_time",
     "desired_relative_course",
@@ -239,14 +241,89 @@ def _soft_saturation(r: float, eps: float) -> float:
     return x
 
 
+# --- the variants as strategies: a surface and a switching function ---------------------------
+
+
+class LawForm:
+    """One form of the law (note §4): its sliding surface ``h`` (:meth:`surface`, with its
+    saturation distance) and its switching function ``sw``; ``cap_ff`` caps the feed-forward
+    at ``omega``. A new variant is a subclass and an entry in ``LAW_FORMS``."""
+
+    cap_ff = False
+
+    def saturation_distance(self, p: GuidanceParams) -> float:
+        """Cross-track distance beyond which ``e`` saturates and ``N_d = -+pi/2`` (m)."""
+        return p.r
+
+    def surface(self, p: GuidanceParams, cross_m: float) -> tuple[float, float, float]:
+        """``(e, N_d, dN_d/dl)`` at cross-track ``cross_m`` on the paper's surface
+        ``h(x) = x/r`` (8)-(9): ``dN_d/dl = -1/(r sqrt(2|e|/r - e^2/r^2))``, infinite at the
+        line (``-inf``: :meth:`radicand` may floor it)."""
+        r, x, sg = p.r, abs(cross_m), sign(cross_m)
+        if x >= r:
+            return sg * r, -sg * math.pi / 2.0, 0.0
+        n_d = -sg * _acos_one_minus(x / r)
+        rad = self.radicand(2.0 * x / r - (x / r) ** 2)
+        if rad <= 0.0:
+            return cross_m, n_d, -math.inf
+        return cross_m, n_d, -1.0 / (r * math.sqrt(rad))
+
+    def radicand(self, rad: float) -> float:
+        return rad
+
+    def switch(self, p: GuidanceParams, s: float) -> float:
+        """``sw(s)`` of (17): the boundary layer ``sat(s/phi)``."""
+        return _sat(s / p.phi_rad)
+
+
+class PaperLaw(LawForm):
+    """As printed: ``h(x) = x/r``, ``sw = sign``, the feed-forward uncapped (its radicand
+    floored at ``1e-12``, so it stays finite at the line)."""
+
+    def radicand(self, rad: float) -> float:
+        return max(rad, _PAPER_RADICAND_FLOOR)
+
+    def switch(self, p: GuidanceParams, s: float) -> float:
+        return sign(s)
+
+
+class BoundaryLayerLaw(LawForm):
+    """``h(x) = x/r``, ``sw(s) = sat(s/phi)``, ``|ff| <= omega`` (note §4.1-4.2)."""
+
+    cap_ff = True
+
+
+class SoftLandingLaw(LawForm):
+    """``h(x) = (x - eps ln(1 + x/eps))/r`` with its exact derivative as feed-forward (finite
+    gain ``1/sqrt(r eps)`` at the line), ``sw(s) = sat(s/phi)`` (note §4.3)."""
+
+    def saturation_distance(self, p: GuidanceParams) -> float:
+        return _soft_saturation(p.r, p.eps_m)
+
+    def surface(self, p: GuidanceParams, cross_m: float) -> tuple[float, float, float]:
+        r, x, sg = p.r, abs(cross_m), sign(cross_m)
+        x_sat = _soft_saturation(r, p.eps_m)
+        if x >= x_sat:
+            return sg * x_sat, -sg * math.pi / 2.0, 0.0
+        h = _soft_h(x, r, p.eps_m)
+        if h >= 1.0:  # rounding at the saturation point
+            return sg * x, -sg * math.pi / 2.0, 0.0
+        return cross_m, -sg * _acos_one_minus(h), -_soft_slope(x, r, p.eps_m, h)
+
+
+LAW_FORMS: dict[LawVariant, LawForm] = {
+    LawVariant.PAPER: PaperLaw(),
+    LawVariant.BOUNDARY_LAYER: BoundaryLayerLaw(),
+    LawVariant.SOFT_LANDING: SoftLandingLaw(),
+}
+
+
 def saturation_distance(params: GuidanceParams) -> float:
     """Cross-track distance beyond which ``e`` saturates and ``N_d = -+pi/2`` (m).
 
     ``r`` for the paper's surface (8); the root of ``h(x) = 1`` for the soft-landing one.
     """
-    if params.variant == LawVariant.SOFT_LANDING:
-        return _soft_saturation(params.r, params.eps_m)
-    return params.r
+    return LAW_FORMS[params.variant].saturation_distance(params)
 
 
 def desired_relative_course(params: GuidanceParams, cross_m: float) -> tuple[float, float, float]:
@@ -256,27 +333,7 @@ def desired_relative_course(params: GuidanceParams, cross_m: float) -> tuple[flo
     (note §3): ``BOUNDARY_LAYER`` gets ``-inf`` there (its feed-forward is capped anyway), ``PAPER``
     gets the radicand floored at ``1e-12`` (a finite, huge gain). Elsewhere it is finite.
     """
-    r = params.r
-    x = abs(cross_m)
-    sg = sign(cross_m)
-    if params.variant == LawVariant.SOFT_LANDING:
-        x_sat = _soft_saturation(r, params.eps_m)
-        if x >= x_sat:
-            return sg * x_sat, -sg * math.pi / 2.0, 0.0
-        h = _soft_h(x, r, params.eps_m)
-        if h >= 1.0:  # rounding at the saturation point
-            return sg * x, -sg * math.pi / 2.0, 0.0
-        n_d = -sg * _acos_one_minus(h)
-        return cross_m, n_d, -_soft_slope(x, r, params.eps_m, h)
-    if x >= r:
-        return sg * r, -sg * math.pi / 2.0, 0.0
-    n_d = -sg * _acos_one_minus(x / r)
-    rad = 2.0 * x / r - (x / r) ** 2
-    if params.variant == LawVariant.PAPER:
-        rad = max(rad, _PAPER_RADICAND_FLOOR)
-    elif rad <= 0.0:
-        return cross_m, n_d, -math.inf
-    return cross_m, n_d, -1.0 / (r * math.sqrt(rad))
+    return LAW_FORMS[params.variant].surface(params, cross_m)
 
 
 def guidance_step(params: GuidanceParams, inp: GuidanceInput) -> GuidanceOutput:
@@ -284,13 +341,13 @@ def guidance_step(params: GuidanceParams, inp: GuidanceInput) -> GuidanceOutput:
 
     See the module docstring for the singular cases and the low-speed rule.
     """
-    variant = params.variant
+    form = LAW_FORMS[params.variant]
     v = inp.speed_m_s
     if not (math.isfinite(v) and v >= params.min_speed_m_s and v > 0.0):
         v = params.speed_m_s
     cross = inp.cross_track_m
     n_rel = wrap_pi(inp.course_rad - inp.path_bearing_rad)
-    e, n_d, slope = desired_relative_course(params, cross)
+    e, n_d, slope = form.surface(params, cross)
     s = wrap_pi(n_rel - n_d)
     sin_n = math.sin(n_rel)
     omega = params.omega_rad_s
@@ -302,11 +359,10 @@ def guidance_step(params: GuidanceParams, inp: GuidanceInput) -> GuidanceOutput:
         ff = -omega * sign(sin_n)
     else:
         ff = slope * v * sin_n
-        if variant == LawVariant.BOUNDARY_LAYER:
+        if form.cap_ff:
             ff = max(-omega, min(omega, ff))
 
-    switch = sign(s) if variant == LawVariant.PAPER else _sat(s / params.phi_rad)
-    chi_dot_cmd = ff - params.delta_rad_s * switch  # (17), chi_p' = 0
+    chi_dot_cmd = ff - params.delta_rad_s * form.switch(params, s)  # (17), chi_p' = 0
 
     u = v / params.g * chi_dot_cmd
     tilt = math.atan(u)
