@@ -6,6 +6,7 @@ import itertools
 
 import pytest
 
+from sitl_harness.drone import Drone
 from sitl_harness.geo import GeoPoint, TrackFrame
 
 pytestmark = pytest.mark.sitl
@@ -34,3 +35,24 @@ async def test_flight_card_reads_like_a_flight(card):
     await card.land()
     await card.wait_until_disarmed()
     card.assert_within(a2, 0.5)
+
+
+@pytest.mark.sitl_home(10.250546006300228, 105.96175657854099, 5.0)
+async def test_sitl_home_and_the_vehicle_factory(card, sitl_vehicle_factory, sitl_config):
+    """The marker puts the card's vehicle at the paper's A1; the factory launches another
+    anywhere, stopped after the test."""
+    if sitl_config.connect:
+        pytest.skip("homes are the bundled fake's")
+    await card.wait_until_ready()
+    card.assert_home_within(1.0)
+    card.assert_within((10.250546006300228, 105.96175657854099), 1.0)
+    assert card.tel.home_alt == pytest.approx(5.0, abs=0.5)
+    url = sitl_vehicle_factory(home=(47.0, 8.0, 400.0))
+    other = Drone(sitl_config.speed)
+    await other.connect(url)
+    try:
+        await other.wait_until_ready(30.0)
+        assert (other.tel.home_lat, other.tel.home_lon) == pytest.approx((47.0, 8.0), abs=1e-6)
+        assert other.tel.home_alt == pytest.approx(400.0, abs=0.5)
+    finally:
+        await other.close()
