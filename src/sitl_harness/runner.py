@@ -99,6 +99,23 @@ class Progress:
     speed_factor: float = math.nan
 
 
+@dataclass
+class SpeedReference:
+    """The speed to fly along the line: ramp up at ``accel``, cruise, brake into A2 at
+    ``brake`` (so the vehicle can stop there); zero while hovering. ``step`` returns the speed
+    and its rate (the feed-forward acceleration)."""
+
+    accel: float = 1.0  # m/s^2
+    brake: float = 0.8  # m/s^2
+    v: float = 0.0
+
+    def step(self, cruise: float, remaining: float, hover: bool, dt: float) -> tuple[float, float]:
+        target = 0.0 if hover else min(cruise, math.sqrt(2 * self.brake * max(remaining, 0.0)))
+        prev = self.v
+        self.v = max(self.v - self.brake * 2 * dt, min(self.v + self.accel * dt, target))
+        return self.v, (self.v - prev) / dt
+
+
 TRANSIT_FREE_M = 5.0  # a start this close is part of the climb itself
 
 
@@ -109,6 +126,15 @@ def transit_timeout_s(climb_s: float, distance_m: float, cruise_m_s: float) -> f
     if not (math.isfinite(cruise_m_s) and cruise_m_s >= 1.0):
         cruise_m_s = 5.0
     return climb_s + 1.5 * max(0.0, distance_m - TRANSIT_FREE_M) / cruise_m_s
+
+
+def _law_row(course: float, out: Any) -> dict[str, float]:
+    """The law's internals as telemetry.csv columns."""
+    return {
+        "course_deg": math.degrees(course), "l": out.l, "a": out.a, "e_sat": out.e,
+        "N": out.N, "N_d": out.N_d, "s": out.s, "u": out.u,
+        "delta_deg": math.degrees(out.tilt_rad), "course_rate": out.course_rate_rad_s,
+    }  # fmt: skip
 
 
 class MissionHooks:
@@ -493,8 +519,7 @@ class MissionRunner:
         chi_p = fr.bearing_rad
         length = fr.length_m
         chi_cmd = chi_p
-        a_accel, a_brake = 1.0, 0.8  # m/s^2: the speed reference's ramp up and braking into A2
-        v_cmd = 0.0
+        speed_ref = SpeedReference()
         policy = sc.gps_loss.policy
         watch = GpsWatch(fr, noise_m=sc.environment.gps_noise_m)
         vn_cmd = ve_cmd = 0.0
@@ -523,12 +548,7 @@ class MissionRunner:
             moving = speed > self.params.min_speed_m_s
             course = math.atan2(watch.ve, watch.vn) if moving else chi_cmd
             out = guidance_step(self.params, GuidanceInput(cross, along, course, chi_p, speed))
-            # Logged as soon as computed, not after the send (which may take a while).
-            self._guidance = {
-                "course_deg": math.degrees(course), "l": out.l, "a": out.a, "e_sat": out.e,
-                "N": out.N, "N_d": out.N_d, "s": out.s, "u": out.u,
-                "delta_deg": math.degrees(out.tilt_rad), "course_rate": out.course_rate_rad_s,
-            }  # fmt: skip
+            self._guidance = _law_row(course, out)  # logged now, not after the (slow) send
             remaining = length - along
             self.hooks.tracking(along / length, t)
             hover = self._gps_lost and policy == GpsLossPolicy.HOVER
@@ -539,17 +559,11 @@ class MissionRunner:
                     chi_cmd = wrap_pi(course + out.course_rate_rad_s * iface.lead_s)
                 else:
                     chi_cmd = wrap_pi(chi_cmd + out.course_rate_rad_s * dt)
-            profile = (
-                0.0 if hover else min(m.speed_m_s, math.sqrt(2 * a_brake * max(remaining, 0.0)))
-            )
-            v_prev = v_cmd
-            v_cmd = max(v_cmd - a_brake * 2 * dt, min(v_cmd + a_accel * dt, profile))
+            v_cmd, a_ref = speed_ref.step(m.speed_m_s, remaining, hover, dt)
             vn_cmd, ve_cmd = v_cmd * math.cos(chi_cmd), v_cmd * math.sin(chi_cmd)
             # A stale altitude/velocity is not flown on: hold the trim (errors taken as 0).
             alt_err = m.altitude_m - tel.rel_alt if watch.fresh else 0.0
-            state = TrackState(
-                tel, watch, out, chi_cmd, v_cmd, (v_cmd - v_prev) / dt, alt_err, hover, dt
-            )
+            state = TrackState(tel, watch, out, chi_cmd, v_cmd, a_ref, alt_err, hover, dt)
             setpoint = iface.step(state)
             self._setpoint = setpoint.log()
             await setpoint.send(d)
