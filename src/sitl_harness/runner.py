@@ -4,11 +4,14 @@ connect -> ready -> takeoff altitude -> arm -> takeoff -> climb (goto A1 at the 
 altitude, facing A2) -> offboard (a setpoint first) -> track A1->A2 with the guidance law at a
 fixed rate of sim time -> hold at A2 -> land -> disarmed.
 
-Two offboard interfaces: ``attitude`` (the paper's: roll = Delta, yaw along the course, pitch
-for speed and thrust for altitude, those loops closed here) and ``velocity`` (course integrated
-from the law's course rate, altitude by down velocity). Every stage has a sim-time timeout and
-fails with a ``MissionError`` naming it; on any error or cancellation the vehicle is left safe
-(offboard stopped, then land) and the records are closed.
+Two offboard interfaces (``setpoints.py``): ``attitude`` (the paper's: roll = Delta, yaw along
+the course, pitch for speed and thrust for altitude, those loops closed here) and ``velocity``
+(course integrated from the law's course rate, altitude by down velocity); the GPS-loss
+detector and dead reckoner is ``gpswatch.py``. ``fly_line`` (climb, offboard, track, hold) and
+``check_start_distance`` are public: the flight card flies the same stages. Every stage has a
+sim-time timeout and fails with a ``MissionError`` naming it; on any error, a record that
+cannot be written, a dead sampler or a cancellation the vehicle is commanded safe (offboard
+stopped, then land) before anything is written, and the records are closed.
 """
 
 from __future__ import annotations
@@ -16,7 +19,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -26,9 +28,11 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from .drone import Drone, VehicleError
 from .geo import wrap_pi
+from .gpswatch import GpsWatch
 from .guidance import GuidanceInput, guidance_step
 from .records import RunRecorder
-from .scenario import ControlMode, GpsLossPolicy, Scenario
+from .scenario import GpsLossPolicy, Scenario
+from .setpoints import SetpointInterface, TrackState, interface_for
 from .simclock import SimTimeout
 
 G = 9.80665
@@ -58,6 +62,12 @@ class ExitStatus(StrEnum):
     GPS_ABORT = "gps_abort"  # aborted by the GPS-loss policy
     CANCELLED = "cancelled"
     HARNESS_ERROR = "harness_error"  # a bug or an unexpected exception in the harness
+    RECORDS_FAILED = "records_failed"  # a record could not be written (e.g. a full disk)
+
+
+class RecordsFailed(RuntimeError):
+    """A flight record could not be written: the flight stops (a flight without its records
+    proves nothing)."""
 
 
 class MissionError(RuntimeError):
@@ -90,193 +100,41 @@ class Progress:
 
 
 @dataclass
-class AttitudeLoops:
-    """The loops the attitude interface closes on the runner: speed by pitch, height by
-    thrust (PI-D, plain floats)."""
+class SpeedReference:
+    """The speed to fly along the line: ramp up at ``accel``, cruise, brake into A2 at
+    ``brake`` (so the vehicle can stop there); zero while hovering. ``step`` returns the speed
+    and its rate (the feed-forward acceleration)."""
 
-    hover_thrust: float
-    kp_v: float = 2.0
-    ki_v: float = 0.4
-    kp_z: float = 1.5
-    kd_z: float = 1.8
-    ki_z: float = 0.4
-    i_v: float = 0.0
-    i_z: float = 0.0
+    accel: float = 1.0  # m/s^2
+    brake: float = 0.8  # m/s^2
+    v: float = 0.0
 
-    def pitch(self, v_ref: float, a_ref: float, v_fwd: float, dt: float, limit: float) -> float:
-        """Pitch (rad, nose down negative) for forward speed ``v_ref`` with feed-forward
-        acceleration ``a_ref``."""
-        err = v_ref - v_fwd
-        self.i_v = max(-3.0, min(3.0, self.i_v + err * dt))
-        acc = a_ref + self.kp_v * err + self.ki_v * self.i_v
-        return -max(-limit, min(limit, math.atan2(acc, G)))
-
-    def thrust(self, alt_err: float, climb: float, roll: float, pitch: float, dt: float) -> float:
-        self.i_z = max(-2.0, min(2.0, self.i_z + alt_err * dt))
-        acc = self.kp_z * alt_err - self.kd_z * climb + self.ki_z * self.i_z
-        tilt = max(0.5, math.cos(roll) * math.cos(pitch))
-        return max(0.05, min(1.0, self.hover_thrust * (1.0 + acc / G) / tilt))
+    def step(self, cruise: float, remaining: float, hover: bool, dt: float) -> tuple[float, float]:
+        target = 0.0 if hover else min(cruise, math.sqrt(2 * self.brake * max(remaining, 0.0)))
+        prev = self.v
+        self.v = max(self.v - self.brake * 2 * dt, min(self.v + self.accel * dt, target))
+        return self.v, (self.v - prev) / dt
 
 
-class GpsWatch:
-    """The runner's GPS-loss detector and dead reckoner, one control period at a time.
+TRANSIT_FREE_M = 5.0  # a start this close is part of the climb itself
 
-    The reported position is *lost* when MAVSDK says the global position is not OK (the GPS
-    health bit), the fix is below 3D, no position arrived for ``stale_s``, or the position
-    moved differently from what the reported velocity integrates to over ``window_s`` by more
-    than ``max(inconsistency_m, 3 gps_noise) + 20 %`` (a stuck or jumping fix). While lost, the
-    position is dead-reckoned from the last trusted one (for an inconsistency: the one before
-    the window) with the vehicle's velocity while it still arrives (unless the loss is an
-    inconsistency: the velocity may be the wrong one), else with the commanded velocity. It
-    is *regained* after ``regain_s`` of good, consistent reports that are within
-    ``plausible_m`` of the dead reckoning. ``update`` returns the transitions ("lost", "stale",
-    "suspect", "regained"); ``n, e, vn, ve`` is what to fly on.
-    """
 
-    stale_s = 0.5
-    window_s = 1.0
-    inconsistency_m = 1.0
-    regain_s = 1.0
+def transit_timeout_s(climb_s: float, distance_m: float, cruise_m_s: float) -> float:
+    """The climb stage's budget: ``climb_s`` (the climb and the last metres) plus the transit
+    beyond the first ``TRANSIT_FREE_M`` at 2/3 of ``cruise_m_s`` (a goto accelerates, brakes
+    and turns; no cruise speed below 1 m/s is believed)."""
+    if not (math.isfinite(cruise_m_s) and cruise_m_s >= 1.0):
+        cruise_m_s = 5.0
+    return climb_s + 1.5 * max(0.0, distance_m - TRANSIT_FREE_M) / cruise_m_s
 
-    def __init__(self, frame: Any, noise_m: float = 0.0) -> None:
-        self.frame = frame
-        self.threshold_m = max(self.inconsistency_m, 3.0 * noise_m)
-        self.hist: deque[tuple[float, float, float, float, float]] = deque()
-        self.lost = False
-        self.reason = ""
-        self.fresh = False
-        self.n = self.e = self.vn = self.ve = math.nan
-        self.anchor_t = math.nan
-        self.lost_since = math.nan
-        self.lost_s = 0.0
-        self.regain_jump_m = math.nan
-        self._dr_t = math.nan
-        self._good_since: float | None = None
-        self._stale_logged = False
-        self._suspect_logged = False
-        self.suspect_m = math.nan
-        self._last_pos_t = math.nan
-        self._was_old = False
 
-    def _inconsistency(self) -> float:
-        """|displacement - integral of velocity| over the last ``window_s`` of reports."""
-        h = self.hist
-        if len(h) < 3 or h[-1][0] - h[0][0] < self.window_s:
-            return 0.0
-        i0 = max(i for i, s in enumerate(h) if s[0] <= h[-1][0] - self.window_s)
-        integ_n = integ_e = 0.0
-        for a, b in zip(list(h)[i0:-1], list(h)[i0 + 1 :], strict=True):
-            step = b[0] - a[0]
-            integ_n += 0.5 * (a[3] + b[3]) * step
-            integ_e += 0.5 * (a[4] + b[4]) * step
-        err = math.hypot(h[-1][1] - h[i0][1] - integ_n, h[-1][2] - h[i0][2] - integ_e)
-        return err / (self.threshold_m + 0.2 * math.hypot(integ_n, integ_e))
-
-    def update(
-        self, tel: Any, t: float, vn_cmd: float, ve_cmd: float, newest: float | None = None
-    ) -> list[str]:
-        """One control period at sim time ``t``; ``newest``: sim time of the newest message from
-        the vehicle (default ``t``). A position is stale when it is ``stale_s`` older than that
-        on two periods in a row (the loop yields between them, so queued messages land)."""
-        out: list[str] = []
-        ref = t if newest is None else newest
-        old = not math.isfinite(tel.position_t) or ref - tel.position_t > self.stale_s
-        self.fresh = not (old and self._was_old)
-        self._was_old = old
-        if self.fresh and tel.position_t != self._last_pos_t and math.isfinite(tel.lat):
-            self._last_pos_t = tel.position_t
-            n, e, _ = self.frame.to_ned(tel.lat, tel.lon, 0.0)
-            self.hist.append((tel.position_t, n, e, tel.vn, tel.ve))
-            while self.hist and self.hist[0][0] < tel.position_t - self.window_s - 0.5:
-                self.hist.popleft()
-        ratio = self._inconsistency()
-        if not tel.global_position_ok:
-            reason = "GPS unhealthy"
-        elif tel.gps_fix < 3:
-            reason = "no 3D fix"
-        elif not self.fresh:
-            reason = "stale position"
-        elif ratio > 1.0:
-            reason = f"position inconsistent with velocity (x{ratio:.1f})"
-        else:
-            reason = ""
-        if not self.lost and reason:
-            self.lost, self.reason, self.lost_since = True, reason, t
-            self._good_since = None
-            self._stale_logged = self._suspect_logged = False
-            self._anchor(tel, t, before_window=reason.startswith("position inconsistent"))
-            out.append("lost")
-        elif self.lost:
-            self._dead_reckon(t, vn_cmd, ve_cmd)
-            if not self.fresh and not self._stale_logged:
-                self._stale_logged = True
-                out.append("stale")
-            if reason:
-                self._good_since = None
-            else:
-                self._good_since = t if self._good_since is None else self._good_since
-                rn, re, _ = self.frame.to_ned(tel.lat, tel.lon, 0.0)
-                jump = math.hypot(rn - self.n, re - self.e)
-                plausible = jump <= self.plausible_m(t - self.lost_since)
-                if not plausible and not self._suspect_logged:
-                    self._suspect_logged = True
-                    self.suspect_m = jump
-                    out.append("suspect")
-                if plausible and t - self._good_since >= self.regain_s:
-                    self.regain_jump_m = jump
-                    self.lost_s = t - self.lost_since
-                    self.lost = False
-                    out.append("regained")
-        if not self.lost:
-            self._report(tel)
-        return out
-
-    @staticmethod
-    def plausible_m(lost_s: float) -> float:
-        """How far the vehicle's position may be from the dead reckoning, ``lost_s`` into a
-        loss, for tracking to resume on it (a generous bound on dead-reckoning error). A report
-        farther away (e.g. the estimator reset to a jumped fix) is waited out."""
-        return 1.5 + 0.2 * lost_s + 0.08 * lost_s * lost_s
-
-    def _report(self, tel: Any) -> None:
-        n, e, _ = self.frame.to_ned(tel.lat, tel.lon, 0.0)
-        self.n, self.e, self.vn, self.ve = n, e, tel.vn, tel.ve
-
-    def _anchor(self, tel: Any, t: float, before_window: bool) -> None:
-        """Start dead reckoning from the last trusted report."""
-        h = list(self.hist)
-        if not h:  # nothing fresh since tracking began: the last report, however old
-            if not math.isfinite(self.n) and math.isfinite(tel.lat):
-                self._report(tel)
-            self._dr_t = t
-            self.anchor_t = t
-            return
-        if before_window:
-            k = max((i for i, s in enumerate(h) if s[0] <= h[-1][0] - self.window_s), default=0)
-        else:
-            k = len(h) - 1
-        self.anchor_t, self.n, self.e, self.vn, self.ve = h[k]
-        for a, b in zip(h[k:-1], h[k + 1 :], strict=True):  # replay the reports since
-            step = b[0] - a[0]
-            self.n += 0.5 * (a[3] + b[3]) * step
-            self.e += 0.5 * (a[4] + b[4]) * step
-            self.vn, self.ve = b[3], b[4]
-        self._dr_t = h[-1][0]
-        self._dead_reckon(t, math.nan, math.nan)
-
-    def _dead_reckon(self, t: float, vn_cmd: float, ve_cmd: float) -> None:
-        # The vehicle's velocity while it arrives, unless it is the one in question (a position
-        # inconsistent with it): then, like a stale one, the setpoint.
-        inconsistent = self.reason.startswith("position inconsistent")
-        if self.fresh and self.hist and not (inconsistent and math.isfinite(vn_cmd)):
-            self.vn, self.ve = self.hist[-1][3], self.hist[-1][4]
-        elif math.isfinite(vn_cmd):
-            self.vn, self.ve = vn_cmd, ve_cmd
-        if math.isfinite(self._dr_t) and math.isfinite(self.vn):
-            step = max(0.0, t - self._dr_t)
-            self.n += self.vn * step
-            self.e += self.ve * step
-        self._dr_t = t
+def _law_row(course: float, out: Any) -> dict[str, float]:
+    """The law's internals as telemetry.csv columns."""
+    return {
+        "course_deg": math.degrees(course), "l": out.l, "a": out.a, "e_sat": out.e,
+        "N": out.N, "N_d": out.N_d, "s": out.s, "u": out.u,
+        "delta_deg": math.degrees(out.tilt_rad), "course_rate": out.course_rate_rad_s,
+    }  # fmt: skip
 
 
 class MissionHooks:
@@ -319,6 +177,9 @@ class MissionRunner:
         self._gps_lost = False
         self._guidance: dict[str, float] = {}
         self._sampler: asyncio.Task | None = None
+        self.hover_thrust: float | None = None  # the vehicle's (MPC_THR_HOVER), read before use
+        self.interface: SetpointInterface | None = None  # made by fly_line (needs hover_thrust)
+        self._after_safe: list[tuple[str, dict[str, Any]]] = []  # events the safety path logs
 
     # -- stage bookkeeping ---------------------------------------------------------------------
     def _begin(self, stage: Stage) -> None:
@@ -336,7 +197,7 @@ class MissionRunner:
         if self.progress:
             self.progress(p)
 
-    async def _stage(self, stage: Stage, coro, timeout_s: float | None = None) -> Any:
+    async def _stage(self, stage: Stage, coro: Any) -> Any:
         self._begin(stage)
         try:
             return await coro
@@ -345,88 +206,147 @@ class MissionRunner:
 
     # -- the mission ---------------------------------------------------------------------------
     async def run(self) -> MissionResult:
+        """Fly the whole mission. Whatever fails (a stage, the vehicle, the records, a bug, a
+        cancellation), the vehicle is commanded safe first; the records are written after."""
         d, sc, to = self.drone, self.sc, self.sc.timeouts
         try:
             await self._stage(Stage.CONNECT, d.connect(self.url, to.connect_s))
             await d.set_rates_for(sc.mission.control_rate_hz)
             self._sampler = asyncio.create_task(self._sample_loop())
-            await self._stage(Stage.READY, self._ready())
-            takeoff_alt = min(2.5, sc.mission.altitude_m)
-            await self._stage(Stage.TAKEOFF_ALT, d.set_takeoff_altitude(takeoff_alt))
-            self.hover_thrust = await d.hover_thrust()
-            await self._stage(Stage.ARM, d.arm(to.arm_s))
-            await self._stage(Stage.TAKEOFF, d.takeoff(None, to.takeoff_s, target=takeoff_alt))
-            await self._stage(Stage.CLIMB, self._climb())
-            await self._stage(Stage.OFFBOARD, self._start_offboard())
-            self._begin(Stage.TRACK)
-            await self._track()
-            await self._stage(Stage.HOLD, self._hold())
-            await self._stage(Stage.LAND, d.land(to.land_s))
-            await self._stage(Stage.DISARM, d.wait_until_disarmed(15.0))
+            await self._supervised(self._fly())
             self.result.status, self.result.reason = ExitStatus.COMPLETED, "mission completed"
             self.result.stage = None
-        except MissionError as e:
-            self.result.status, self.result.stage, self.result.reason = e.status, e.stage, e.reason
-            await self._make_safe()
-        except (VehicleError, SimTimeout) as e:  # a wait outside a stage wrapper (e.g. tracking)
-            self.result.status, self.result.stage = ExitStatus.STAGE_FAILED, self.stage
-            self.result.reason = f"{self.stage.value if self.stage else '?'}: {e}"
-            await self._make_safe()
-        except Exception as e:  # never let a harness bug leave the vehicle flying
-            self.result.status, self.result.stage = ExitStatus.HARNESS_ERROR, self.stage
-            self.result.reason = f"{type(e).__name__}: {e}"
-            self.rec.event(self.drone.clock.now(), "harness_error", error=repr(e))
-            await self._make_safe()
         except asyncio.CancelledError:
-            self.result.status, self.result.stage = ExitStatus.CANCELLED, self.stage
-            self.result.reason = "cancelled"
-            await d.clock.shielded(self._make_safe())
+            self._failed(ExitStatus.CANCELLED, "cancelled")
+            await self.drone.clock.shielded(self._make_safe())
             raise
+        except Exception as e:  # never let anything leave the vehicle flying
+            self._failed_on(e)
+            await self._make_safe()
         finally:
-            with contextlib.suppress(Exception):
-                await self.hooks.close()
-            if self._sampler:
-                self._sampler.cancel()
-                with contextlib.suppress(BaseException):
-                    await self._sampler
-            t = d.clock.now()
-            if self.stage is not None and self.stage.value in self.result.stage_times:
-                self.result.stage_times[self.stage.value][1] = t
-            self.result.achieved_speed = d.clock.achieved_speed()
-            self.rec.event(
-                t,
-                "end",
-                status=self.result.status.value,
-                reason=self.result.reason,
-                stage=self.result.stage.value if self.result.stage else None,
-            )
+            await self._close()
         return self.result
+
+    async def _fly(self) -> None:
+        """The stages after connect, through to disarmed on the ground."""
+        d, sc, to = self.drone, self.sc, self.sc.timeouts
+        await self._stage(Stage.READY, self._ready())
+        takeoff_alt = min(2.5, sc.mission.altitude_m)
+        await self._stage(Stage.TAKEOFF_ALT, d.set_takeoff_altitude(takeoff_alt))
+        self.hover_thrust = await d.hover_thrust()
+        await self._stage(Stage.ARM, d.arm(to.arm_s))
+        await self._stage(Stage.TAKEOFF, d.takeoff(None, to.takeoff_s, target=takeoff_alt))
+        await self.fly_line()
+        await self._stage(Stage.LAND, d.land(to.land_s))
+        await self._stage(Stage.DISARM, d.wait_until_disarmed(15.0))
+
+    async def _supervised(self, coro: Any) -> None:
+        """Await ``coro`` while the sampler lives: a sampler that dies (a record it could not
+        write, or a bug) stops the flight and fails the mission, naming why."""
+        body = asyncio.ensure_future(coro)
+        sampler = self._sampler
+        waiting = {body} if sampler is None else {body, sampler}
+        try:
+            await asyncio.wait(waiting, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            if not body.done():
+                body.cancel()
+                with contextlib.suppress(BaseException):
+                    await body
+        if body.done() and not body.cancelled():
+            return body.result()
+        raise self._sampler_failure()
+
+    def _sampler_failure(self) -> MissionError:
+        stage = self.stage or Stage.CONNECT
+        sampler = self._sampler
+        err = (
+            sampler.exception() if sampler and sampler.done() and not sampler.cancelled() else None
+        )
+        if isinstance(err, RecordsFailed):
+            return MissionError(stage, str(err), ExitStatus.RECORDS_FAILED)
+        what = f"{type(err).__name__}: {err}" if err else "it stopped"
+        return MissionError(stage, f"telemetry sampler died ({what})", ExitStatus.HARNESS_ERROR)
+
+    def _failed(self, status: ExitStatus, reason: str, stage: Stage | None = None) -> None:
+        """Record why the mission ended (in memory only: the safety path writes nothing)."""
+        self.result.status, self.result.reason = status, reason
+        self.result.stage = stage if stage is not None else self.stage
+
+    def _failed_on(self, e: Exception) -> None:
+        if isinstance(e, MissionError):
+            self._failed(e.status, e.reason, e.stage)
+        elif isinstance(e, VehicleError | SimTimeout):  # a wait outside a stage wrapper
+            self._failed(ExitStatus.STAGE_FAILED, f"{self.stage.value if self.stage else '?'}: {e}")
+        else:  # a bug or an unexpected exception in the harness
+            self._failed(ExitStatus.HARNESS_ERROR, f"{type(e).__name__}: {e}")
+            self._after_safe.append(("harness_error", {"error": repr(e)}))
+
+    async def _close(self) -> None:
+        """After the vehicle is safe: stop the hooks and the sampler, then write the events."""
+        d = self.drone
+        with contextlib.suppress(Exception):
+            await self.hooks.close()
+        if self._sampler:
+            self._sampler.cancel()
+            with contextlib.suppress(BaseException):
+                await self._sampler
+        t = d.clock.now()
+        if self.stage is not None and self.stage.value in self.result.stage_times:
+            self.result.stage_times[self.stage.value][1] = t
+        self.result.achieved_speed = d.clock.achieved_speed()
+        for kind, data in self._after_safe:
+            self.rec.event(data.pop("t", t), kind, **data)
+        self._after_safe.clear()
+        self.rec.event(
+            t,
+            "end",
+            status=self.result.status.value,
+            reason=self.result.reason,
+            stage=self.result.stage.value if self.result.stage else None,
+        )
 
     async def _make_safe(self) -> None:
         """Offboard stopped, then land and wait until down and disarmed (bounded by the land
-        timeout); nothing to do if the vehicle is on the ground."""
+        timeout); nothing to do if the vehicle is on the ground. Writes nothing: what it did is
+        logged by ``_close`` afterwards."""
         d = self.drone
         if d.system is None:
             return
-        with contextlib.suppress(Exception):
-            if await d.offboard.is_active():
-                await d.stop_offboard()
-        if not d.tel.in_air:
-            return
         t = d.clock.now()
         try:
+            with contextlib.suppress(Exception):
+                if await d.offboard.is_active():
+                    await d.stop_offboard()
+            if not d.tel.in_air:
+                return
+            t = d.clock.now()
             await d.land(wait=False)
-            self.rec.event(t, "safe", action="land")
+            self._after_safe.append(("safe", {"t": t, "action": "land"}))
             await d.wait_until(lambda: not d.tel.armed, self.sc.timeouts.land_s, "safe landing")
         except Exception as e:  # the vehicle may refuse or be gone; say so, never hide it
-            self.rec.event(d.clock.now(), "safe_failed", reason=str(e))
+            self._after_safe.append(("safe_failed", {"t": d.clock.now(), "reason": str(e)}))
+
+    async def fly_line(self) -> None:
+        """From in the air near A1: climb to the start point, start offboard, track A1->A2
+        with the guidance law, hold at A2 (the stages the flight card flies too)."""
+        if self.hover_thrust is None:
+            self.hover_thrust = await self.drone.hover_thrust()
+        self.interface = interface_for(
+            self.sc.mission.control, self.hover_thrust, self.params.tilt_max_rad
+        )
+        await self._stage(Stage.CLIMB, self._climb())
+        await self._stage(Stage.OFFBOARD, self._start_offboard())
+        self._begin(Stage.TRACK)
+        await self._track()
+        await self._stage(Stage.HOLD, self._hold())
 
     # -- stages --------------------------------------------------------------------------------
     async def _ready(self) -> None:
         """PX4's readiness (health_all_ok, is_armable, home), then the start point within
         ``mission.max_start_distance_m`` of the vehicle: the runner never flies an unplanned
         transit to a far-away A1 (a vehicle whose home is elsewhere, or wrong coordinates)."""
-        d, to, m = self.drone, self.sc.timeouts, self.sc.mission
+        d, to = self.drone, self.sc.timeouts
         deadline = d.clock.now() + to.ready_s
         await d.wait_until_ready(to.ready_s)
         await d.wait_until(
@@ -434,6 +354,12 @@ class MissionRunner:
             max(0.0, deadline - d.clock.now()),
             "global position",
         )
+        self.check_start_distance()
+
+    def check_start_distance(self) -> None:
+        """Refuse (``MissionError`` at ``ready``) a start point farther than
+        ``mission.max_start_distance_m`` from the vehicle's reported position."""
+        d, m = self.drone, self.sc.mission
         lat, lon = self.start_point()
         here = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
         dist = math.dist(here, self.frame.to_ned(lat, lon, 0.0))  # chord: exact at any range
@@ -459,23 +385,33 @@ class MissionRunner:
         return lat, lon
 
     async def _climb(self) -> None:
+        """Go to the start point at the mission altitude, facing A2. The timeout is
+        ``timeouts.climb_s`` plus the transit there at 2/3 of the vehicle's cruise speed
+        (``MPC_XY_CRUISE``, 5 m/s if it cannot be read), so any start within
+        ``mission.max_start_distance_m`` can be reached."""
         d, sc = self.drone, self.sc
         lat, lon = self.start_point()
         alt = d.tel.home_alt + sc.mission.altitude_m
         yaw = math.degrees(self.frame.bearing_rad)
+        here = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
+        target = self.frame.to_ned(lat, lon, 0.0)
+        distance = math.dist(here[:2], target[:2])
+        cruise = 5.0
+        with contextlib.suppress(Exception):  # not every vehicle has it
+            cruise = await d.param.get_param_float("MPC_XY_CRUISE")
         await d.goto(lat, lon, alt, yaw)
 
         def arrived() -> bool:
             n, e, _ = self.frame.to_ned(d.tel.lat, d.tel.lon, 0.0)
-            tn, te, _ = self.frame.to_ned(lat, lon, 0.0)
             return (
-                math.hypot(n - tn, e - te) < 0.2
+                math.hypot(n - target[0], e - target[1]) < 0.2
                 and abs(d.tel.rel_alt - sc.mission.altitude_m) < 0.2
                 and math.hypot(d.tel.vn, d.tel.ve) < 0.2
                 and abs(wrap_pi(math.radians(d.tel.yaw_deg) - self.frame.bearing_rad)) < 0.1
             )
 
-        await d.wait_until(arrived, sc.timeouts.climb_s, "climb to the start point")
+        timeout = transit_timeout_s(sc.timeouts.climb_s, distance, cruise)
+        await d.wait_until(arrived, timeout, "climb to the start point")
 
     async def _start_offboard(self, lead_in_s: float = 0.5) -> None:
         """Stream the hover setpoint for ``lead_in_s`` of sim time, then switch to offboard.
@@ -487,11 +423,10 @@ class MissionRunner:
         yaw = math.degrees(self.frame.bearing_rad)
         dt = 1.0 / self.sc.mission.control_rate_hz
 
+        iface = self._interface()
+
         async def send() -> None:
-            if self.sc.mission.control == ControlMode.ATTITUDE:
-                await d.set_attitude(0.0, 0.0, yaw, self.hover_thrust)
-            else:
-                await d.set_velocity_ned(0.0, 0.0, 0.0, yaw)
+            await iface.hold(yaw).send(d)
 
         async def stream(seconds: float) -> None:
             t_end = d.clock.now() + seconds
@@ -536,19 +471,17 @@ class MissionRunner:
         await d.clock.sleep(sc.mission.hold_s)
 
     # -- tracking ------------------------------------------------------------------------------
+    def _interface(self) -> SetpointInterface:
+        if self.interface is None:
+            raise RuntimeError("the setpoint interface is made by fly_line()")
+        return self.interface
+
     def _newest_message_t(self) -> float:
         """Sim time of the newest message from the vehicle (its last attitude timestamp):
         a position is stale against *that*, not against the extrapolated clock, so a stall of
         the harness itself (everything late together) is not taken for a position loss."""
         clock = self.drone.clock
         return clock.newest() if clock.synced else clock.now()
-
-    def _gps_ok(self) -> bool:
-        """The reported position is usable right now (health, 3D fix, fresh); the tracking
-        loop's ``GpsWatch`` adds the position/velocity consistency check and hysteresis."""
-        tel = self.drone.tel
-        stale = self._newest_message_t() - tel.position_t > GpsWatch.stale_s
-        return tel.global_position_ok and tel.gps_fix >= 3 and not stale
 
     def _gps_transition(self, t: float, what: str, watch: GpsWatch, policy: GpsLossPolicy) -> None:
         """Log a GPS transition and apply the policy (land / abort end the tracking here)."""
@@ -578,23 +511,18 @@ class MissionRunner:
             )
 
     async def _track(self) -> None:
-        d, sc, fr = self.drone, self.sc, self.frame
+        """The law at the control rate until A2: what to fly on (``GpsWatch``), the law, the
+        course and speed reference, the interface's setpoint, the logging, the stop rule."""
+        d, sc, fr, iface = self.drone, self.sc, self.frame, self._interface()
         m = sc.mission
         dt = 1.0 / m.control_rate_hz
         chi_p = fr.bearing_rad
         length = fr.length_m
         chi_cmd = chi_p
-        loops = AttitudeLoops(self.hover_thrust)
-        a_accel, a_brake = 1.0, 0.8  # m/s^2: the speed reference's ramp up and braking into A2
-        v_cmd = 0.0
-        # Course-response time constant of the vehicle under each interface: PX4's velocity
-        # loop (1 / MPC_XY_VEL_P_ACC ~ 0.55 s), or the yaw/attitude loop (~0.25 s).
-        lead = 0.55 if m.control == ControlMode.VELOCITY else 0.25
+        speed_ref = SpeedReference()
         policy = sc.gps_loss.policy
         watch = GpsWatch(fr, noise_m=sc.environment.gps_noise_m)
         vn_cmd = ve_cmd = 0.0
-        i_lat = 0.0  # hover with the attitude interface: integral of the lateral velocity
-        hover_roll = 0.0
         t_next = d.clock.now()
         deadline = t_next + sc.track_timeout_s()
         while True:
@@ -615,65 +543,30 @@ class MissionRunner:
             newest = self._newest_message_t()
             for what in watch.update(tel, t, vn_cmd, ve_cmd, newest):
                 self._gps_transition(t, what, watch, policy)
-            n, e, nav_vn, nav_ve = watch.n, watch.e, watch.vn, watch.ve
-            along, cross = fr.track(n, e)
-            speed = math.hypot(nav_vn, nav_ve)
-            course = math.atan2(nav_ve, nav_vn) if speed > self.params.min_speed_m_s else chi_cmd
+            along, cross = fr.track(watch.n, watch.e)
+            speed = math.hypot(watch.vn, watch.ve)
+            moving = speed > self.params.min_speed_m_s
+            course = math.atan2(watch.ve, watch.vn) if moving else chi_cmd
             out = guidance_step(self.params, GuidanceInput(cross, along, course, chi_p, speed))
-            # Logged as soon as computed, not after the send (which may take a while).
-            self._guidance = {
-                "course_deg": math.degrees(course), "l": out.l, "a": out.a, "e_sat": out.e,
-                "N": out.N, "N_d": out.N_d, "s": out.s, "u": out.u,
-                "delta_deg": math.degrees(out.tilt_rad), "course_rate": out.course_rate_rad_s,
-            }  # fmt: skip
+            self._guidance = _law_row(course, out)  # logged now, not after the (slow) send
             remaining = length - along
             self.hooks.tracking(along / length, t)
             hover = self._gps_lost and policy == GpsLossPolicy.HOVER
             if not hover:
-                if speed > self.params.min_speed_m_s:
+                if moving:
                     # Anchor on the measured course: a first-order course response with time
-                    # constant ``lead`` then turns at exactly the law's rate chi' (eq. 17).
-                    chi_cmd = wrap_pi(course + out.course_rate_rad_s * lead)
+                    # constant ``lead_s`` then turns at exactly the law's rate chi' (eq. 17).
+                    chi_cmd = wrap_pi(course + out.course_rate_rad_s * iface.lead_s)
                 else:
                     chi_cmd = wrap_pi(chi_cmd + out.course_rate_rad_s * dt)
-            profile = (
-                0.0 if hover else min(m.speed_m_s, math.sqrt(2 * a_brake * max(remaining, 0.0)))
-            )
-            v_prev = v_cmd
-            v_cmd = max(v_cmd - a_brake * 2 * dt, min(v_cmd + a_accel * dt, profile))
-            a_ref = (v_cmd - v_prev) / dt
+            v_cmd, a_ref = speed_ref.step(m.speed_m_s, remaining, hover, dt)
+            vn_cmd, ve_cmd = v_cmd * math.cos(chi_cmd), v_cmd * math.sin(chi_cmd)
             # A stale altitude/velocity is not flown on: hold the trim (errors taken as 0).
             alt_err = m.altitude_m - tel.rel_alt if watch.fresh else 0.0
-            yaw_deg = math.degrees(chi_cmd)
-            vn_cmd, ve_cmd = v_cmd * math.cos(chi_cmd), v_cmd * math.sin(chi_cmd)
-            if m.control == ControlMode.VELOCITY:
-                vd = max(-1.0, min(1.0, -1.0 * alt_err))
-                vn, ve = vn_cmd, ve_cmd
-                self._setpoint = {"sp_vn": vn, "sp_ve": ve, "sp_vd": vd, "sp_yaw": yaw_deg}
-                await d.set_velocity_ned(vn, ve, vd, yaw_deg)
-            else:
-                heading = math.radians(tel.yaw_deg)
-                v_fwd = nav_vn * math.cos(heading) + nav_ve * math.sin(heading)
-                if not watch.fresh:
-                    v_fwd = v_cmd
-                roll = 0.0 if hover else out.tilt_rad
-                if hover and watch.fresh:
-                    # Hold still sideways too (a crosswind would carry a level vehicle away):
-                    # the pitch loop's PI on the lateral velocity, rolled into.
-                    v_lat = -nav_vn * math.sin(heading) + nav_ve * math.cos(heading)
-                    i_lat = max(-3.0, min(3.0, i_lat + v_lat * dt))
-                    a_lat = -(loops.kp_v * v_lat + loops.ki_v * i_lat)
-                    lim = self.params.tilt_max_rad
-                    roll = hover_roll = max(-lim, min(lim, math.atan2(a_lat, G)))
-                elif hover:  # no velocity any more: keep the roll that held it against the wind
-                    roll = hover_roll
-                pitch = loops.pitch(v_cmd, a_ref, v_fwd, dt, self.params.tilt_max_rad)
-                thrust = loops.thrust(alt_err, -tel.vd if watch.fresh else 0.0, roll, pitch, dt)
-                self._setpoint = {
-                    "sp_roll": math.degrees(roll), "sp_pitch": math.degrees(pitch),
-                    "sp_yaw": yaw_deg, "sp_thrust": thrust,
-                }  # fmt: skip
-                await d.set_attitude(math.degrees(roll), math.degrees(pitch), yaw_deg, thrust)
+            state = TrackState(tel, watch, out, chi_cmd, v_cmd, a_ref, alt_err, hover, dt)
+            setpoint = iface.step(state)
+            self._setpoint = setpoint.log()
+            await setpoint.send(d)
             if t_next % 0.25 < dt:
                 self._report(Progress(Stage.TRACK.value, t, 100 * along / length, cross))
             if self._gps_lost:
@@ -710,3 +603,5 @@ class MissionRunner:
                 row.update(self._guidance)
                 row.update(self._setpoint)
             self.rec.sample(row)
+            if self.rec.errors:
+                raise RecordsFailed(f"records: {self.rec.unwritten()}")
