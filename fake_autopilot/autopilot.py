@@ -9,6 +9,7 @@ is written, and to HIL_STATE_QUATERNION on request (MAVSDK ``Telemetry.ground_tr
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import logging
 import math
@@ -148,6 +149,7 @@ class FakeAutopilot:
         self._truth_f: TextIO | None = None
         self._truth_w: Any = None
         self._next_truth = 0.0
+        self._last_truth_t = -1.0
         self._last_gcs_wall = None
         self._home_count = 0
         self._lockstep = Lockstep() if config.lockstep else None
@@ -265,7 +267,12 @@ class FakeAutopilot:
                 self._outbox.append(home)
 
     def close(self) -> None:
+        """The truth log ends with the state at exit (a lockstep flight stops the moment the
+        harness has seen what it waited for, often between two 50 Hz rows)."""
         if self._truth_f:
+            if self._last_truth_t < self.sim.t:
+                with contextlib.suppress(OSError):
+                    self._write_truth()
             self._truth_f.close()
             self._truth_f = None
         self.link.close()
@@ -290,6 +297,7 @@ class FakeAutopilot:
         self._queue_rebroadcasts(wall if self._lockstep else t)
         if self._truth_w and t + 1e-9 >= self._next_truth:
             self._next_truth = t + 1.0 / self.config.truth_rate_hz
+            self._last_truth_t = t
             self._write_truth()
         send = self.link.send
         for msg in self._outbox:

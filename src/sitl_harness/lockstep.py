@@ -27,7 +27,14 @@ T = TypeVar("T")
 EPS_S = 1e-6  # a wake-up this close to the time reached is due (grants are whole ms)
 GRANT_RESEND_WALL_S = 1.0  # no marker after this long: send the same grant again (idempotent)
 DRAIN_YIELDS = 3  # loop turns after a marker, for every stream callback queued before it
+MAX_GRANT_S = 0.05  # the longest grant: what arrives during one is stamped with its start
 IDLE_GRANT_S = 0.05  # the grant when only tasks waiting on a request (no wake-up time) wait
+
+
+def grid_after(t: float, step: float) -> float:
+    """The first multiple of ``step`` after ``t``: grants and polls on one grid, so the
+    sampler, the waits and the tracking loop share their grants."""
+    return (math.floor((t + EPS_S) / step) + 1) * step
 
 
 class LockstepClock:
@@ -35,7 +42,8 @@ class LockstepClock:
     processes compute)."""
 
     def __init__(self, max_speed: float = math.inf, stall_wall_s: float = 3.0) -> None:
-        self.max_speed = max_speed
+        self._max_speed = max_speed
+        self._pace: tuple[float, float] | None = None  # (wall, sim) the cap counts from
         self.stall_wall_s = stall_wall_s  # no marker or heartbeat this long: the vehicle is gone
         self._send: Callable[[int, int], Awaitable[None]] | None = None
         self._t = 0.0
@@ -53,6 +61,16 @@ class LockstepClock:
         self._recent: deque[tuple[float, float]] = deque(maxlen=64)
         self.grants = 0
         self.resent_grants = 0
+
+    @property
+    def max_speed(self) -> float:
+        """At most this many sim seconds per wall second (``math.inf``: no cap)."""
+        return self._max_speed
+
+    @max_speed.setter
+    def max_speed(self, value: float) -> None:
+        self._max_speed = value
+        self._pace = None  # the new cap counts from the next grant
 
     # -- the link ------------------------------------------------------------------------------
     async def attach(self, send_grant: Callable[[int, int], Awaitable[None]]) -> None:
@@ -107,7 +125,7 @@ class LockstepClock:
 
     def wall_for(self, sim_seconds: float) -> float:
         """Wall time a sim interval takes at most, for polling loops that wait on MAVSDK."""
-        return max(0.0, sim_seconds) / self.max_speed if math.isfinite(self.max_speed) else 0.0
+        return max(0.0, sim_seconds) / self._max_speed if math.isfinite(self._max_speed) else 0.0
 
     def join(self, task: asyncio.Task) -> None:
         """Make ``task`` a participant now (before it first runs): time stands until it waits."""
@@ -138,12 +156,12 @@ class LockstepClock:
         self, predicate: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05
     ) -> None:
         """Wait until ``predicate()`` holds, at most ``timeout_s`` sim seconds, checking it
-        every ``poll_s`` of sim time."""
+        every ``poll_s`` of sim time (on the grid of its multiples)."""
         deadline = self._t + timeout_s
         while not predicate():
             if self._t >= deadline - EPS_S:
                 raise SimTimeout(f"{what}: not within {timeout_s:g} s (sim)")
-            await self.sleep_until(min(deadline, self._t + poll_s))
+            await self.sleep_until(min(deadline, grid_after(self._t, poll_s)))
 
     async def while_waiting(self, aw: Coroutine[Any, Any, T]) -> T:
         """Await ``aw`` (a request the link may delay) with time flowing meanwhile."""
@@ -187,7 +205,8 @@ class LockstepClock:
         try:
             while self._all_waiting():
                 wakes = [w for w, _ in self._sleepers.values()]
-                target = min(wakes) if wakes else self._t + IDLE_GRANT_S
+                limit = grid_after(self._t, MAX_GRANT_S)
+                target = min(min(wakes), limit) if wakes else grid_after(self._t, IDLE_GRANT_S)
                 await self._grant(target)
                 due = [(tk, f) for tk, (w, f) in self._sleepers.items() if w <= self._t + EPS_S]
                 for task, fut in due:
@@ -239,10 +258,12 @@ class LockstepClock:
 
     async def _throttle(self, target_s: float) -> None:
         """At most ``max_speed`` x real time (sleeping between grants does not change a flight)."""
-        if not math.isfinite(self.max_speed) or self._first is None:
+        if not math.isfinite(self._max_speed):
             return
-        w0, s0 = self._first
-        early = w0 + (target_s - s0) / self.max_speed - time.monotonic()
+        if self._pace is None:
+            self._pace = (time.monotonic(), self._t)
+        w0, s0 = self._pace
+        early = w0 + (target_s - s0) / self._max_speed - time.monotonic()
         if early > 0:
             await asyncio.sleep(early)
 

@@ -38,6 +38,12 @@ from .simclock import SimTimeout
 G = 9.80665
 
 
+def period_start(t: float, dt: float) -> float:
+    """The control period ``t`` falls in, on the grid of multiples of ``dt`` from sim time 0:
+    the tracking loop, the sampler and the waits then share the lockstep clock's grants."""
+    return math.floor(t / dt + 1e-6) * dt
+
+
 class Stage(StrEnum):
     CONNECT = "connect"
     READY = "ready"
@@ -523,8 +529,8 @@ class MissionRunner:
         policy = sc.gps_loss.policy
         watch = GpsWatch(fr, noise_m=sc.environment.gps_noise_m)
         vn_cmd = ve_cmd = 0.0
-        t_next = d.clock.now()
-        deadline = t_next + sc.track_timeout_s()
+        deadline = d.clock.now() + sc.track_timeout_s()
+        t_next = period_start(d.clock.now(), dt)
         while True:
             t_next += dt
             await d.clock.sleep_until(t_next)
@@ -581,7 +587,7 @@ class MissionRunner:
         """One telemetry row per control period of sim time, for the whole mission."""
         d, fr = self.drone, self.frame
         dt = 1.0 / self.sc.mission.control_rate_hz
-        t_next = d.clock.now()
+        t_next = period_start(d.clock.now(), dt)
         while True:
             t_next += dt
             await d.clock.sleep_until(t_next)

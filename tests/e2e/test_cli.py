@@ -182,10 +182,15 @@ def test_table_columns_rows_and_values(flown):
     track = np.array([x == "track" for x in stages])
     assert abs(track.sum() - 20.0 * (st["track"][1] - st["track"][0])) <= 3
     assert s["table_rows"] == len(t)
-    # Truth and estimate on every row; the law's internals and the setpoint while tracking.
-    for key in ("true_lat", "true_n", "true_roll_deg", "est_lat", "est_n", "est_vn", "eph",
-                "gps_fix", "gps_sats"):  # fmt: skip
+    # Truth on every row; the estimate on every row from the vehicle's first position on
+    # (lockstep samples from sim time 0: the EKF's first GPS fusion is a few rows in); the
+    # law's internals and the setpoint while tracking.
+    first = int(np.argmax(np.isfinite(cols["est_lat"]) & (cols["gps_fix"] >= 3)))
+    assert np.isfinite(cols["est_lat"][first]) and t[first] - t[0] < 1.0, t[first]
+    for key in ("true_lat", "true_n", "true_roll_deg"):
         assert np.isfinite(cols[key]).all(), key
+    for key in ("est_lat", "est_n", "est_vn", "eph", "gps_fix", "gps_sats"):
+        assert np.isfinite(cols[key][first:]).all(), key
     assert np.nanmax(np.abs(cols["truth_dt"])) <= 0.011
     # The sampler runs on its own phase and the law's first output is due one period after the
     # stage starts: every track row from two periods on carries it, to the end of the stage.
@@ -196,7 +201,7 @@ def test_table_columns_rows_and_values(flown):
     for key in ("l", "a", "e", "N", "N_d", "s", "u", "delta_deg", "sp_vn", "sp_ve", "sp_yaw_deg"):
         assert np.isfinite(cols[key][stepped]).all(), key
         assert np.isnan(cols[key][~track]).all(), key
-    assert (cols["gps_fix"] >= 3).all() and (cols["gps_lost"] == 0).all()
+    assert (cols["gps_fix"][first:] >= 3).all() and (cols["gps_lost"] == 0).all()
     assert (cols["fault_active"] == 0).all()
     # The table's truth agrees with the metrics computed independently from truth.csv.
     xt = np.abs(cols["true_cross_m"][track])
@@ -775,7 +780,8 @@ def test_sigkill_mid_track_leaves_a_readable_tlog_and_table(tmp_path: Path):
     with open(run / "telemetry.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) > 100 and rows[-1]["stage"] == "track"
-    assert all(r["t"] and r["lat"] for r in rows)  # every row complete
+    first = next(i for i, r in enumerate(rows) if r["lat"])  # the vehicle's first position
+    assert all(r["t"] for r in rows) and all(r["lat"] for r in rows[first:])  # rows complete
     with open(run / "truth.csv", newline="") as f:
         assert len(list(csv.reader(f))) > 100
     s = json.loads((run / "summary.json").read_text())

@@ -13,10 +13,12 @@ from sitl_harness.drone import Drone
 pytestmark = pytest.mark.sitl
 
 
-async def first(gen, timeout_s: float = 5.0):
-    """The next item of a MAVSDK stream (wall timeout: a stream that never yields fails)."""
+async def first(gen, clock=None, timeout_s: float = 5.0):
+    """The next item of a MAVSDK stream (wall timeout: a stream that never yields fails);
+    with the drone's ``clock``, sim time flows meanwhile (in lockstep it would stand)."""
     try:
-        return await asyncio.wait_for(gen.__anext__(), timeout_s)
+        wait = asyncio.wait_for(gen.__anext__(), timeout_s)
+        return await (clock.while_waiting(wait) if clock is not None else wait)
     finally:
         await gen.aclose()
 
@@ -26,23 +28,23 @@ async def test_every_stream_is_live_and_consistent(card, drone: Drone, sitl_conf
     t = drone.telemetry
     await t.set_rate_ground_truth(10.0)
     await t.set_rate_odometry(10.0)
-    pos = await first(t.subscribe_position())
-    vel = await first(t.subscribe_velocity_ned())
-    hdg = await first(t.subscribe_heading())
-    home = await first(t.subscribe_home())
-    eul = await first(t.subscribe_attitude_euler())
-    quat = await first(t.subscribe_attitude_quaternion())
-    rates = await first(t.subscribe_attitude_angular_velocity_body())
-    pvn = await first(t.subscribe_position_velocity_ned())
-    odo = await first(t.subscribe_odometry())
-    gps = await first(t.subscribe_gps_info())
-    raw = await first(t.subscribe_raw_gps())
-    bat = await first(t.subscribe_battery())
-    truth = await first(t.subscribe_ground_truth())
-    epoch = await first(t.subscribe_unix_epoch_time())
-    health = await first(t.subscribe_health())
-    assert await first(t.subscribe_armed()) is False
-    assert await first(t.subscribe_in_air()) is False
+    pos = await first(t.subscribe_position(), drone.clock)
+    vel = await first(t.subscribe_velocity_ned(), drone.clock)
+    hdg = await first(t.subscribe_heading(), drone.clock)
+    home = await first(t.subscribe_home(), drone.clock)
+    eul = await first(t.subscribe_attitude_euler(), drone.clock)
+    quat = await first(t.subscribe_attitude_quaternion(), drone.clock)
+    rates = await first(t.subscribe_attitude_angular_velocity_body(), drone.clock)
+    pvn = await first(t.subscribe_position_velocity_ned(), drone.clock)
+    odo = await first(t.subscribe_odometry(), drone.clock)
+    gps = await first(t.subscribe_gps_info(), drone.clock)
+    raw = await first(t.subscribe_raw_gps(), drone.clock)
+    bat = await first(t.subscribe_battery(), drone.clock)
+    truth = await first(t.subscribe_ground_truth(), drone.clock)
+    epoch = await first(t.subscribe_unix_epoch_time(), drone.clock)
+    health = await first(t.subscribe_health(), drone.clock)
+    assert await first(t.subscribe_armed(), drone.clock) is False
+    assert await first(t.subscribe_in_air(), drone.clock) is False
 
     # Position, home, raw GPS and truth agree (centimetres on the ground at rest).
     assert abs(pos.latitude_deg - home.latitude_deg) < 1e-6
@@ -86,6 +88,11 @@ async def test_battery_drains_and_status_text_streams(card, drone: Drone):
 
 
 async def test_speed_factor_as_mavsdk_measures_it(drone: Drone, sitl_config):
-    await drone.clock.sleep(5.0)
+    """MAVSDK's own estimate (ATTITUDE stamps against its wall clock) sees the pace the
+    harness grants: a lockstep flight capped at 20x real time runs at 20x."""
+    if sitl_config.connect:
+        pytest.skip("the pace of an external vehicle is its own")
+    drone.clock.max_speed = 20.0
+    await drone.clock.sleep(6.0)
     factor = await drone.info.get_speed_factor()
-    assert factor == pytest.approx(sitl_config.speed, rel=0.2)
+    assert factor == pytest.approx(20.0, rel=0.2)

@@ -109,7 +109,8 @@ async def test_a_stalled_harness_does_not_bend_time(reference, tmp_path):
     ],
 )
 async def test_every_stage_timeout_is_sim_time_and_names_the_stage(stage, key, timeout_s, tmp_path):
-    sc = load_scenario(find_scenarios()[SCENARIO]).with_overrides(**{key: timeout_s})
+    overrides = {key: timeout_s, "mission.hold_s": 0.0}  # hold_s <= timeouts.hold_s
+    sc = load_scenario(find_scenarios()[SCENARIO]).with_overrides(**overrides)
     out = await fly(sc, FlightOptions(run_dir=tmp_path))
     assert out.result.status == ExitStatus.STAGE_FAILED
     assert out.result.stage == stage, out.result.reason
