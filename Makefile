@@ -2,7 +2,7 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-SPEED ?= 10
+SPEED ?= max
 
 .PHONY: paper test lint bench clean
 

@@ -1,39 +1,94 @@
-"""Issue 3 speed target: the five paper flights at sim speed >= 10 finish in well under two
-minutes. Prints wall time and achieved speed factor per flight.
+"""The five paper flights one after another in one process: in lockstep at full speed (the
+default) and, side by side in the same run, free-running at 10x (the pre-lockstep default).
 
-    .venv/bin/python bench/bench_five_flights.py [--speed 20]
+Per flight: outcome, achieved speed factor (sim s per wall s from the first to the last clock
+reading of the flight), wall time of the whole flight (launch and connect included), and CPU
+seconds of the fake autopilot and of the harness per sim second (the fake's CPU includes its
+start-up, measured alone and printed once).
+
+    .venv/bin/python bench/bench_five_flights.py [--free-speed 10] [--rounds 1]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import math
+import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
+from fake_autopilot import simspeed
+from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.scenario import find_scenarios, load_scenario
 
 
-async def run(speed: float) -> None:
+def _children_cpu() -> float:
+    t = os.times()
+    return t.children_user + t.children_system
+
+
+def fake_startup_cpu() -> float:
+    """CPU seconds a fake autopilot costs to start and stop without flying."""
+    c0 = _children_cpu()
+    with launch(LaunchOptions(lockstep=True)):
+        pass
+    return _children_cpu() - c0
+
+
+async def flight(name: str, tmp: Path, lockstep: bool, speed: float) -> dict:
+    sc = load_scenario(find_scenarios()[name])
+    c_fake, c_self, w0 = _children_cpu(), time.process_time(), time.monotonic()
+    opts = FlightOptions(sim_speed=speed, lockstep=lockstep, run_dir=tmp / name)
+    out = await fly(sc, opts)
+    wall = time.monotonic() - w0
+    sim = max(t1 for _, t1 in out.result.stage_times.values() if math.isfinite(t1))
+    return {
+        "name": name,
+        "status": out.result.status.value,
+        "speed": out.result.achieved_speed,
+        "wall": wall,
+        "sim": sim,
+        "fake_cpu": (_children_cpu() - c_fake) / sim,
+        "harness_cpu": (time.process_time() - c_self) / sim,
+        "xt_rmse": out.truth.cross_track_rmse_m if out.truth else math.nan,
+    }
+
+
+def show(label: str, rows: list[dict]) -> None:
+    print(f"\n{label}")
+    print(f"{'flight':14s} {'outcome':10s} {'speed':>8s} {'wall s':>7s} {'sim s':>6s} "
+          f"{'fake cpu/sim s':>14s} {'harness cpu/sim s':>17s} {'XT RMSE m':>9s}")  # fmt: skip
+    for r in rows:
+        print(f"{r['name']:14s} {r['status']:10s} {r['speed']:7.1f}x {r['wall']:7.2f} "
+              f"{r['sim']:6.1f} {r['fake_cpu']:14.4f} {r['harness_cpu']:17.4f} "
+              f"{r['xt_rmse']:9.4f}")  # fmt: skip
+    speeds = [r["speed"] for r in rows]
+    print(f"median achieved speed {statistics.median(speeds):.1f}x, "
+          f"{sum(r['status'] == 'completed' for r in rows)}/{len(rows)} completed, "
+          f"total wall {sum(r['wall'] for r in rows):.1f} s")  # fmt: skip
+
+
+async def run(free_speed: float, rounds: int) -> None:
     names = sorted(n for n in find_scenarios() if n.startswith("flight_test_"))
-    total0 = time.monotonic()
+    print(f"fake autopilot start-up and stop alone: {fake_startup_cpu():.2f} s CPU")
     with tempfile.TemporaryDirectory() as tmp:
-        for name in names:
-            sc = load_scenario(find_scenarios()[name])
-            out = await fly(sc, FlightOptions(sim_speed=speed, run_dir=Path(tmp) / name))
-            m = out.truth
-            xt = f"{m.cross_track_rmse_m:.3f}" if m else "-"
-            print(f"{name:15s} {out.result.status.value:10s} wall {out.wall_s:5.2f} s  "
-                  f"speed {out.result.achieved_speed:5.2f}x  xtrack RMSE {xt} m")  # fmt: skip
-    print(f"total wall {time.monotonic() - total0:.1f} s for {len(names)} flights at {speed}x")
+        for k in range(rounds):
+            locked = [await flight(n, Path(tmp) / f"l{k}", True, simspeed.MAX) for n in names]
+            free = [await flight(n, Path(tmp) / f"f{k}", False, free_speed) for n in names]
+            show(f"round {k + 1}: lockstep, --sim-speed max", locked)
+            show(f"round {k + 1}: free-running at {free_speed:g}x", free)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--speed", type=float, default=20.0)
-    asyncio.run(run(p.parse_args().speed))
+    p.add_argument("--free-speed", type=float, default=10.0)
+    p.add_argument("--rounds", type=int, default=1)
+    args = p.parse_args()
+    asyncio.run(run(args.free_speed, args.rounds))
 
 
 if __name__ == "__main__":

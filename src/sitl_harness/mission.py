@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from fake_autopilot import simspeed
 from fake_autopilot.launcher import LaunchedAutopilot, LaunchError, LaunchOptions, launch
 from fake_autopilot.simspeed import format_speed
 
@@ -31,9 +32,12 @@ from .scenario import Scenario
 class FlightOptions:
     """How to fly: sim speed and seed for the bundled fake, or an external ``connect_url``."""
 
-    sim_speed: float = 10.0
+    sim_speed: float = simspeed.HARNESS_DEFAULT  # at most this x real time (lockstep)
     seed: int | None = None  # None: the scenario's environment.seed
     connect_url: str | None = None
+    # The bundled fake in lockstep with the harness (the default); False: free-running at
+    # ``sim_speed`` as before lockstep (for comparisons: its results depend on machine load).
+    lockstep: bool = True
     run_dir: Path | None = None
     progress: Callable[[Progress], None] | None = None
     extra_params: dict[str, float] = field(default_factory=dict)
@@ -83,7 +87,8 @@ def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> 
     seed = sc.environment.seed if opts.seed is None else opts.seed
     timeline = timeline_entries(sc)  # the at_s faults; the fake runs them in sim time
     return LaunchOptions(
-        lockstep=True,
+        lockstep=opts.lockstep,
+        speed=opts.sim_speed if not opts.lockstep else 1.0,
         seed=seed,
         home=(sc.a1.lat_deg, sc.a1.lon_deg, sc.a1.alt_m),
         params={**sim_params(sc), **opts.extra_params},
@@ -110,12 +115,13 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
         url = ap.mavsdk_url
     else:
         url = opts.connect_url
+    lockstep = ap is not None and opts.lockstep
     drone = Drone(
         opts.sim_speed if ap else 1.0,
         on_status=lambda t, text: rec.event(t, "status", text=text),
-        lockstep=ap is not None,
+        lockstep=lockstep,
     )
-    drone.requests_need_time = ap is not None and link_may_delay(sc, opts)
+    drone.requests_need_time = lockstep and link_may_delay(sc, opts)
     drone.on_command_retry = lambda t, what: rec.event(t, "command_retry", request=what)
     if opts.hooks:
         hooks = opts.hooks(sc, drone, rec)
@@ -198,7 +204,7 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
         "parameters": sc.to_dict(),
         "seed": sc.environment.seed if opts.seed is None else opts.seed,
         "sim_speed_requested": format_speed(opts.sim_speed) if opts.connect_url is None else None,
-        "lockstep": ap is not None,
+        "lockstep": ap is not None and opts.lockstep,
         "connect_url": opts.connect_url,
         "versions": versions(),
         "outcome": result.status.value,
