@@ -55,6 +55,7 @@ class LockstepClock:
         self._delegating: set[asyncio.Task] = set()  # waiting on another participant
         self._driver: asyncio.Task | None = None
         self._marker: tuple[int, asyncio.Future] | None = None
+        self._granting = asyncio.Lock()
         self._failure: BaseException | None = None
         self._heard_wall = time.monotonic()
         self._first: tuple[float, float] | None = None  # (wall, sim) of the first marker
@@ -156,12 +157,22 @@ class LockstepClock:
         self, predicate: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05
     ) -> None:
         """Wait until ``predicate()`` holds, at most ``timeout_s`` sim seconds, checking it
-        every ``poll_s`` of sim time (on the grid of its multiples)."""
+        every ``poll_s`` of sim time (on the grid of its multiples). The first check comes
+        after a ``sync``: what the vehicle sent in answer to the caller's last request (a
+        mode change's heartbeat) is then in the cache whatever the threads' timing."""
+        await self.sync()
         deadline = self._t + timeout_s
         while not predicate():
             if self._t >= deadline - EPS_S:
                 raise SimTimeout(f"{what}: not within {timeout_s:g} s (sim)")
             await self.sleep_until(min(deadline, grid_after(self._t, poll_s)))
+
+    async def sync(self) -> None:
+        """A grant of no time: when it returns, every message the vehicle sent before its
+        marker has reached the stream callbacks."""
+        self._raise_failure()
+        if self._send is not None:
+            await self._grant(self._t)
 
     async def while_waiting(self, aw: Coroutine[Any, Any, T]) -> T:
         """Await ``aw`` (a request the link may delay) with time flowing meanwhile."""
@@ -225,7 +236,12 @@ class LockstepClock:
             self._driver = None
 
     async def _grant(self, target_s: float) -> None:
-        """Grant up to ``target_s`` (whole ms, rounded up) and wait for the marker."""
+        """Grant up to ``target_s`` (whole ms, rounded up) and wait for the marker; one grant
+        is in flight at a time."""
+        async with self._granting:
+            await self._grant_now(target_s)
+
+    async def _grant_now(self, target_s: float) -> None:
         assert self._send is not None
         target_ms = max(0, math.ceil((target_s - EPS_S) * 1000.0))
         await self._throttle(target_ms * 1e-3)

@@ -89,6 +89,9 @@ class SimClockView:
     def heard(self) -> None:
         """Lockstep's liveness note; here the timestamps themselves say it."""
 
+    async def sync(self) -> None:
+        """Lockstep's no-time grant; here messages arrive as they come."""
+
     async def shielded(self, coro: Coroutine[Any, Any, T]) -> T:
         return await asyncio.shield(coro)
 
