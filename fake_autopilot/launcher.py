@@ -9,11 +9,9 @@ heartbeat, so a killed harness leaves no stray simulator behind.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import os
 import selectors
-import signal
 import subprocess
 import sys
 import tempfile
@@ -22,15 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from .proc import die_with_parent
+
 
 class LaunchError(RuntimeError):
     """The fake autopilot did not start (its own error message is included)."""
-
-
-def _die_with_parent() -> None:  # runs in the child before exec
-    with contextlib.suppress(Exception):
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 @dataclass
@@ -126,7 +120,7 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
         stderr=err,
         stdin=subprocess.DEVNULL,
         env=env,
-        preexec_fn=_die_with_parent,
+        preexec_fn=die_with_parent,  # SIGTERM when we exit
         text=True,
     )
     handle = LaunchedAutopilot(proc, 0, err, faults_path)

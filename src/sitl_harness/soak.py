@@ -30,9 +30,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import dataclasses
 import datetime as _dt
+import fcntl
 import functools
 import hashlib
 import itertools
@@ -54,7 +54,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fake_autopilot import proc
+
 from . import argtypes
+from .records import write_json_atomic
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "sitl-harness soak"
@@ -482,11 +485,17 @@ WORKER_BOOT = "import sys; from sitl_harness.soak import _worker_main; sys.exit(
 
 
 def _worker_main() -> int:
-    """Read a payload (JSON) on stdin, fly it, print one ``SOAK-RESULT {...}`` line."""
+    """Read a payload (JSON) on stdin, fly it, print one ``SOAK-RESULT {...}`` line.
+
+    ``argv``: the soak's pid, the run directory (so a ``ps`` shows which run it is). The
+    worker dies with the soak (SIGKILL on the parent's death, set here in the worker itself),
+    and its fake autopilot dies with the worker (the launcher's death signal)."""
     import asyncio
     import resource
     import traceback
 
+    if len(sys.argv) > 1:
+        proc.die_with_parent(signal.SIGKILL, parent_pid=int(sys.argv[1]))
     payload = json.loads(sys.stdin.read())
     result: dict[str, Any] = {"run_id": payload["run_id"], "status": "crash", "reasons": []}
     mavsdk_tail: list[str] = []
@@ -619,20 +628,40 @@ def _soak_hooks_class() -> type:
 # -- judging one run --------------------------------------------------------------------------
 
 
-def _read_truth(path: Path) -> dict[str, Any]:
+TRUTH_NUMBERS = ("t", "lat", "lon", "alt", "d", "vd", "armed", "pos_valid")
+TRUTH_TEXTS = ("gps_fault", "link_fault", "mode")
+
+
+def read_truth(path: Path) -> dict[str, Any]:
+    """The fake's truth log as columns. Torn rows are skipped: a last line without its
+    newline (killed mid-write), a row with missing or extra fields, a number that does not
+    parse."""
     import csv
 
     import numpy as np
 
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
+    with open(path, "rb") as f:
+        data = f.read()
+    lines = data.decode(errors="replace").split("\n")
+    lines.pop()  # after the last newline: empty, or a torn row
+    reader = csv.DictReader(lines)
+    if not reader.fieldnames or not set(TRUTH_NUMBERS) <= set(reader.fieldnames):
         return {}
-    num = ("t", "lat", "lon", "alt", "d", "vd", "armed", "pos_valid")
-    out: dict[str, Any] = {k: np.array([float(r[k]) for r in rows]) for k in num}
-    for k in ("gps_fault", "link_fault", "mode"):
-        out[k] = np.array([r.get(k, "") for r in rows])
-    return out
+    cols: dict[str, list[Any]] = {k: [] for k in (*TRUTH_NUMBERS, *TRUTH_TEXTS)}
+    for r in reader:
+        if None in r or None in r.values():
+            continue
+        try:
+            nums = [float(r[k]) for k in TRUTH_NUMBERS]
+        except ValueError:
+            continue
+        for k, v in zip(TRUTH_NUMBERS, nums, strict=True):
+            cols[k].append(v)
+        for k in TRUTH_TEXTS:
+            cols[k].append(r.get(k, ""))
+    if not cols["t"]:
+        return {}
+    return {k: np.array(v) for k, v in cols.items()}
 
 
 def _pct(values: Any, q: float) -> float | None:
@@ -671,7 +700,7 @@ def judge(
                 elif ev.get("kind") in ("fault", "fault_error"):
                     fault_events.append(ev)
     failsafes = sorted({txt for _, txt in texts if txt.startswith("Failsafe:")})
-    truth = _read_truth(run_dir / "truth.csv") if (run_dir / "truth.csv").exists() else {}
+    truth = read_truth(run_dir / "truth.csv") if (run_dir / "truth.csv").exists() else {}
     if truth and not failsafes:  # a failsafe whose text was lost on a link that was down
         for t_x, new in _offboard_exits(truth):
             during = (truth["t"] >= t_x - 2.0) & (truth["t"] <= t_x)
@@ -884,76 +913,6 @@ def _proc_status() -> dict[str, int]:
     return out
 
 
-def _group_members(pgid: int) -> list[tuple[int, str, str]]:
-    """(pid, state, cmdline) of live processes in process group ``pgid``."""
-    found = []
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{d}/stat").read_text()
-        except OSError:
-            continue
-        rest = stat[stat.rfind(")") + 2 :].split()
-        if len(rest) > 2 and int(rest[2]) == pgid:
-            if rest[0] == "Z":
-                found.append((int(d), "Z", ""))
-                continue
-            with contextlib.suppress(OSError):
-                cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-                found.append((int(d), rest[0], cmd.strip()[:200]))
-    return found
-
-
-def _udp_port_bound(port: int) -> bool:
-    hexport = f":{port:04X}"
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        with contextlib.suppress(OSError):
-            for line in Path(table).read_text().splitlines()[1:]:
-                local = line.split()[1]
-                if local.endswith(hexport):
-                    return True
-    return False
-
-
-def _reap(pid: int) -> None:
-    with contextlib.suppress(ChildProcessError, OSError):
-        os.waitpid(pid, os.WNOHANG)
-
-
-def _reap_group(pgid: int, wait_s: float = 2.0) -> None:
-    """After SIGKILL to the group: wait until every member is gone, reaping the ones that
-    came back to us (we are their subreaper)."""
-    end = time.monotonic() + wait_s
-    while True:
-        members = _group_members(pgid)
-        for pid, _, _ in members:
-            _reap(pid)
-        if not members or time.monotonic() > end:
-            return
-        time.sleep(0.02)
-
-
-def _reap_orphans() -> None:
-    """At the very end (no worker running): reap whatever child is left (a subreaper's
-    adopted orphans), so the soak never exits over a zombie."""
-    while True:
-        try:
-            pid, _ = os.waitpid(-1, os.WNOHANG)
-        except ChildProcessError:
-            return
-        if pid == 0:
-            return
-
-
-def _set_subreaper() -> bool:
-    """Become a child subreaper: orphans of our workers are re-parented to us, not to init."""
-    with contextlib.suppress(Exception):
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        return libc.prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
-    return False
-
-
 class Interrupted(Exception):
     pass
 
@@ -995,6 +954,7 @@ class SoakRunner:
         self.session_done = 0
         self.elapsed_before = 0.0
         self._subreaper_on = False
+        self._lock_fd: int | None = None
 
     # -- setup ------------------------------------------------------------------------------------
     def _manifest(self) -> dict[str, Any]:
@@ -1012,13 +972,15 @@ class SoakRunner:
         }
 
     def prepare(self) -> None:
-        """Check the output directory (new, or a resume of the same soak); read what is done."""
+        """Take the output directory (new, or a resume of the same soak) under an exclusive
+        lock; read what is done."""
         if self.o.resume:
             if not self.manifest_path.is_file():
                 raise SoakError(f"{self.out}: nothing to resume (no soak.json); drop --resume")
+            self._lock_fd = lock_out(self.out)
             try:
                 old = json.loads(self.manifest_path.read_text())
-            except (OSError, json.JSONDecodeError) as e:
+            except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
                 raise SoakError(f"{self.manifest_path}: unreadable: {e}") from None
             if old.get("matrix_digest") != self.m.digest:
                 raise SoakError(
@@ -1034,36 +996,47 @@ class SoakRunner:
             self.elapsed_before = float(old.get("elapsed_s", 0.0))
             self._load_results()
         else:
-            if self.out.exists() and any(self.out.iterdir()):
+            if _has_content(self.out):
+                if (self.out / LOCK_NAME).exists():
+                    os.close(lock_out(self.out))  # in use: says so; else: not empty
                 raise SoakError(
                     f"{self.out}: exists and is not empty; use --resume or another --out"
                 )
             self.out.mkdir(parents=True, exist_ok=True)
+            self._lock_fd = lock_out(self.out)
+            if _has_content(self.out):  # another soak took it between the check and the lock
+                raise SoakError(
+                    f"{self.out}: exists and is not empty; use --resume or another --out"
+                )
         if self.o.runs is None and self.o.duration_s is None:
             self.o.runs = self.m.full_runs
         man = self._manifest()
         man["elapsed_s"] = self.elapsed_before
-        _write_json(self.manifest_path, man)
+        write_json_atomic(self.manifest_path, man)
         self.work.mkdir(exist_ok=True)
 
     def _load_results(self) -> None:
-        """Read finished runs; a torn last line (killed mid-write) is cut off the file."""
+        """Read finished runs. A torn or corrupt line is skipped and reported, never a reason
+        to drop the lines after it; a torn last line is closed with a newline so the next
+        record starts on a line of its own. A run id seen twice counts once."""
         if not self.results_path.exists():
             return
-        data = self.results_path.read_bytes()
-        good = 0
-        for line in data.splitlines(keepends=True):
-            if not line.endswith(b"\n"):
-                break
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                break
-            good += len(line)
+        skipped: list[int] = []
+        for rec in read_records(self.results_path, skipped):
             self._count(rec)
-        if good < len(data):
-            with open(self.results_path, "r+b") as f:
-                f.truncate(good)
+        if skipped:
+            where = ", ".join(str(x) for x in skipped[:5]) + (" ..." if len(skipped) > 5 else "")
+            print(
+                f"{PROG}: warning: {self.results_path}: skipped {len(skipped)} unreadable "
+                f"line(s) (line {where}); those runs are flown again",
+                file=sys.stderr,
+            )
+        with open(self.results_path, "rb") as f:
+            size = f.seek(0, os.SEEK_END)
+            torn = size > 0 and f.seek(size - 1) >= 0 and f.read(1) != b"\n"
+        if torn:
+            with open(self.results_path, "ab") as f:
+                f.write(b"\n")
                 f.flush()
                 os.fsync(f.fileno())
 
@@ -1103,37 +1076,42 @@ class SoakRunner:
         return rec
 
     def _fly_once(self, spec: RunSpec) -> dict[str, Any]:
-        run_dir = self.work / spec.run_id
-        if run_dir.exists():
-            shutil.rmtree(run_dir, ignore_errors=True)
+        # A fresh directory of its own per attempt: never one an earlier attempt (or a killed
+        # soak's dying worker) may still write into.
+        run_dir = Path(tempfile.mkdtemp(prefix=f"{spec.run_id}-", dir=self.work))
         payload = worker_payload(self.m, spec, run_dir)
         t0 = time.monotonic()
         err = tempfile.TemporaryFile()  # noqa: SIM115 - closed below, after the worker exits
         try:
-            proc = subprocess.Popen(
-                [sys.executable, "-c", WORKER_BOOT],
+            child = subprocess.Popen(
+                [sys.executable, "-c", WORKER_BOOT, str(os.getpid()), str(run_dir)],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=err,
                 start_new_session=True,
                 env=dict(os.environ, PYTHONUNBUFFERED="1"),
                 close_fds=True,
+                # The worker holds the soak's lock too: no other soak (nor a --resume) can take
+                # this --out while any worker of this one is still alive.
+                pass_fds=(self._lock_fd,) if self._lock_fd is not None else (),
             )
         except OSError as e:
             err.close()
             return self._record(spec, {"status": "crash", "reasons": [f"cannot start: {e}"]}, 0)
         with self._lock:
-            self._procs[proc.pid] = proc
+            self._procs[child.pid] = child
         status = None
         try:
-            stdout, _ = proc.communicate(json.dumps(payload).encode(), timeout=self.m.run_timeout_s)
+            stdout, _ = child.communicate(
+                json.dumps(payload).encode(), timeout=self.m.run_timeout_s
+            )
         except subprocess.TimeoutExpired:
-            self._kill_group(proc.pid)
-            stdout, _ = proc.communicate()
+            proc.kill_group(child.pid)
+            stdout, _ = child.communicate()
             status = "hang"
         finally:
             with self._lock:
-                self._procs.pop(proc.pid, None)
+                self._procs.pop(child.pid, None)
         wall = time.monotonic() - t0
         rec: dict[str, Any] = {}
         for line in stdout.decode(errors="replace").splitlines():
@@ -1146,27 +1124,42 @@ class SoakRunner:
         elif not rec:
             err.seek(0)
             tail = err.read().decode(errors="replace").strip().splitlines()[-5:]
-            why = f"worker exited {proc.returncode} without a result: {' | '.join(tail)[-300:]}"
+            why = f"worker exited {child.returncode} without a result: {' | '.join(tail)[-300:]}"
             rec = {"status": "crash", "reasons": [why]}
         err.close()
-        # Leaks: the worker's process group must be empty, the fake's port unbound.
-        leaks = []
-        survivors = [p for p in _group_members(proc.pid) if p[1] != "Z"]
-        if survivors and status != "hang":
-            leaks.append(f"processes left running: {[(p[0], p[2][:60]) for p in survivors]}")
-        self._kill_group(proc.pid)
-        _reap_group(proc.pid)
-        port = rec.get("fake_port")
-        if isinstance(port, int) and _udp_port_bound(port) and status != "hang":
-            time.sleep(0.2)  # a socket closes with its process; give the kernel a moment
-            if _udp_port_bound(port):
-                leaks.append(f"UDP port {port} still bound")
-        if leaks:
+        leaks = self._leaks(child.pid, rec.get("fake_port"))
+        if leaks and status != "hang":
             rec["leaks"] = leaks
             rec["reasons"] = [*rec.get("reasons", []), *(f"leak: {x}" for x in leaks)]
             if rec.get("status") == "pass":
                 rec["status"] = "fail"
         return self._record(spec, rec, wall, run_dir)
+
+    def _leaks(self, pgid: int, port: Any) -> list[str]:
+        """What the worker ``pgid`` left behind (processes in its group; a process still holding
+        its fake's UDP port), each killed and reaped. A port the kernel has since given to
+        another running worker's fake is not a leak."""
+        leaks = []
+        survivors = [m for m in proc.group_members(pgid) if m.state != "Z"]
+        if survivors:
+            leaks.append(f"processes left running: {[(m.pid, m.cmdline[:60]) for m in survivors]}")
+        proc.kill_group(pgid)
+        proc.reap_group(pgid)
+        if isinstance(port, int):
+            holders: list[int] = []
+            for _ in range(2):  # a socket closes with its process: give the kernel a moment
+                with self._lock:
+                    others = set(self._procs)
+                holders = [p for p in proc.udp_port_owners(port) if proc.pgid_of(p) not in others]
+                if not holders:
+                    break
+                time.sleep(0.2)
+            if holders:
+                leaks.append(f"UDP port {port} still bound by {holders}")
+                for pid in holders:
+                    proc.kill(pid)
+                    proc.reap(pid)
+        return leaks
 
     def _record(self, spec: RunSpec, rec: dict[str, Any], wall: float, run_dir=None) -> dict:
         rec = {
@@ -1196,10 +1189,6 @@ class SoakRunner:
                 shutil.rmtree(run_dir, ignore_errors=True)
         return rec
 
-    def _kill_group(self, pgid: int) -> None:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(pgid, signal.SIGKILL)
-
     # -- the loop ---------------------------------------------------------------------------------
     def _worker_thread(self, specs: Iterator[RunSpec], deadline: float | None) -> None:
         while not self._stop.is_set():
@@ -1225,8 +1214,16 @@ class SoakRunner:
             os.fsync(f.fileno())
 
     def run(self) -> int:
+        try:
+            return self._run()
+        finally:
+            if self._lock_fd is not None:
+                os.close(self._lock_fd)
+                self._lock_fd = None
+
+    def _run(self) -> int:
         self.prepare()
-        self._subreaper_on = self.o.subreaper and _set_subreaper()
+        self._subreaper_on = self.o.subreaper and proc.set_child_subreaper()
         total = self.o.runs
         pending = (s for s in plan(self.m, self.o.seed, total) if s.run_id not in self.done_ids)
         remaining = None
@@ -1271,11 +1268,11 @@ class SoakRunner:
             with self._lock:
                 pids = list(self._procs)
             for pid in pids:
-                self._kill_group(pid)
+                proc.kill_group(pid)
             for w in workers:
                 w.join(timeout=10)
             if self._subreaper_on and not any(w.is_alive() for w in workers):
-                _reap_orphans()
+                proc.reap_orphans()
         finally:
             for sig, handler in old_handlers.items():
                 signal.signal(sig, handler)
@@ -1292,7 +1289,7 @@ class SoakRunner:
         with contextlib.suppress(OSError):
             shutil.rmtree(self.work)
         if self._subreaper_on:
-            _reap_orphans()
+            proc.reap_orphans()
         end = _proc_status()
         rep = build_report(self.out, self.m, self.o.seed, base, end)
         text = render_report(rep, "markdown")
@@ -1310,7 +1307,7 @@ class SoakRunner:
         man = self._manifest()
         man["elapsed_s"] = round(self.elapsed_before + time.monotonic() - t0, 3)
         with contextlib.suppress(OSError):
-            _write_json(self.manifest_path, man)
+            write_json_atomic(self.manifest_path, man)
 
     def _log_resources(self, n: int, st: dict[str, int]) -> None:
         with contextlib.suppress(OSError), open(self.resources_path, "a") as f:
@@ -1350,10 +1347,71 @@ def _fmt_s(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+# -- the results store --------------------------------------------------------------------------
+
+LOCK_NAME = "soak.lock"
+
+
+def _has_content(out: Path) -> bool:
+    return out.is_dir() and any(p.name != LOCK_NAME for p in out.iterdir())
+
+
+def _lock_holder(fd: int) -> int | None:
+    with contextlib.suppress(OSError, ValueError):
+        return int(os.pread(fd, 32, 0).decode().strip())
+    return None
+
+
+def lock_out(out: Path, wait_s: float = 5.0) -> int:
+    """Take ``out/soak.lock`` (``flock``, exclusive) and write our pid in it; returns the fd.
+    The soak's workers inherit it, so the lock is held until the last of them is gone: a lock
+    whose soak is dead but whose workers are still dying is waited for (``wait_s``), one held
+    by a live soak is refused at once (a one-line error)."""
+    try:
+        fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as e:
+        raise SoakError(f"{out}: cannot create its lock file: {e.strerror}") from None
+    end = time.monotonic() + wait_s
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            break
+        except BlockingIOError:
+            holder = _lock_holder(fd)
+            live = holder is not None and proc.alive(holder)
+            if live or time.monotonic() > end:
+                os.close(fd)
+                who = f"pid {holder}" if live else "the workers of a killed soak"
+                raise SoakError(
+                    f"{out}: in use by another soak ({who}); wait for it to end or use "
+                    "another --out"
+                ) from None
+            time.sleep(0.1)
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def read_records(path: Path, skipped: list[int] | None = None) -> Iterator[dict[str, Any]]:
+    """The records of a results file, one at a time (never all in memory), each run id once
+    (the first). A torn or corrupt line is skipped (its line number appended to ``skipped``);
+    the lines after it are read as usual."""
+    seen: set[str] = set()
+    with open(path, "rb") as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except (ValueError, RecursionError):  # torn, corrupt, not UTF-8
+                rec = None
+            if not isinstance(rec, dict) or not isinstance(rec.get("run_id"), str):
+                if skipped is not None:
+                    skipped.append(n)
+                continue
+            if rec["run_id"] not in seen:
+                seen.add(rec["run_id"])
+                yield rec
 
 
 # ==============================================================================================
@@ -1361,15 +1419,6 @@ def _write_json(path: Path, data: Any) -> None:
 # ==============================================================================================
 
 _DIST = ("xt_fault_max_m", "xt_after_max_m", "recover_s", "final_error_m")
-
-
-def iter_results(path: Path) -> Iterator[dict[str, Any]]:
-    """The complete records of a results file, one at a time (never all in memory)."""
-    with open(path, "rb") as f:
-        for line in f:
-            if line.endswith(b"\n"):
-                with contextlib.suppress(json.JSONDecodeError):
-                    yield json.loads(line)
 
 
 def _dist(values: list[float]) -> dict[str, float | None]:
@@ -1405,7 +1454,8 @@ def build_report(
     cpu: list[float] = []
     rss: list[float] = []
     by_kind: dict[str, dict[str, list[float]]] = {}
-    for r in iter_results(out / "results.jsonl"):
+    skipped: list[int] = []
+    for r in read_records(out / "results.jsonl", skipped):
         c = cells.setdefault(
             r["cell"],
             {"key": r["cell_key"], "fault": r["fault"], "runs": 0, "passed": 0,
@@ -1521,6 +1571,7 @@ def build_report(
         "resources": resources,
         "worker": {"wall_s": _dist(walls), "cpu_s": _dist(cpu), "peak_rss_kb": _dist(rss)},
         "criteria": m.criteria.to_dict(),
+        "unreadable_lines": skipped,
     }
 
 
@@ -1546,6 +1597,12 @@ def render_report(rep: dict[str, Any], fmt: str = "text") -> str:
         f"{t['leaks']} with leaks, {t.get('starvation_reflown', 0)} flown again after harness "
         f"starvation, wall {_fmt_s(el or math.nan)}{rate}; records in {rep['out']}"
     )
+    if rep.get("unreadable_lines"):
+        bad = rep["unreadable_lines"]
+        lines.append(
+            f"results.jsonl: {len(bad)} unreadable line(s) skipped (line "
+            f"{', '.join(map(str, bad[:5]))}{' ...' if len(bad) > 5 else ''})"
+        )
     lines.append("")
     head = ["cell", "runs", "pass", "xt fault p50/p95/max", "xt after p50/p95/max",
             "recover s p50/p95/max", "final err p50/max", "failsafes"]  # fmt: skip

@@ -7,6 +7,7 @@ The big campaign is ``@pytest.mark.soak`` (deselected by default; ``pytest -m so
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -45,10 +46,19 @@ def _soak(*args: str, **kw) -> subprocess.Popen:
 
 
 def _results(out: Path) -> list[dict]:
+    """Every readable record, in file order (duplicates kept: the tests count them)."""
     path = out / "results.jsonl"
     if not path.exists():
         return []
-    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+    recs = []
+    for x in path.read_bytes().splitlines():
+        try:
+            rec = json.loads(x)
+        except ValueError:
+            continue
+        if isinstance(rec, dict):
+            recs.append(rec)
+    return recs
 
 
 def _processes_mentioning(text: str) -> list[str]:
@@ -64,6 +74,35 @@ def _processes_mentioning(text: str) -> list[str]:
             continue
         if text in cmd and state != "Z":
             found.append(cmd)
+    return found
+
+
+def _stat(pid: int) -> list[str] | None:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
+def _alive(pid: int) -> bool:
+    st = _stat(pid)
+    return st is not None and st[0] != "Z"
+
+
+def _descendants(root: int) -> dict[int, str]:
+    """Live descendants of ``root``: pid -> command line."""
+    parent = {}
+    for d in os.listdir("/proc"):
+        st = _stat(int(d)) if d.isdigit() else None
+        if st and st[0] != "Z":
+            parent[int(d)] = int(st[1])
+    found: dict[int, str] = {}
+    frontier = {root}
+    while frontier:
+        frontier = {pid for pid, pp in parent.items() if pp in frontier and pid not in found}
+        for pid in frontier:
+            with contextlib.suppress(OSError):
+                found[pid] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     return found
 
 
@@ -83,8 +122,9 @@ def test_ci_soak_20_missions_2_workers(tmp_path):
     for r in res:
         if r.get("starvation_retries"):
             assert r["first_attempt"]["reasons"][0].startswith("harness: offboard setpoints")
-    # Every mission flew its own fake autopilot on its own port, and left nothing behind.
-    assert len({r["fake_port"] for r in res}) == 20
+    # Every mission flew its own fake autopilot (on whatever port the kernel gave it: it may
+    # give a freed port again) and left nothing behind.
+    assert all(isinstance(r["fake_port"], int) and r["fake_port"] > 0 for r in res)
     assert not any(r.get("leaks") for r in res)
     assert _processes_mentioning(str(out)) == []
     # Progress went to stderr as runs finished; the report to stdout and report.md; plots.
@@ -148,14 +188,17 @@ def test_interrupted_soak_resumes_without_redoing_or_losing_runs(tmp_path):
     done = _results(out)
     assert 3 <= len(done) < 8
     assert _processes_mentioning(str(out)) == [], "workers or fake autopilots left running"
-    # A kill while a line was being written leaves a torn tail: it must be cut, not trusted.
+    # A kill while a line was being written leaves a torn tail: it is skipped (not trusted),
+    # reported, and closed with a newline so the next record starts on its own line.
+    torn = b'{"run_id": "r000007", "status": "pa'
     with open(out / "results.jsonl", "ab") as f:
-        f.write(b'{"run_id": "r000007", "status": "pa')
+        f.write(torn)
     p2 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume")
     stdout, stderr = p2.communicate(timeout=300)
     assert p2.returncode in (0, 1), stderr[-2000:]
+    assert "skipped 1 unreadable line(s)" in stderr
     after = (out / "results.jsonl").read_bytes()
-    assert after.startswith(first), "a finished run was lost or rewritten"
+    assert after.startswith(first + torn + b"\n"), "a finished run was lost or rewritten"
     res = _results(out)
     ids = [r["run_id"] for r in res]
     assert sorted(ids) == [f"r{k:06d}" for k in range(8)], ids  # each run exactly once
@@ -169,6 +212,105 @@ def test_interrupted_soak_resumes_without_redoing_or_losing_runs(tmp_path):
     p4 = _soak(str(matrix), "--out", str(out), "--seed", "6", "--resume")
     _, err4 = p4.communicate(timeout=60)
     assert p4.returncode == 2 and "--seed 5" in err4
+
+
+def _wait_for(cond, what: str, p: subprocess.Popen | None = None, timeout: float = 120.0):
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if p is not None:
+            assert p.poll() is None, p.communicate()[1][-2000:]
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+def test_sigkilled_soak_leaves_nothing_flying_and_resumes_each_run_once(tmp_path):
+    """SIGKILL of the soak process: its workers and their fake autopilots die with it (no
+    orphan re-parented to init keeps flying), and --resume flies every run id exactly once."""
+    matrix = tmp_path / "small.toml"
+    matrix.write_text(SMALL)
+    out = tmp_path / "out"
+    p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--quiet")
+    try:
+        _wait_for(lambda: len(_results(out)) >= 2, "2 results", p)
+        # Just after a result: a worker has started its next mission, which has seconds to go.
+        n = len(_results(out))
+        _wait_for(lambda: len(_results(out)) > n, "another result", p)
+        _wait_for(lambda: len(_descendants(p.pid)) >= 2, "a worker and its fake", p)
+        flying = _descendants(p.pid)
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    done = _results(out)
+    assert 2 <= len(done) < 8
+    # Death signals are delivered at once; a fake gets 2 s for its SIGTERM shutdown.
+    with contextlib.suppress(AssertionError):
+        _wait_for(lambda: not any(map(_alive, flying)), "orphans to die", timeout=2)
+    left = [(pid, cmd) for pid, cmd in flying.items() if _alive(pid)]
+    assert left == [], "workers or fake autopilots left flying"
+    assert _processes_mentioning(str(out)) == []
+    p2 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume", "--quiet")
+    _, stderr = p2.communicate(timeout=300)
+    assert p2.returncode in (0, 1), stderr[-2000:]
+    ids = [r["run_id"] for r in _results(out)]
+    assert sorted(ids) == [f"r{k:06d}" for k in range(8)], ids  # each run exactly once
+    assert _processes_mentioning(str(out)) == []
+
+
+def test_a_second_soak_on_the_same_out_is_refused_in_one_line(tmp_path):
+    """While a soak runs on --out DIR, another soak on DIR (fresh or --resume) gets one line
+    and exit 2, and the first one's records are untouched by it."""
+    matrix = tmp_path / "small.toml"
+    matrix.write_text(SMALL)
+    out = tmp_path / "out"
+    p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--runs", "3", "--quiet")
+    try:
+        _wait_for(lambda: (out / "soak.json").exists(), "the first soak to start", p)
+        for extra in ([], ["--resume"]):
+            p2 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--quiet", *extra)
+            _, err = p2.communicate(timeout=60)
+            lines = err.strip().splitlines()
+            assert p2.returncode == 2, err[-2000:]
+            assert len(lines) == 1 and "in use by another soak" in lines[0], err
+            assert f"pid {p.pid}" in lines[0]
+        _, err1 = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode in (0, 1), err1[-2000:]
+    ids = [r["run_id"] for r in _results(out)]
+    assert sorted(ids) == ["r000000", "r000001", "r000002"], ids
+
+
+def test_a_corrupt_line_in_the_middle_is_skipped_not_truncating(tmp_path):
+    """A corrupt line in the middle of results.jsonl is skipped and reported; the records
+    after it still count (nothing is flown again, nothing deleted)."""
+    matrix = tmp_path / "small.toml"
+    matrix.write_text(SMALL)
+    m = load_matrix(matrix)
+    out = tmp_path / "out"
+    out.mkdir()
+    manifest = {"version": 1, "matrix_digest": m.digest, "seed": 5, "runs": 4,
+                "duration_s": None, "elapsed_s": 1.0}  # fmt: skip
+    (out / "soak.json").write_text(json.dumps(manifest))
+    lines = []
+    for spec in plan(m, 5, 4):
+        rec = {"run_id": spec.run_id, "k": spec.k, "seed": spec.seed, **spec.cell.to_dict(),
+               "status": "pass", "reasons": [], "metrics": {}}  # fmt: skip
+        lines.append(json.dumps(rec).encode() + b"\n")
+    lines.insert(2, b'{"run_id": "r000002", "stat\xff\n')  # torn by a crash, then appended
+    data = b"".join(lines)
+    (out / "results.jsonl").write_bytes(data)
+    p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume")
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr[-2000:]
+    assert (out / "results.jsonl").read_bytes() == data  # not truncated, nothing re-flown
+    assert "skipped 1 unreadable line(s) (line 3)" in stderr
+    assert "Soak small: 4/4 passed" in stdout
+    assert "1 unreadable line(s) skipped (line 3)" in stdout
 
 
 # -- bad inputs ----------------------------------------------------------------------------------
