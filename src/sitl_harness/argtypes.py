@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from collections.abc import Callable
 
 from fake_autopilot import simspeed
@@ -106,3 +107,34 @@ def wind(text: str) -> tuple[float, float, float]:
     if not 0.0 <= gust <= 10.0:
         raise argparse.ArgumentTypeError(f"gust must be in [0, 10] m/s, got {gust:g}")
     return vn, ve, gust
+
+
+def count(what: str, hi: int) -> Callable[[str], int]:
+    """An argparse type: an integer in [1, ``hi``]; ``what`` names it in the error."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        if not 1 <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be in [1, {hi}], got {v}")
+        return v
+
+    return parse
+
+
+def duration(text: str) -> float:
+    """``2h``, ``90m``, ``45s``, ``1h30m``, or plain seconds; in (0, 30 days]."""
+    s = text.strip().lower()
+    if re.fullmatch(r"\d+(\.\d+)?", s):
+        v = float(s)
+    else:
+        m = re.fullmatch(r"(?:(\d+(?:\.\d+)?)h)?(?:(\d+(?:\.\d+)?)m)?(?:(\d+(?:\.\d+)?)s)?", s)
+        if not s or not m or not any(m.groups()):
+            raise argparse.ArgumentTypeError(f"bad duration {text!r} (e.g. 2h, 90m, 1h30m, 600)")
+        h, mi, se = (float(x) if x else 0.0 for x in m.groups())
+        v = h * 3600 + mi * 60 + se
+    if not 0 < v <= 30 * 86400:
+        raise argparse.ArgumentTypeError(f"duration {text!r} must be > 0 and at most 30 days")
+    return v

@@ -310,6 +310,9 @@ def _f(lo: float | None = None, hi: float | None = None, **kw: Any) -> _Key:
     return _Key("float", lo=lo, hi=hi, **kw)
 
 
+Key = _Key  # public for other schemas (the soak matrix)
+
+
 _POS = {"lo": 0.0, "lo_open": True}
 _NONNEG = {"lo": 0.0}
 
@@ -377,6 +380,11 @@ def _type_name(v: Any) -> str:
     return type(v).__name__
 
 
+def check_value(label: str, key: str, spec: _Key, value: Any) -> Any:
+    """One value against its schema entry; ``ScenarioError`` naming ``label: key`` if bad."""
+    return _check(label, key, spec, value)
+
+
 def _check(label: str, key: str, spec: _Key, value: Any) -> Any:
     def err(problem: str) -> ScenarioError:
         return ScenarioError(f"{label}: {key}: {problem}")
@@ -426,6 +434,15 @@ def _table(label: str, raw: Mapping[str, Any], section: str) -> dict[str, Any]:
         if section in _REQUIRED_SECTIONS:
             raise ScenarioError(f"{label}: {section}: missing required section [{section}]")
         tbl = {}
+    return check_table(label, section, tbl, spec)
+
+
+def check_table(
+    label: str, section: str, tbl: Any, spec: Mapping[str, Key | None]
+) -> dict[str, Any]:
+    """Validate table ``section`` against ``spec`` (a table, no unknown keys, required keys,
+    types, ranges); the values that are present. A ``None`` entry: any value, the caller
+    checks it. Public: the soak matrix uses this schema."""
     if not isinstance(tbl, dict):
         raise ScenarioError(f"{label}: {section}: expected a table, got {_type_name(tbl)}")
     for key in tbl:
@@ -434,10 +451,11 @@ def _table(label: str, raw: Mapping[str, Any], section: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, kspec in spec.items():
         if key not in tbl:
-            if kspec.required:
+            if kspec is not None and kspec.required:
                 raise ScenarioError(f"{label}: {section}.{key}: missing required key")
             continue
-        out[key] = _check(label, f"{section}.{key}", kspec, tbl[key])
+        val = tbl[key]
+        out[key] = val if kspec is None else _check(label, f"{section}.{key}", kspec, val)
     return out
 
 

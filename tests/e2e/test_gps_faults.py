@@ -26,7 +26,7 @@ from sitl_harness.drone import Drone
 from sitl_harness.geo import GeoPoint, TrackFrame
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.scenario import load_scenario, resolve_scenario
-from sitl_harness.soak import Cell, Criteria, Onset, judge
+from sitl_harness.soak import Cell, Criteria, Onset, judge, outcome_of
 
 pytestmark = pytest.mark.sitl
 
@@ -449,7 +449,7 @@ async def _fly_judged(sc, tmp_path: Path, speed: float = SPEED):
     trig = next(k for k in ("at_along_fraction", "at_stage", "at_s") if getattr(f, k) is not None)
     label = {"at_along_fraction": "along", "at_stage": "stage", "at_s": "at"}[trig]
     cell = Cell(0, "line", f.kind, Onset(label, getattr(f, trig)), f.duration_s, (0.0, 0.0), None)
-    return out, judge(sc, cell, out, None, Criteria())
+    return out, judge(outcome_of(sc, out, None), cell, Criteria())
 
 
 async def test_continue_policy_5s_dropout_mid_track_resumes_and_ends_at_a2(tmp_path):

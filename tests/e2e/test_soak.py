@@ -331,7 +331,7 @@ def _bad_matrix(tmp_path: Path, text: str) -> str:
          "matrix.foo: unknown key"),
         (["@bad:[matrix]\nscenario=['no_such_scenario']"], "unknown scenario"),
         (["@bad:[matrix]\nscenario=['soak/lines/line40_velocity']\nfault=['warp']"],
-         "unknown kind 'warp'"),
+         "matrix.fault[0]: must be one of 'none'"),
         (["@bad:[matrix]\nscenario=['soak/lines/line40_velocity']\nonset=['along:2']"],
          "out of range"),
         (["@bad:[matrix]\nscenario=['soak/lines/line40_velocity']\nfault=['jump']\n"

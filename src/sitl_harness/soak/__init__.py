@@ -1,0 +1,59 @@
+"""Soak campaigns: hundreds of seeded missions across a matrix of GPS-dropout cases, in
+parallel, resumable, with a report of what held and what broke (``docs/gps-faults.md``).
+
+``sitl-harness soak MATRIX_FILE [--runs N | --duration 2h] [--workers W] [--seed S] [--out DIR]
+[--resume]`` (also ``python -m sitl_harness.soak``). One job a module:
+
+* ``matrix``: the matrix file and its schema (scenario x fault kind x onset x duration x wind
+  x GPS-loss policy cells, ``[soak]`` settings, ``Criteria``);
+* ``plan``: run ``k`` flies cell ``order[k % n]`` with seed ``S + k // n`` (lazy);
+* ``mission``: the mission task, flown in a worker process of its own (the only module that
+  loads MAVSDK); ``outcome``: what a flight left behind; ``judge``: outcome -> verdict (pure);
+* ``supervisor``: worker processes isolated (own session, wall timeout = *hang*, leaked
+  processes or ports = *leak*), on ``fake_autopilot.proc``;
+* ``store``: ``results.jsonl`` (appended, fsynced; torn lines skipped, each run id once),
+  ``soak.json``, the exclusive ``--out`` lock (held by the workers too);
+* ``campaign``: the soak loop, progress and resources; ``campaign_report``: its report;
+* ``command``: the command line (``add_soak_parser`` for ``sitl-harness``, ``main``).
+"""
+
+from __future__ import annotations
+
+from ..argtypes import duration as parse_duration
+from .campaign import SoakOptions, SoakRunner
+from .campaign_report import build_report, render_report, write_plots
+from .command import add_soak_parser, main, run_soak_command
+from .judge import judge
+from .matrix import Cell, Criteria, Matrix, Onset, SoakError, cell_scenario, load_matrix
+from .outcome import FlightOutcome, outcome_of, read_truth
+from .plan import RunSpec, plan, run_spec
+from .store import ResultsStore, lock_out, read_records
+
+__all__ = [
+    "Cell",
+    "Criteria",
+    "FlightOutcome",
+    "Matrix",
+    "Onset",
+    "ResultsStore",
+    "RunSpec",
+    "SoakError",
+    "SoakOptions",
+    "SoakRunner",
+    "add_soak_parser",
+    "build_report",
+    "cell_scenario",
+    "judge",
+    "load_matrix",
+    "lock_out",
+    "main",
+    "outcome_of",
+    "parse_duration",
+    "plan",
+    "read_records",
+    "read_truth",
+    "render_report",
+    "run_soak_command",
+    "run_spec",
+    "write_plots",
+]

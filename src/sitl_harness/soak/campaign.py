@@ -1,0 +1,386 @@
+"""The soak campaign: the plan's runs flown W at a time (each by the supervisor, in its own
+worker process), each result appended to ``results.jsonl`` as it arrives, a progress line on
+stderr, the soak process's own resources logged, and at the end the campaign report.
+
+Interrupted (SIGINT, SIGTERM) it kills its workers and says how to ``--resume``; killed
+(SIGKILL) its workers die with it (their death signal) and the ``--out`` lock is held until
+the last of them is gone, so a ``--resume`` never flies beside them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import queue
+import shutil
+import signal
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .campaign_report import build_report, fmt_s, render_report, write_plots
+from .matrix import Matrix, SoakError
+from .plan import RunSpec, payload, plan
+from .store import LOCK_NAME, RESOURCES_NAME, ResultsStore, has_content, lock_out
+from .supervisor import WORKER_BOOT, Supervisor, proc_status
+
+PROG = "sitl-harness soak"
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM during a soak."""
+
+
+@dataclass
+class SoakOptions:
+    """What to fly and how (the command line's choices)."""
+
+    matrix: Matrix
+    out: Path
+    seed: int = 0
+    runs: int | None = None  # None and duration None: the full matrix
+    duration_s: float | None = None
+    workers: int = 2
+    resume: bool = False
+    keep_failures: int = 20
+    quiet: bool = False
+    fmt: str = "text"
+    subreaper: bool = True
+    keep_all: bool = False  # keep every run's records where it was flown (--replay)
+    work: Path | None = None  # where runs are flown (default OUT/work)
+
+
+class SoakRunner:
+    """Runs a soak (see the module docstring); ``run()`` returns the exit code."""
+
+    def __init__(self, opts: SoakOptions) -> None:
+        self.o = opts
+        self.m = opts.matrix
+        self.out = opts.out
+        self.store = ResultsStore(self.out)
+        self.results_path = self.store.results_path
+        self.manifest_path = self.store.manifest_path
+        self.resources_path = self.out / RESOURCES_NAME
+        self.work = opts.work or self.out / "work"
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.supervisor = Supervisor()
+        self._results: queue.Queue[dict[str, Any]] = queue.Queue()
+        self.done_ids: set[str] = set()
+        self.passed = self.failed = self.crashed = self.hung = 0
+        self.kept_failures = 0
+        self.session_done = 0
+        self.elapsed_before = 0.0
+        self._lock_fd: int | None = None
+
+    # -- setup ------------------------------------------------------------------------------------
+    def _manifest(self) -> dict[str, Any]:
+        return {
+            "version": 1,
+            "matrix": str(self.m.path),
+            "matrix_name": self.m.name,
+            "matrix_digest": self.m.digest,
+            "seed": self.o.seed,
+            "runs": self.o.runs,
+            "duration_s": self.o.duration_s,
+            "cells": len(self.m.cells),
+            "sim_speed": self.m.sim_speed,
+            "elapsed_s": 0.0,
+        }
+
+    def prepare(self) -> None:
+        """Take the output directory (new, or a resume of the same soak) under an exclusive
+        lock; read what is done."""
+        if self.o.resume:
+            if not self.manifest_path.is_file():
+                raise SoakError(f"{self.out}: nothing to resume (no soak.json); drop --resume")
+            self._take_lock()
+            old = self.store.read_manifest()
+            if old.get("matrix_digest") != self.m.digest:
+                raise SoakError(
+                    f"{self.out}: was a soak of another matrix (or the file changed); "
+                    "resume with the same matrix file, or use another --out"
+                )
+            if old.get("seed") != self.o.seed:
+                raise SoakError(
+                    f"{self.out}: was run with --seed {old.get('seed')}, not {self.o.seed}"
+                )
+            if self.o.runs is None and self.o.duration_s is None:
+                self.o.runs, self.o.duration_s = old.get("runs"), old.get("duration_s")
+            self.elapsed_before = float(old.get("elapsed_s", 0.0))
+            self._load_results()
+        else:
+            if has_content(self.out):
+                if (self.out / LOCK_NAME).exists():
+                    os.close(lock_out(self.out))  # in use: says so; else: not empty
+                raise SoakError(
+                    f"{self.out}: exists and is not empty; use --resume or another --out"
+                )
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._take_lock()
+            if has_content(self.out):  # another soak took it between the check and the lock
+                raise SoakError(
+                    f"{self.out}: exists and is not empty; use --resume or another --out"
+                )
+        if self.o.runs is None and self.o.duration_s is None:
+            self.o.runs = self.m.full_runs
+        man = self._manifest()
+        man["elapsed_s"] = self.elapsed_before
+        self.store.write_manifest(man)
+        self.work.mkdir(exist_ok=True)
+
+    def _take_lock(self) -> None:
+        self._lock_fd = lock_out(self.out)
+        # The workers inherit the lock: it is held until the last of them is gone.
+        self.supervisor.pass_fds = (self._lock_fd,)
+
+    def _load_results(self) -> None:
+        """Read finished runs. A torn or corrupt line is skipped and reported, never a reason
+        to drop the lines after it; a torn last line is closed with a newline so the next
+        record starts on a line of its own. A run id seen twice counts once."""
+        skipped: list[int] = []
+        for rec in self.store.records(skipped):
+            self._count(rec)
+        if skipped:
+            where = ", ".join(str(x) for x in skipped[:5]) + (" ..." if len(skipped) > 5 else "")
+            print(
+                f"{PROG}: warning: {self.results_path}: skipped {len(skipped)} unreadable "
+                f"line(s) (line {where}); those runs are flown again",
+                file=sys.stderr,
+            )
+        self.store.close_torn_tail()
+
+    def _count(self, rec: dict[str, Any]) -> None:
+        self.done_ids.add(rec["run_id"])
+        st = rec.get("status")
+        if st == "pass":
+            self.passed += 1
+        elif st == "hang":
+            self.hung += 1
+        elif st == "crash":
+            self.crashed += 1
+        else:
+            self.failed += 1
+
+    # -- one run ----------------------------------------------------------------------------------
+    def fly(self, spec: RunSpec) -> dict[str, Any]:
+        """Fly a run; a run lost to harness starvation (the setpoints stopped with no link
+        fault: the machine, not the system under test) is flown again, up to
+        ``starvation_retries`` times, and says so (``starvation_retries``, ``first_attempt``)."""
+        rec = self._fly_once(spec)
+        tries = 0
+        first = None
+        while (
+            rec.get("status") == "fail"
+            and (rec.get("metrics") or {}).get("setpoint_starvation")
+            and tries < self.m.starvation_retries
+            and not self._stop.is_set()
+        ):
+            tries += 1
+            keys = ("reasons", "outcome", "achieved_speed", "records")
+            first = first or {k: rec.get(k) for k in keys}
+            rec = self._fly_once(spec)
+        if tries:
+            rec["starvation_retries"] = tries
+            rec["first_attempt"] = first
+        return rec
+
+    def _fly_once(self, spec: RunSpec) -> dict[str, Any]:
+        # A fresh directory of its own per attempt: never one an earlier attempt (or a killed
+        # soak's dying worker) may still write into.
+        run_dir = Path(tempfile.mkdtemp(prefix=f"{spec.run_id}-", dir=self.work))
+        stdin = json.dumps(payload(self.m, spec, run_dir)).encode()
+        argv = [sys.executable, "-c", WORKER_BOOT, str(os.getpid()), str(run_dir)]
+        try:
+            fin = self.supervisor.run(argv, stdin, self.m.run_timeout_s)
+        except OSError as e:
+            return self._record(spec, {"status": "crash", "reasons": [f"cannot start: {e}"]}, 0)
+        rec = fin.result()
+        if fin.hung:
+            rec = {**rec, "status": "hang"}
+            rec["reasons"] = [f"no result within the {self.m.run_timeout_s:g} s wall timeout"]
+        elif not rec:
+            why = f"worker exited {fin.returncode} without a result: {fin.stderr_tail[-300:]}"
+            rec = {"status": "crash", "reasons": [why]}
+        leaks = self.supervisor.leaks(fin.pid, rec.get("fake_port"))
+        if leaks and not fin.hung:
+            rec["leaks"] = leaks
+            rec["reasons"] = [*rec.get("reasons", []), *(f"leak: {x}" for x in leaks)]
+            if rec.get("status") == "pass":
+                rec["status"] = "fail"
+        return self._record(spec, rec, fin.wall_s, run_dir)
+
+    def _record(self, spec: RunSpec, rec: dict[str, Any], wall: float, run_dir=None) -> dict:
+        rec = {
+            "run_id": spec.run_id,
+            "k": spec.k,
+            "rep": spec.rep,
+            "seed": spec.seed,
+            **spec.cell.to_dict(),
+            **{k: v for k, v in rec.items() if k != "run_id"},
+            "worker_wall_s": round(wall, 3),
+            "finished_unix": round(time.time(), 3),
+        }
+        if run_dir is not None and self.o.keep_all:
+            rec["records"] = str(run_dir)
+        elif run_dir is not None and run_dir.exists():
+            failed = rec.get("status") != "pass"
+            with self._lock:
+                keep = failed and self.kept_failures < self.o.keep_failures
+                self.kept_failures += keep
+            if keep:
+                dest = self.out / "failures" / spec.run_id
+                dest.parent.mkdir(exist_ok=True)
+                shutil.rmtree(dest, ignore_errors=True)
+                shutil.move(str(run_dir), dest)
+                rec["records"] = str(dest)
+            else:
+                shutil.rmtree(run_dir, ignore_errors=True)
+        return rec
+
+    # -- the loop ---------------------------------------------------------------------------------
+    def _worker_thread(self, specs: Iterator[RunSpec], deadline: float | None) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                if deadline is not None and time.monotonic() >= deadline:
+                    return
+                spec = next(specs, None)
+            if spec is None:
+                return
+            try:
+                rec = self.fly(spec)
+            except Exception as e:  # the soak machinery itself: record, keep going
+                rec = self._record(spec, {"status": "crash", "reasons": [f"soak: {e!r}"]}, 0.0)
+            if self._stop.is_set():
+                return  # interrupted mid-run: not a result; it is flown again on resume
+            self._results.put(rec)
+
+    def run(self) -> int:
+        try:
+            return self._run()
+        finally:
+            if self._lock_fd is not None:
+                os.close(self._lock_fd)
+                self._lock_fd = None
+
+    def _run(self) -> int:
+        self.prepare()
+        if self.o.subreaper:
+            self.supervisor.become_subreaper()
+        total = self.o.runs
+        pending = (s for s in plan(self.m, self.o.seed, total) if s.run_id not in self.done_ids)
+        remaining = None
+        if self.o.duration_s is not None:
+            remaining = max(0.0, self.o.duration_s - self.elapsed_before)
+        t0 = time.monotonic()
+        deadline = t0 + remaining if remaining is not None else None
+        base = proc_status()
+        self._log_resources(0, base)
+        workers = [
+            threading.Thread(target=self._worker_thread, args=(pending, deadline), daemon=True)
+            for _ in range(max(1, self.o.workers))
+        ]
+        # Both stop the soak the same way, also when it was started with SIGINT ignored (a
+        # background job of a non-interactive shell): an explicit kill -INT still stops it.
+        old_handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+        def _on_term(signum: int, frame: Any) -> None:
+            raise Interrupted()
+
+        for sig in old_handlers:
+            signal.signal(sig, _on_term)
+        interrupted = False
+        try:
+            for w in workers:
+                w.start()
+            while any(w.is_alive() for w in workers) or not self._results.empty():
+                try:
+                    rec = self._results.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                self.store.append(rec)
+                self._count(rec)
+                self.session_done += 1
+                self._log_resources(self.session_done, proc_status())
+                self._progress(t0, total, deadline)
+                if self.session_done % 10 == 0:
+                    self._save_elapsed(t0)
+        except (KeyboardInterrupt, Interrupted):
+            interrupted = True
+            self._stop.set()
+            self.supervisor.kill_all()
+            for w in workers:
+                w.join(timeout=10)
+            if not any(w.is_alive() for w in workers):
+                self.supervisor.reap_orphans()
+        finally:
+            for sig, handler in old_handlers.items():
+                signal.signal(sig, handler)
+            self._save_elapsed(t0)
+        if not self.o.quiet:
+            sys.stderr.write("\n" if sys.stderr.isatty() else "")
+        if interrupted:
+            print(
+                f"{PROG}: interrupted after {len(self.done_ids)} finished runs (all saved in "
+                f"{self.results_path}); continue with --resume --out {self.out}",
+                file=sys.stderr,
+            )
+            return EXIT_INTERRUPTED
+        with contextlib.suppress(OSError):
+            shutil.rmtree(self.work)
+        self.supervisor.reap_orphans()
+        end = proc_status()
+        rep = build_report(self.out, self.m, self.o.seed, base, end)
+        text = render_report(rep, "markdown")
+        (self.out / "report.md").write_text(text)
+        try:
+            write_plots(rep, self.out / "plots")
+        except Exception as e:  # the report stands without its pictures
+            print(f"{PROG}: warning: plots not written: {e}", file=sys.stderr)
+        self._log_resources(-1, proc_status())  # after the report and plots (runs = -1)
+        if not self.o.quiet:
+            print(render_report(rep, self.o.fmt))
+        return EXIT_OK if rep["totals"]["failed_runs"] == 0 else EXIT_FAILED
+
+    def _save_elapsed(self, t0: float) -> None:
+        man = self._manifest()
+        man["elapsed_s"] = round(self.elapsed_before + time.monotonic() - t0, 3)
+        with contextlib.suppress(OSError):
+            self.store.write_manifest(man)
+
+    def _log_resources(self, n: int, st: dict[str, int]) -> None:
+        with contextlib.suppress(OSError), open(self.resources_path, "a") as f:
+            f.write(json.dumps({"runs": n, "t": round(time.time(), 3), **st}) + "\n")
+
+    def _progress(self, t0: float, total: int | None, deadline: float | None) -> None:
+        if self.o.quiet:
+            return
+        done = len(self.done_ids)
+        ok = self.passed
+        elapsed = time.monotonic() - t0
+        rate = self.session_done / elapsed * 3600 if elapsed > 0 else 0.0
+        running = self.supervisor.running
+        if total is not None:
+            left = total - done
+            eta = left / (self.session_done / elapsed) if self.session_done else math.nan
+            head = f"{done}/{total} done"
+        else:
+            eta = max(0.0, deadline - time.monotonic()) if deadline else math.nan
+            head = f"{done} done"
+        line = (
+            f"[soak] {head}, pass {ok / done:.0%} ({ok}), crash {self.crashed}, "
+            f"hang {self.hung}, {running} running, {rate:.0f}/h, ETA {fmt_s(eta)}"
+        )
+        if sys.stderr.isatty():
+            sys.stderr.write("\r" + line.ljust(100))
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()

@@ -1,0 +1,165 @@
+"""The process supervisor: each mission's worker runs as its own process in its own session,
+with a wall-clock timeout (then its whole process group is killed: a *hang*); after it exits,
+its group must be empty and its fake's UDP port held by nobody (else a *leak*, killed and
+reaped). The soak process is a child subreaper, so nothing a worker leaves behind escapes it.
+Process mechanics come from ``fake_autopilot.proc`` (shared with the fake's launcher).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fake_autopilot import proc
+
+WORKER_BOOT = "import sys; from sitl_harness.soak.mission import main; sys.exit(main())"
+"""``python -c WORKER_BOOT SOAK_PID RUN_DIR``: one mission (``soak.mission``)."""
+RESULT_PREFIX = "SOAK-RESULT "
+"""The worker's one line of result on stdout: this prefix, then JSON."""
+
+
+def proc_status() -> dict[str, int]:
+    """This process's RSS and peak RSS (kB), threads, open fds and sockets (Linux /proc)."""
+    out = {"rss_kb": 0, "hwm_kb": 0, "threads": 0, "fds": 0, "sockets": 0}
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                out["rss_kb"] = int(line.split()[1])
+            elif line.startswith("VmHWM:"):
+                out["hwm_kb"] = int(line.split()[1])
+            elif line.startswith("Threads:"):
+                out["threads"] = int(line.split()[1])
+    with contextlib.suppress(OSError):
+        fds = os.listdir("/proc/self/fd")
+        out["fds"] = len(fds)
+        socks = 0
+        for fd in fds:
+            with contextlib.suppress(OSError):
+                socks += os.readlink(f"/proc/self/fd/{fd}").startswith("socket:")
+        out["sockets"] = socks
+    return out
+
+
+@dataclass(frozen=True)
+class Finished:
+    """How a supervised process ended."""
+
+    pid: int  # also its process group
+    stdout: bytes
+    stderr_tail: str  # its last lines of stderr
+    returncode: int | None
+    hung: bool  # killed at the wall timeout
+    wall_s: float
+
+    def result(self) -> dict[str, Any]:
+        """The last ``SOAK-RESULT`` record printed, or ``{}``."""
+        rec: dict[str, Any] = {}
+        for line in self.stdout.decode(errors="replace").splitlines():
+            if line.startswith(RESULT_PREFIX):
+                with contextlib.suppress(ValueError):
+                    got = json.loads(line[len(RESULT_PREFIX) :])
+                    rec = got if isinstance(got, dict) else rec
+        return rec
+
+
+class Supervisor:
+    """Runs processes isolated and checks what they leave behind (thread-safe)."""
+
+    def __init__(self, pass_fds: Sequence[int] = ()) -> None:
+        self.pass_fds = tuple(pass_fds)
+        self._lock = threading.Lock()
+        self._running: dict[int, subprocess.Popen] = {}
+        self.subreaper = False
+
+    def become_subreaper(self) -> bool:
+        self.subreaper = proc.set_child_subreaper()
+        return self.subreaper
+
+    @property
+    def running(self) -> int:
+        with self._lock:
+            return len(self._running)
+
+    def run(self, argv: Sequence[str], stdin: bytes, timeout_s: float) -> Finished:
+        """Start ``argv`` in a new session, feed it ``stdin``, wait (wall) up to ``timeout_s``;
+        at the timeout its whole group is killed. ``OSError`` if it cannot start."""
+        t0 = time.monotonic()
+        with tempfile.TemporaryFile() as err:
+            child = subprocess.Popen(
+                list(argv),
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=err,
+                start_new_session=True,
+                env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                close_fds=True,
+                pass_fds=self.pass_fds,
+            )
+            with self._lock:
+                self._running[child.pid] = child
+            hung = False
+            try:
+                stdout, _ = child.communicate(stdin, timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill_group(child.pid)
+                try:
+                    stdout, _ = child.communicate(timeout=5)
+                except subprocess.TimeoutExpired:  # something outside its group holds stdout
+                    child.kill()
+                    child.wait()
+                    stdout = b""
+                hung = True
+            finally:
+                with self._lock:
+                    self._running.pop(child.pid, None)
+            err.seek(0)
+            tail = err.read().decode(errors="replace").strip().splitlines()[-5:]
+        return Finished(
+            child.pid, stdout, " | ".join(tail), child.returncode, hung, time.monotonic() - t0
+        )
+
+    def leaks(self, pgid: int, port: Any = None) -> list[str]:
+        """What the finished process ``pgid`` left behind: processes in its group, a process
+        still holding UDP ``port``; each killed and reaped. A port the kernel has since given to
+        a process of another running group (another worker's fake) is not a leak."""
+        leaks = []
+        survivors = [m for m in proc.group_members(pgid) if m.state != "Z"]
+        if survivors:
+            leaks.append(f"processes left running: {[(m.pid, m.cmdline[:60]) for m in survivors]}")
+        proc.kill_group(pgid)
+        proc.reap_group(pgid)
+        if isinstance(port, int) and not isinstance(port, bool):
+            holders: list[int] = []
+            for _ in range(2):  # a socket closes with its process: give the kernel a moment
+                with self._lock:
+                    others = set(self._running)
+                holders = [p for p in proc.udp_port_owners(port) if proc.pgid_of(p) not in others]
+                if not holders:
+                    break
+                time.sleep(0.2)
+            if holders:
+                leaks.append(f"UDP port {port} still bound by {holders}")
+                for pid in holders:
+                    proc.kill(pid)
+                    proc.reap(pid)
+        return leaks
+
+    def kill_all(self) -> None:
+        """SIGKILL every running process group (an interrupted soak)."""
+        with self._lock:
+            pids = list(self._running)
+        for pid in pids:
+            proc.kill_group(pid)
+
+    def reap_orphans(self) -> None:
+        if self.subreaper:
+            proc.reap_orphans()
