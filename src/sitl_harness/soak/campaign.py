@@ -20,6 +20,7 @@ import sys
 import tempfile
 import threading
 import time
+import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +30,7 @@ from .campaign_report import build_report, fmt_s, render_report, write_plots
 from .matrix import Matrix, SoakError
 from .plan import RunSpec, payload, plan
 from .store import LOCK_NAME, RESOURCES_NAME, ResultsStore, has_content, lock_out
-from .supervisor import WORKER_BOOT, Supervisor, proc_status
+from .supervisor import Supervisor, fly_attempt, fly_retrying_starved, proc_status
 
 PROG = "sitl-harness soak"
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -56,6 +57,7 @@ class SoakOptions:
     subreaper: bool = True
     keep_all: bool = False  # keep every run's records where it was flown (--replay)
     work: Path | None = None  # where runs are flown (default OUT/work)
+    scheduler: str | None = None  # a Dask scheduler (tcp://HOST:PORT): fly the runs there
 
 
 class SoakRunner:
@@ -80,6 +82,7 @@ class SoakRunner:
         self.session_done = 0
         self.elapsed_before = 0.0
         self._lock_fd: int | None = None
+        self.pool: Any = None  # a DaskPool with --scheduler
 
     # -- setup ------------------------------------------------------------------------------------
     def _manifest(self) -> dict[str, Any]:
@@ -172,53 +175,20 @@ class SoakRunner:
 
     # -- one run ----------------------------------------------------------------------------------
     def fly(self, spec: RunSpec) -> dict[str, Any]:
-        """Fly a run; a run lost to harness starvation (the setpoints stopped with no link
-        fault: the machine, not the system under test) is flown again, up to
-        ``starvation_retries`` times, and says so (``starvation_retries``, ``first_attempt``)."""
-        rec = self._fly_once(spec)
-        tries = 0
-        first = None
-        while (
-            rec.get("status") == "fail"
-            and (rec.get("metrics") or {}).get("setpoint_starvation")
-            and tries < self.m.starvation_retries
-            and not self._stop.is_set()
-        ):
-            tries += 1
-            keys = ("reasons", "outcome", "achieved_speed", "records")
-            first = first or {k: rec.get(k) for k in keys}
-            rec = self._fly_once(spec)
-        if tries:
-            rec["starvation_retries"] = tries
-            rec["first_attempt"] = first
-        return rec
+        """Fly a run here (``fly_retrying_starved`` of ``fly_attempt``); its record."""
+        return fly_retrying_starved(
+            lambda: self._fly_once(spec), self.m.starvation_retries, self._stop.is_set
+        )
 
     def _fly_once(self, spec: RunSpec) -> dict[str, Any]:
         # A fresh directory of its own per attempt: never one an earlier attempt (or a killed
         # soak's dying worker) may still write into.
         run_dir = Path(tempfile.mkdtemp(prefix=f"{spec.run_id}-", dir=self.work))
-        stdin = json.dumps(payload(self.m, spec, run_dir)).encode()
-        argv = [sys.executable, "-c", WORKER_BOOT, str(os.getpid()), str(run_dir)]
-        try:
-            fin = self.supervisor.run(argv, stdin, self.m.run_timeout_s)
-        except OSError as e:
-            return self._record(spec, {"status": "crash", "reasons": [f"cannot start: {e}"]}, 0)
-        rec = fin.result()
-        if fin.hung:
-            rec = {**rec, "status": "hang"}
-            rec["reasons"] = [f"no result within the {self.m.run_timeout_s:g} s wall timeout"]
-        elif not rec:
-            why = f"worker exited {fin.returncode} without a result: {fin.stderr_tail[-300:]}"
-            rec = {"status": "crash", "reasons": [why]}
-        leaks = self.supervisor.leaks(fin.pid, rec.get("fake_port"))
-        if leaks and not fin.hung:
-            rec["leaks"] = leaks
-            rec["reasons"] = [*rec.get("reasons", []), *(f"leak: {x}" for x in leaks)]
-            if rec.get("status") == "pass":
-                rec["status"] = "fail"
-        return self._record(spec, rec, fin.wall_s, run_dir)
+        rec = fly_attempt(self.supervisor, payload(self.m, spec, run_dir), self.m.run_timeout_s)
+        return self._record(spec, rec, run_dir)
 
-    def _record(self, spec: RunSpec, rec: dict[str, Any], wall: float, run_dir=None) -> dict:
+    def _record(self, spec: RunSpec, rec: dict[str, Any], run_dir: Path | None = None) -> dict:
+        """The run's record as stored; its records kept (``failures/RUN_ID``) or deleted."""
         rec = {
             "run_id": spec.run_id,
             "k": spec.k,
@@ -226,7 +196,7 @@ class SoakRunner:
             "seed": spec.seed,
             **spec.cell.to_dict(),
             **{k: v for k, v in rec.items() if k != "run_id"},
-            "worker_wall_s": round(wall, 3),
+            "worker_wall_s": rec.get("worker_wall_s", 0.0),
             "finished_unix": round(time.time(), 3),
         }
         if run_dir is not None and self.o.keep_all:
@@ -258,10 +228,41 @@ class SoakRunner:
             try:
                 rec = self.fly(spec)
             except Exception as e:  # the soak machinery itself: record, keep going
-                rec = self._record(spec, {"status": "crash", "reasons": [f"soak: {e!r}"]}, 0.0)
+                rec = self._record(spec, {"status": "crash", "reasons": [f"soak: {e!r}"]})
             if self._stop.is_set():
                 return  # interrupted mid-run: not a result; it is flown again on resume
             self._results.put(rec)
+
+    def _dask_thread(self, specs: Iterator[RunSpec], deadline: float | None) -> None:
+        from .dask_pool import ARTIFACTS, unpack
+
+        toml: dict[str, bytes] = {}
+
+        def task(spec: RunSpec) -> tuple[tuple[Any, ...], str]:
+            name = spec.cell.scenario
+            if name not in toml:
+                toml[name] = self.m.scenario_paths[name].read_bytes()
+            p = payload(self.m, spec, Path("."))  # the worker gives it a directory of its own
+            args = (p, toml[name], self.m.run_timeout_s, self.m.starvation_retries)
+            return args, f"soak-{spec.run_id}-{uuid.uuid4().hex[:12]}"
+
+        def past() -> bool:
+            return deadline is not None and time.monotonic() >= deadline
+
+        try:
+            for spec, rec in self.pool.results(specs, task, self._stop, past):
+                data = rec.pop(ARTIFACTS, None)
+                run_dir = None
+                if data is not None:
+                    run_dir = Path(tempfile.mkdtemp(prefix=f"{spec.run_id}-", dir=self.work))
+                    try:
+                        unpack(data, run_dir)
+                    except Exception as e:  # the verdict stands without its files
+                        rec.setdefault("reasons", []).append(f"soak: records not unpacked: {e}")
+                self._results.put(self._record(spec, rec, run_dir))
+        except Exception as e:  # the client lost its scheduler: say so, stop
+            if not self._stop.is_set():
+                print(f"{PROG}: error: Dask: {type(e).__name__}: {e}", file=sys.stderr)
 
     def run(self) -> int:
         try:
@@ -272,6 +273,17 @@ class SoakRunner:
                 self._lock_fd = None
 
     def _run(self) -> int:
+        if self.o.scheduler:  # reach it (or fail in one line) before anything is written
+            from .dask_pool import DaskPool
+
+            self.pool = DaskPool(self.o.scheduler)
+        try:
+            return self._campaign()
+        finally:
+            if self.pool is not None:
+                self.pool.close()
+
+    def _campaign(self) -> int:
         self.prepare()
         if self.o.subreaper:
             self.supervisor.become_subreaper()
@@ -284,10 +296,15 @@ class SoakRunner:
         deadline = t0 + remaining if remaining is not None else None
         base = proc_status()
         self._log_resources(0, base)
-        workers = [
-            threading.Thread(target=self._worker_thread, args=(pending, deadline), daemon=True)
-            for _ in range(max(1, self.o.workers))
-        ]
+        if self.pool is not None:
+            workers = [
+                threading.Thread(target=self._dask_thread, args=(pending, deadline), daemon=True)
+            ]
+        else:
+            workers = [
+                threading.Thread(target=self._worker_thread, args=(pending, deadline), daemon=True)
+                for _ in range(max(1, self.o.workers))
+            ]
         # Both stop the soak the same way, also when it was started with SIGINT ignored (a
         # background job of a non-interactive shell): an explicit kill -INT still stops it.
         old_handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -317,6 +334,9 @@ class SoakRunner:
             interrupted = True
             self._stop.set()
             self.supervisor.kill_all()
+            if self.pool is not None:
+                self.pool.close()  # its runs are cancelled; their results would be dropped
+                self.pool = None
             for w in workers:
                 w.join(timeout=10)
             if not any(w.is_alive() for w in workers):
@@ -367,7 +387,8 @@ class SoakRunner:
         ok = self.passed
         elapsed = time.monotonic() - t0
         rate = self.session_done / elapsed * 3600 if elapsed > 0 else 0.0
-        running = self.supervisor.running
+        running = self.supervisor.running if self.pool is None else self.pool.running()
+        workers = f", {self.pool.workers()} workers" if self.pool is not None else ""
         if total is not None:
             left = total - done
             eta = left / (self.session_done / elapsed) if self.session_done else math.nan
@@ -377,7 +398,7 @@ class SoakRunner:
             head = f"{done} done"
         line = (
             f"[soak] {head}, pass {ok / done:.0%} ({ok}), crash {self.crashed}, "
-            f"hang {self.hung}, {running} running, {rate:.0f}/h, ETA {fmt_s(eta)}"
+            f"hang {self.hung}, {running} running{workers}, {rate:.0f}/h, ETA {fmt_s(eta)}"
         )
         if sys.stderr.isatty():
             sys.stderr.write("\r" + line.ljust(100))

@@ -63,7 +63,8 @@ def build_report(
     rss: list[float] = []
     by_kind: dict[str, dict[str, list[float]]] = {}
     skipped: list[int] = []
-    for r in read_records(out / RESULTS_NAME, skipped):
+    path = out / RESULTS_NAME
+    for r in read_records(path, skipped) if path.exists() else ():
         c = cells.setdefault(
             r["cell"],
             {"key": r["cell_key"], "fault": r["fault"], "runs": 0, "passed": 0,

@@ -10,6 +10,7 @@ import dataclasses
 import datetime as _dt
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ from .campaign import (
     SoakOptions,
     SoakRunner,
 )
+from .dask_pool import ENV_ADDRESS, parse_address
 from .matrix import Matrix, SoakError, load_matrix
 from .plan import run_index, run_spec
 from .store import json_default
@@ -109,6 +111,12 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         default="text",
         help="report format on stdout (report.md is always written)",
     )
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="fly the missions on this Dask scheduler's workers (default: $DASK_SCHEDULER_ADDRESS"
+        ", else here, W worker processes); start its workers with --nthreads 1",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress, no report on stdout")
     p.set_defaults(func=_cli_func)
     return p
@@ -151,7 +159,9 @@ def _run(args: argparse.Namespace) -> int:
     out = args.out or Path("runs/soak") / f"{m.name}-{_dt.datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and not out.is_dir():
         raise SoakError(f"{out}: exists and is not a directory")
+    scheduler = args.scheduler or os.environ.get(ENV_ADDRESS) or None
     opts = SoakOptions(
+        scheduler=parse_address(scheduler) if scheduler else None,
         matrix=m,
         out=out,
         seed=args.seed,

@@ -11,10 +11,11 @@ import contextlib
 import json
 import os
 import subprocess
+import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -163,3 +164,54 @@ class Supervisor:
     def reap_orphans(self) -> None:
         if self.subreaper:
             proc.reap_orphans()
+
+
+def fly_attempt(sup: Supervisor, payload: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+    """One attempt of one run: its mission task in a worker process (``WORKER_BOOT``) in
+    ``payload["run_dir"]``, under ``sup``; the record (a *hang* past ``timeout_s``, a *crash*
+    without a result, a *leak* fails it) with ``worker_wall_s``."""
+    argv = [sys.executable, "-c", WORKER_BOOT, str(os.getpid()), str(payload["run_dir"])]
+    try:
+        fin = sup.run(argv, json.dumps(payload).encode(), timeout_s)
+    except OSError as e:
+        return {"status": "crash", "reasons": [f"cannot start: {e}"], "worker_wall_s": 0.0}
+    rec = fin.result()
+    if fin.hung:
+        rec = {**rec, "status": "hang"}
+        rec["reasons"] = [f"no result within the {timeout_s:g} s wall timeout"]
+    elif not rec:
+        why = f"worker exited {fin.returncode} without a result: {fin.stderr_tail[-300:]}"
+        rec = {"status": "crash", "reasons": [why]}
+    leaks = sup.leaks(fin.pid, rec.get("fake_port"))
+    if leaks and not fin.hung:
+        rec["leaks"] = leaks
+        rec["reasons"] = [*rec.get("reasons", []), *(f"leak: {x}" for x in leaks)]
+        if rec.get("status") == "pass":
+            rec["status"] = "fail"
+    rec["worker_wall_s"] = round(fin.wall_s, 3)
+    return rec
+
+
+def fly_retrying_starved(
+    attempt: Callable[[], dict[str, Any]], retries: int, stopped: Callable[[], bool]
+) -> dict[str, Any]:
+    """``attempt()``, again while it was lost to harness starvation (the setpoints stopped
+    with no link fault: the machine, not the system under test), up to ``retries`` times; the
+    last record says so (``starvation_retries``, ``first_attempt``)."""
+    rec = attempt()
+    tries = 0
+    first = None
+    while (
+        rec.get("status") == "fail"
+        and (rec.get("metrics") or {}).get("setpoint_starvation")
+        and tries < retries
+        and not stopped()
+    ):
+        tries += 1
+        keys = ("reasons", "outcome", "achieved_speed", "records")
+        first = first or {k: rec.get(k) for k in keys}
+        rec = attempt()
+    if tries:
+        rec["starvation_retries"] = tries
+        rec["first_attempt"] = first
+    return rec

@@ -1,0 +1,178 @@
+"""Missions on a Dask distributed cluster (``--scheduler tcp://HOST:PORT`` or Dask's own
+``DASK_SCHEDULER_ADDRESS``): the client submits each run as a task, appends each verdict as it
+arrives, and a worker lost mid-mission (SIGKILL, a host gone) has its task flown again
+elsewhere by the scheduler; the client records a run once, when its one result arrives.
+
+On the worker (``fly_remote``) each mission is isolated exactly as on one machine: the
+supervisor's worker process with its own fake autopilot, wall timeout, leak check; the
+mission process dies with the Dask worker (its death signal). The scenario file travels in
+the task (workers need ``sitl-harness`` installed, not the client's files). A failed, hung or
+crashed run's whole run directory comes back with its result (a ``tar.gz`` in memory) and is
+unpacked into the client's ``--out/failures/RUN_ID``; a passing run's files are deleted on the
+worker. Start workers with one thread each (``dask worker --nthreads 1``): one mission per
+worker at a time.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import shutil
+import socket
+import tarfile
+import tempfile
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from .matrix import SoakError
+from .supervisor import Supervisor, fly_attempt, fly_retrying_starved
+
+ENV_ADDRESS = "DASK_SCHEDULER_ADDRESS"
+CONNECT_TIMEOUT_S = 10.0
+ARTIFACTS = "artifacts_tgz"  # the key of a run directory shipped back with its result
+
+
+def parse_address(text: str) -> str:
+    """``tcp://HOST:PORT`` (``SoakError`` naming the value otherwise)."""
+    m = re.fullmatch(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d{1,5})", text.strip())
+    if not m or not 0 < int(m.group(2)) < 65536:
+        raise SoakError(f"--scheduler: expected tcp://HOST:PORT, got {text!r}")
+    return text.strip()
+
+
+def pack(run_dir: Path) -> bytes:
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+        for p in sorted(run_dir.iterdir()):
+            tar.add(p, arcname=p.name)
+    return buf.getvalue()
+
+
+def unpack(data: bytes, dest: Path) -> None:
+    """Into ``dest`` (created); member names are confined to it (tarfile's data filter)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(fileobj=io.BytesIO(data), mode="r:gz") as tar:
+        tar.extractall(dest, filter="data")
+
+
+def fly_remote(
+    payload: dict[str, Any], scenario_toml: bytes, timeout_s: float, retries: int
+) -> dict[str, Any]:
+    """The Dask task: fly one run on this worker (see the module); its record, with the
+    worker's host, pid and address, and the run directory if it did not pass."""
+    sup = Supervisor()
+
+    def attempt() -> dict[str, Any]:
+        run_dir = Path(tempfile.mkdtemp(prefix=f"soak-{payload['run_id']}-"))
+        scenario = run_dir.parent / f"{run_dir.name}.scenario.toml"
+        try:
+            scenario.write_bytes(scenario_toml)
+            p = {**payload, "run_dir": str(run_dir), "scenario_path": str(scenario)}
+            rec = fly_attempt(sup, p, timeout_s)
+            if rec.get("status") != "pass":
+                rec[ARTIFACTS] = pack(run_dir)
+            return rec
+        finally:
+            shutil.rmtree(run_dir, ignore_errors=True)
+            scenario.unlink(missing_ok=True)
+
+    rec = fly_retrying_starved(attempt, retries, lambda: False)
+    rec["worker_host"] = socket.gethostname()
+    rec["worker_pid"] = os.getpid()
+    try:
+        from distributed import get_worker
+
+        rec["worker_address"] = get_worker().address
+    except (ImportError, ValueError):
+        rec["worker_address"] = None
+    return rec
+
+
+class DaskPool:
+    """A connection to a Dask scheduler, feeding it runs and handing back their records."""
+
+    def __init__(self, address: str) -> None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise SoakError("--scheduler needs Dask: pip install 'dask[distributed]'") from None
+        try:
+            self.client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            why = f"{type(e).__name__}: {e}".replace("\n", " ")
+            msg = f"--scheduler {address}: cannot reach the Dask scheduler ({why})"
+            raise SoakError(msg) from None
+        self.address = address
+        self._in_flight = 0
+
+    def workers(self) -> int:
+        """Workers connected now."""
+        try:
+            return len(self.client.scheduler_info(n_workers=-1)["workers"])
+        except Exception:  # a scheduler gone: no workers
+            return 0
+
+    def running(self) -> int:
+        """Runs submitted and not yet back."""
+        return self._in_flight
+
+    def _capacity(self) -> int:
+        try:
+            threads = sum(self.client.nthreads().values())
+        except Exception:
+            threads = 0
+        return 2 * max(1, threads)  # one queued behind each running: no worker waits for us
+
+    def results(
+        self,
+        specs: Iterator[Any],
+        task: Callable[[Any], tuple[tuple[Any, ...], str]],
+        stopped: threading.Event,
+        past_deadline: Callable[[], bool],
+    ) -> Iterator[tuple[Any, dict[str, Any]]]:
+        """(spec, record) as runs finish. ``task(spec)`` gives ``fly_remote``'s arguments and
+        a unique task key. A task whose workers all died (Dask gives up after its allowed
+        failures) comes back as a crash record."""
+        from distributed import as_completed
+
+        running: dict[Any, Any] = {}
+        done = as_completed(loop=self.client.loop)
+        exhausted = False
+
+        def top_up() -> None:
+            nonlocal exhausted
+            while not exhausted and len(running) < self._capacity():
+                if stopped.is_set() or past_deadline():
+                    return
+                spec = next(specs, None)
+                if spec is None:
+                    exhausted = True
+                    return
+                args, key = task(spec)
+                fut = self.client.submit(fly_remote, *args, key=key, pure=False)
+                running[fut] = spec
+                self._in_flight = len(running)
+                done.add(fut)
+
+        top_up()
+        try:
+            for fut in done:
+                spec = running.pop(fut)
+                self._in_flight = len(running)
+                try:
+                    rec = fut.result()
+                except Exception as e:  # lost with every worker it was given to
+                    rec = {"status": "crash", "reasons": [f"dask: {type(e).__name__}: {e}"]}
+                if stopped.is_set():
+                    return
+                yield spec, rec
+                top_up()
+        finally:
+            if running:
+                self.client.cancel(list(running))
+
+    def close(self) -> None:
+        self.client.close()
