@@ -168,3 +168,18 @@ def alive(pid: int) -> bool:
     """Running (not a zombie, not gone)."""
     f = _stat_fields(pid)
     return bool(f) and f[0] != "Z"
+
+
+def descendants(root: int) -> list[int]:
+    """Live (not zombie) descendants of ``root``."""
+    parent: dict[int, int] = {}
+    for pid in processes():
+        f = _stat_fields(pid)
+        if f and len(f) > 1 and f[0] != "Z":
+            parent[pid] = int(f[1])
+    found: set[int] = set()
+    frontier = {root}
+    while frontier:
+        frontier = {p for p, pp in parent.items() if pp in frontier and p not in found}
+        found |= frontier
+    return sorted(found)

@@ -4,4 +4,5 @@ import sys
 
 from .command import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when Dask's spawned workers import the main module again
+    sys.exit(main())

@@ -1,10 +1,12 @@
-"""The soak campaign: the plan's runs flown W at a time (each by the supervisor, in its own
-worker process), each result appended to ``results.jsonl`` as it arrives, a progress line on
-stderr, the soak process's own resources logged, and at the end the campaign report.
+"""The soak campaign: the plan's runs flown on a Dask cluster (an embedded ``LocalCluster`` of
+W worker processes, or ``--scheduler``'s; ``dask_pool``), each result appended to
+``results.jsonl`` as it arrives, a progress line on stderr, the soak process's own resources
+logged, and at the end the campaign report. ``fly`` flies one run here, alone (``--replay``).
 
-Interrupted (SIGINT, SIGTERM) it kills its workers and says how to ``--resume``; killed
-(SIGKILL) its workers die with it (their death signal) and the ``--out`` lock is held until
-the last of them is gone, so a ``--resume`` never flies beside them.
+Interrupted (SIGINT, SIGTERM) it shuts its cluster down and says how to ``--resume``; killed
+(SIGKILL) its embedded workers die with it (Dask's parent watch; their missions by their death
+signal), and the ``--out`` lock waits for the last of them, so a ``--resume`` never flies
+beside them.
 """
 
 from __future__ import annotations
@@ -142,8 +144,6 @@ class SoakRunner:
 
     def _take_lock(self) -> None:
         self._lock_fd = lock_out(self.out)
-        # The workers inherit the lock: it is held until the last of them is gone.
-        self.supervisor.pass_fds = (self._lock_fd,)
 
     def _load_results(self) -> None:
         """Read finished runs. A torn or corrupt line is skipped and reported, never a reason
@@ -217,22 +217,6 @@ class SoakRunner:
         return rec
 
     # -- the loop ---------------------------------------------------------------------------------
-    def _worker_thread(self, specs: Iterator[RunSpec], deadline: float | None) -> None:
-        while not self._stop.is_set():
-            with self._lock:
-                if deadline is not None and time.monotonic() >= deadline:
-                    return
-                spec = next(specs, None)
-            if spec is None:
-                return
-            try:
-                rec = self.fly(spec)
-            except Exception as e:  # the soak machinery itself: record, keep going
-                rec = self._record(spec, {"status": "crash", "reasons": [f"soak: {e!r}"]})
-            if self._stop.is_set():
-                return  # interrupted mid-run: not a result; it is flown again on resume
-            self._results.put(rec)
-
     def _dask_thread(self, specs: Iterator[RunSpec], deadline: float | None) -> None:
         from .dask_pool import ARTIFACTS, unpack
 
@@ -243,7 +227,8 @@ class SoakRunner:
             if name not in toml:
                 toml[name] = self.m.scenario_paths[name].read_bytes()
             p = payload(self.m, spec, Path("."))  # the worker gives it a directory of its own
-            args = (p, toml[name], self.m.run_timeout_s, self.m.starvation_retries)
+            work = str(self.work)  # used where this host's directory exists (embedded)
+            args = (p, toml[name], self.m.run_timeout_s, self.m.starvation_retries, work)
             return args, f"soak-{spec.run_id}-{uuid.uuid4().hex[:12]}"
 
         def past() -> bool:
@@ -285,8 +270,12 @@ class SoakRunner:
 
     def _campaign(self) -> int:
         self.prepare()
-        if self.o.subreaper:
+        if self.o.subreaper:  # before the cluster starts: its orphans come back to us
             self.supervisor.become_subreaper()
+        if self.pool is None:  # no --scheduler: a cluster of W worker processes here
+            from .dask_pool import DaskPool
+
+            self.pool = DaskPool(None, max(1, self.o.workers), self.work, self.out)
         total = self.o.runs
         pending = (s for s in plan(self.m, self.o.seed, total) if s.run_id not in self.done_ids)
         remaining = None
@@ -295,16 +284,11 @@ class SoakRunner:
         t0 = time.monotonic()
         deadline = t0 + remaining if remaining is not None else None
         base = proc_status()
-        self._log_resources(0, base)
-        if self.pool is not None:
-            workers = [
-                threading.Thread(target=self._dask_thread, args=(pending, deadline), daemon=True)
-            ]
-        else:
-            workers = [
-                threading.Thread(target=self._worker_thread, args=(pending, deadline), daemon=True)
-                for _ in range(max(1, self.o.workers))
-            ]
+        self._log_resources(0, base, workers=max(1, self.pool.workers()))
+        # One feeder: submits the plan's runs to the cluster, queues their records for us.
+        workers = [
+            threading.Thread(target=self._dask_thread, args=(pending, deadline), daemon=True)
+        ]
         # Both stop the soak the same way, also when it was started with SIGINT ignored (a
         # background job of a non-interactive shell): an explicit kill -INT still stops it.
         old_handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -340,7 +324,7 @@ class SoakRunner:
             for w in workers:
                 w.join(timeout=10)
             if not any(w.is_alive() for w in workers):
-                self.supervisor.reap_orphans()
+                self.supervisor.wait_descendants_gone()
         finally:
             for sig, handler in old_handlers.items():
                 signal.signal(sig, handler)
@@ -354,9 +338,12 @@ class SoakRunner:
                 file=sys.stderr,
             )
             return EXIT_INTERRUPTED
+        if self.pool is not None:  # its workers are gone before their directories are
+            self.pool.close()
+            self.pool = None
+        self.supervisor.wait_descendants_gone()
         with contextlib.suppress(OSError):
             shutil.rmtree(self.work)
-        self.supervisor.reap_orphans()
         end = proc_status()
         rep = build_report(self.out, self.m, self.o.seed, base, end)
         text = render_report(rep, "markdown")
@@ -376,9 +363,9 @@ class SoakRunner:
         with contextlib.suppress(OSError):
             self.store.write_manifest(man)
 
-    def _log_resources(self, n: int, st: dict[str, int]) -> None:
+    def _log_resources(self, n: int, st: dict[str, int], **extra: Any) -> None:
         with contextlib.suppress(OSError), open(self.resources_path, "a") as f:
-            f.write(json.dumps({"runs": n, "t": round(time.time(), 3), **st}) + "\n")
+            f.write(json.dumps({"runs": n, "t": round(time.time(), 3), **st, **extra}) + "\n")
 
     def _progress(self, t0: float, total: int | None, deadline: float | None) -> None:
         if self.o.quiet:
@@ -387,8 +374,7 @@ class SoakRunner:
         ok = self.passed
         elapsed = time.monotonic() - t0
         rate = self.session_done / elapsed * 3600 if elapsed > 0 else 0.0
-        running = self.supervisor.running if self.pool is None else self.pool.running()
-        workers = f", {self.pool.workers()} workers" if self.pool is not None else ""
+        running, workers = (self.pool.running(), self.pool.workers()) if self.pool else (0, 0)
         if total is not None:
             left = total - done
             eta = left / (self.session_done / elapsed) if self.session_done else math.nan
@@ -398,7 +384,8 @@ class SoakRunner:
             head = f"{done} done"
         line = (
             f"[soak] {head}, pass {ok / done:.0%} ({ok}), crash {self.crashed}, "
-            f"hang {self.hung}, {running} running{workers}, {rate:.0f}/h, ETA {fmt_s(eta)}"
+            f"hang {self.hung}, {running} running, {workers} workers, {rate:.0f}/h, "
+            f"ETA {fmt_s(eta)}"
         )
         if sys.stderr.isatty():
             sys.stderr.write("\r" + line.ljust(100))

@@ -144,7 +144,10 @@ def build_report(
         samples = [x for x in every[starts[-1] if starts else 0 :] if x["runs"] >= 0]
         if samples:
             first, last = samples[0], samples[-1]
-            after = [s for s in samples if s["runs"] >= max(1, last["runs"] // 10)]
+            # Warmed up: after the first 10 % of the runs, and after every worker's first
+            # result (the client's connections to the cluster open as they are first used).
+            warm = max(1, last["runs"] // 10, int(first.get("workers", 1)))
+            after = [s for s in samples if s["runs"] >= warm]
             ref = after[0] if after else first
             resources = {
                 "samples": len(samples),
@@ -153,17 +156,17 @@ def build_report(
                 "rss_kb_last": last["rss_kb"],
                 "rss_kb_max": max(s["rss_kb"] for s in samples),
                 "hwm_kb": max(s.get("hwm_kb", 0) for s in samples),
-                "threads": [first["threads"], last["threads"]],
-                "fds": [first["fds"], last["fds"]],
-                "sockets": [first["sockets"], last["sockets"]],
+                "threads": [ref["threads"], last["threads"]],
+                "fds": [ref["fds"], last["fds"]],
+                "sockets": [ref["sockets"], last["sockets"]],
             }
             growth = last["rss_kb"] - ref["rss_kb"]
             resources["rss_growth_kb"] = growth
             resources["ok"] = (
                 growth < 8 * 1024
-                and last["threads"] <= first["threads"]
-                and last["fds"] <= first["fds"]
-                and last["sockets"] <= first["sockets"]
+                and last["threads"] <= ref["threads"]
+                and last["fds"] <= ref["fds"]
+                and last["sockets"] <= ref["sockets"]
             )
     if res_end:
         resources["end"] = res_end
@@ -258,7 +261,8 @@ def render_report(rep: dict[str, Any], fmt: str = "text") -> str:
         lines.append(
             f"Soak process: RSS {res['rss_kb_first'] / 1024:.1f} -> {res['rss_kb_last'] / 1024:.1f}"
             f" MB (growth after the first 10 %: {res['rss_growth_kb'] / 1024:+.1f} MB, peak "
-            f"{res['hwm_kb'] / 1024:.1f} MB), threads {res['threads'][0]} -> {res['threads'][1]}, "
+            f"{res['hwm_kb'] / 1024:.1f} MB); after the first 10 %: threads {res['threads'][0]} "
+            f"-> {res['threads'][1]}, "
             f"fds {res['fds'][0]} -> {res['fds'][1]}, sockets {res['sockets'][0]} -> "
             f"{res['sockets'][1]}: {'no leak' if res['ok'] else 'LEAK?'}"
         )

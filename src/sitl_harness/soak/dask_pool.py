@@ -15,7 +15,9 @@ worker at a time.
 
 from __future__ import annotations
 
+import contextlib
 import io
+import logging
 import os
 import re
 import shutil
@@ -59,14 +61,20 @@ def unpack(data: bytes, dest: Path) -> None:
 
 
 def fly_remote(
-    payload: dict[str, Any], scenario_toml: bytes, timeout_s: float, retries: int
+    payload: dict[str, Any],
+    scenario_toml: bytes,
+    timeout_s: float,
+    retries: int,
+    work_dir: str | None = None,
 ) -> dict[str, Any]:
     """The Dask task: fly one run on this worker (see the module); its record, with the
-    worker's host, pid and address, and the run directory if it did not pass."""
+    worker's host, pid and address, and the run directory if it did not pass. Runs fly in
+    ``work_dir`` if this host has it (the embedded cluster), else in the temp directory."""
     sup = Supervisor()
+    base = work_dir if work_dir and os.path.isdir(work_dir) else None
 
     def attempt() -> dict[str, Any]:
-        run_dir = Path(tempfile.mkdtemp(prefix=f"soak-{payload['run_id']}-"))
+        run_dir = Path(tempfile.mkdtemp(prefix=f"soak-{payload['run_id']}-", dir=base))
         scenario = run_dir.parent / f"{run_dir.name}.scenario.toml"
         try:
             scenario.write_bytes(scenario_toml)
@@ -94,19 +102,44 @@ def fly_remote(
 class DaskPool:
     """A connection to a Dask scheduler, feeding it runs and handing back their records."""
 
-    def __init__(self, address: str) -> None:
+    def __init__(
+        self,
+        address: str | None,
+        workers: int = 1,
+        work_dir: Path | None = None,
+        out: Path | None = None,
+    ) -> None:
+        """Connect to the scheduler at ``address``, or (``None``) start an embedded
+        ``LocalCluster`` of ``workers`` single-threaded worker processes, one mission each at a
+        time, whose runs fly in ``work_dir`` and which hold ``out``'s workers' lock."""
         try:
-            from distributed import Client
+            from distributed import Client, LocalCluster
         except ImportError:
-            raise SoakError("--scheduler needs Dask: pip install 'dask[distributed]'") from None
+            raise SoakError("the soak needs Dask: pip install 'dask[distributed]'") from None
+        self.cluster = None
+        self.work_dir = work_dir
+        if address is None:
+            self.cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                memory_limit=0,  # the missions' memory is their own processes'
+                silence_logs=logging.ERROR,
+                local_directory=str(work_dir) if work_dir else None,
+            )
+            self.client = Client(self.cluster, set_as_default=False)
+            if out is not None:
+                from .worker_lock import HoldWorkersLock
+
+                self.client.register_plugin(HoldWorkersLock(str(out)))
+            return
         try:
             self.client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
         except (OSError, TimeoutError) as e:
             why = f"{type(e).__name__}: {e}".replace("\n", " ")
             msg = f"--scheduler {address}: cannot reach the Dask scheduler ({why})"
             raise SoakError(msg) from None
-        self.address = address
-        self._in_flight = 0
 
     def workers(self) -> int:
         """Workers connected now."""
@@ -116,8 +149,13 @@ class DaskPool:
             return 0
 
     def running(self) -> int:
-        """Runs submitted and not yet back."""
-        return self._in_flight
+        """Runs being flown on the workers now."""
+        try:  # a worker's processing set holds its running task and any queued behind it
+            busy = self.client.processing()
+            threads = self.client.nthreads()
+            return sum(min(len(keys), threads.get(w, 1)) for w, keys in busy.items())
+        except Exception:
+            return 0
 
     def _capacity(self) -> int:
         try:
@@ -154,14 +192,12 @@ class DaskPool:
                 args, key = task(spec)
                 fut = self.client.submit(fly_remote, *args, key=key, pure=False)
                 running[fut] = spec
-                self._in_flight = len(running)
                 done.add(fut)
 
         top_up()
         try:
             for fut in done:
                 spec = running.pop(fut)
-                self._in_flight = len(running)
                 try:
                     rec = fut.result()
                 except Exception as e:  # lost with every worker it was given to
@@ -175,4 +211,10 @@ class DaskPool:
                 self.client.cancel(list(running))
 
     def close(self) -> None:
-        self.client.close()
+        """Disconnect; an embedded cluster is shut down (its workers, and so their missions,
+        are gone when this returns, or soon after: their death signals)."""
+        with contextlib.suppress(Exception):
+            self.client.close()
+        if self.cluster is not None:
+            with contextlib.suppress(Exception):
+                self.cluster.close()

@@ -165,6 +165,17 @@ class Supervisor:
         if self.subreaper:
             proc.reap_orphans()
 
+    def wait_descendants_gone(self, timeout_s: float = 5.0) -> list[int]:
+        """Wait (wall) until this process has no live descendant (processes that die on
+        their own, e.g. by a death signal), reaping them; the pids still alive after that."""
+        end = time.monotonic() + timeout_s
+        while True:
+            self.reap_orphans()
+            left = proc.descendants(os.getpid())
+            if not left or time.monotonic() > end:
+                return left
+            time.sleep(0.05)
+
 
 def fly_attempt(sup: Supervisor, payload: dict[str, Any], timeout_s: float) -> dict[str, Any]:
     """One attempt of one run: its mission task in a worker process (``WORKER_BOOT``) in
