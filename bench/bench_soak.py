@@ -1,12 +1,16 @@
-"""Soak throughput: fly >= 200 GPS-dropout missions and print missions per hour and peak memory.
+"""Soak throughput through Dask: the same GPS-dropout campaign on the embedded cluster and on an
+external ``dask scheduler`` + W ``dask worker`` processes, side by side; then the campaign
+report's build time over 100,000 synthetic results.
 
-    .venv/bin/python bench/bench_soak.py [--runs 240] [--workers 3] [--matrix FILE] [--out DIR]
+    .venv/bin/python bench/bench_soak.py [--runs 200] [--workers 2] [--matrix FILE]
+                                         [--report-results 100000] [--only embedded|external]
 
-Runs the real soak command (``python -m sitl_harness.soak``) as its own process, exactly as a
-user would, and measures it from the outside: wall time, missions per hour, the soak
-process's peak RSS (its ``VmHWM``, from its own resources log), the largest worker and fake
-autopilot, and the machine's memory in use above the baseline (sampled at 4 Hz). Target: at
-least 1000 missions per hour on a 2-core machine. Not part of the test suite.
+Each campaign is the real soak command (``python -m sitl_harness.soak``) run as its own process,
+as a user runs it, measured from the outside: missions per hour; the scheduling overhead per
+mission (worker time not spent flying: ``(W x wall - sum of mission walls) / N``, in ms, so it
+includes any idle worker); peak RSS of the client (its own ``VmHWM`` log) and of each Dask
+worker process (sampled at 4 Hz); the largest mission process and fake autopilot. Target:
+5,000 missions per hour on 2 cores once lockstep has landed. Not part of the test suite.
 """
 
 from __future__ import annotations
@@ -14,8 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
-import shutil
+import random
 import subprocess
 import sys
 import tempfile
@@ -24,89 +27,178 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+DASK = str(Path(sys.executable).with_name("dask"))
 
 
-def _mem_used_kb() -> int:
-    info = {}
-    for line in Path("/proc/meminfo").read_text().splitlines():
-        k, v = line.split(":", 1)
-        info[k] = int(v.split()[0])
-    return info["MemTotal"] - info["MemAvailable"]
+def _hwm_kb(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            out += [int(x) for x in Path(f"/proc/{pid}/task/{tid}/children").read_text().split()]
+    except OSError:
+        pass
+    return out
+
+
+class PeakSampler:
+    """Peak VmHWM of given pids (or of a process's Dask worker children), sampled at 4 Hz."""
+
+    def __init__(self, pids: list[int] | None = None, parent: int | None = None) -> None:
+        self.pids, self.parent = list(pids or []), parent
+        self.peak: dict[int, int] = {}
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.25):
+            pids = list(self.pids)
+            if self.parent is not None:
+                pids += [
+                    c
+                    for c in _children(self.parent)
+                    if "spawn_main"
+                    in Path(f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")
+                ]
+            for p in pids:
+                self.peak[p] = max(self.peak.get(p, 0), _hwm_kb(p))
+
+    def stop(self) -> dict[int, int]:
+        self._stop.set()
+        self._t.join()
+        return self.peak
+
+
+def _soak(args: argparse.Namespace, out: Path, extra: list[str]) -> tuple[float, int]:
+    cmd = [sys.executable, "-m", "sitl_harness.soak", str(args.matrix), "--runs", str(args.runs),
+           "--workers", str(args.workers), "--seed", str(args.seed), "--out", str(out),
+           "--quiet", *extra]  # fmt: skip
+    print("command:", " ".join(cmd), flush=True)
+    env = {k: v for k, v in os.environ.items() if k != "DASK_SCHEDULER_ADDRESS"}
+    t0 = time.monotonic()
+    p = subprocess.Popen(cmd, cwd=REPO, env=env)
+    sampler = PeakSampler(parent=p.pid) if not extra else None
+    p.wait()
+    wall = time.monotonic() - t0
+    if sampler:
+        args._embedded_peaks = sampler.stop()
+    return wall, p.returncode
+
+
+def _summary(name: str, out: Path, wall: float, rc: int, workers: int, peaks: dict) -> None:
+    res = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines() if x.strip()]
+    rs = [json.loads(x) for x in (out / "resources.jsonl").read_text().splitlines() if x.strip()]
+    statuses: dict[str, int] = {}
+    for r in res:
+        statuses[r["status"]] = statuses.get(r["status"], 0) + 1
+    n = len(res)
+    flying = sum(r.get("worker_wall_s") or 0 for r in res)
+    overhead_ms = (workers * wall - flying) / n * 1000 if n else float("nan")
+    client_hwm = max(s.get("hwm_kb", 0) for s in rs if s["runs"] >= 0)
+    mission_rss = max(r.get("worker_maxrss_kb") or 0 for r in res)
+    fake_rss = max(r.get("fake_maxrss_kb") or 0 for r in res)
+    hosts = sorted({str(r.get("worker_address")) for r in res})
+    print(f"\n== {name}: exit {rc}; {n} missions in {wall:.1f} s wall on {workers} workers: "
+          f"{n / wall * 3600:.0f} missions/hour")  # fmt: skip
+    print(f"   outcomes {statuses}; flown again after harness starvation: "
+          f"{sum(1 for r in res if r.get('starvation_retries'))}")  # fmt: skip
+    print(f"   scheduling overhead per mission: {overhead_ms:.0f} ms (worker time not flying)")
+    print(
+        f"   peak RSS: client {client_hwm / 1024:.1f} MB; Dask workers "
+        + ", ".join(f"{v / 1024:.0f} MB" for v in sorted(peaks.values()))
+        + f"; largest mission process {mission_rss / 1024:.0f} MB, fake {fake_rss / 1024:.0f} MB"
+    )
+    print(f"   workers seen in the records: {len(hosts)}")
+
+
+def _external(args: argparse.Namespace, out: Path, tmp: Path) -> None:
+    sfile = tmp / "scheduler.json"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    sched = [DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard"]
+    worker = [DASK, "worker", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
+    procs = [subprocess.Popen([*sched, "--scheduler-file", str(sfile)], **quiet)]
+    try:
+        while not (sfile.exists() and sfile.stat().st_size):
+            time.sleep(0.1)
+        address = json.loads(sfile.read_text())["address"]
+        for _ in range(args.workers):
+            procs.append(subprocess.Popen([*worker, "--scheduler-file", str(sfile)], **quiet))
+        time.sleep(3)
+        sampler = PeakSampler(pids=[p.pid for p in procs[1:]])
+        wall, rc = _soak(args, out, ["--scheduler", address])
+        peaks = sampler.stop()
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            p.wait()
+    _summary(
+        f"external scheduler + {args.workers} dask workers", out, wall, rc, args.workers, peaks
+    )
+
+
+def _report_bench(n: int, matrix: Path, tmp: Path) -> None:
+    from sitl_harness.soak import build_report, load_matrix, plan, render_report, write_plots
+
+    m = load_matrix(matrix)
+    out = tmp / "synthetic"
+    out.mkdir()
+    rng = random.Random(1)
+    t0 = time.monotonic()
+    with open(out / "results.jsonl", "w") as f:
+        for spec in plan(m, 0, n):
+            ok = rng.random() > 0.05
+            rec = {"run_id": spec.run_id, "k": spec.k, "seed": spec.seed, **spec.cell.to_dict(),
+                   "status": "pass" if ok else "fail",
+                   "reasons": [] if ok else ["cross-track 3.1 m during the fault > bound 2.2 m"],
+                   "failsafes": [], "outcome": "completed",
+                   "metrics": {"xt_fault_max_m": rng.random() * 3, "xt_after_max_m": rng.random(),
+                               "recover_s": rng.random() * 4, "final_error_m": rng.random() / 5},
+                   "worker_wall_s": 4.0, "cpu_s": 2.0, "worker_maxrss_kb": 90000}  # fmt: skip
+            f.write(json.dumps(rec) + "\n")
+    t1 = time.monotonic()
+    rep = build_report(out, m, 0)
+    t2 = time.monotonic()
+    render_report(rep, "markdown")
+    t3 = time.monotonic()
+    write_plots(rep, out / "plots")
+    t4 = time.monotonic()
+    print(f"\n== campaign report over {n} synthetic results ({len(m.cells)} cells): written in "
+          f"{t1 - t0:.1f} s; build_report {t2 - t1:.2f} s, render (markdown) {t3 - t2:.2f} s, "
+          f"plots {t4 - t3:.2f} s")  # fmt: skip
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--matrix", type=Path, default=REPO / "scenarios/soak/dropout.toml")
-    ap.add_argument("--runs", type=int, default=240)
-    ap.add_argument("--workers", type=int, default=3)
-    ap.add_argument("--sim-speed", type=float, default=None)
+    ap.add_argument("--runs", type=int, default=200)
+    ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=None, help="keep the soak here (default: tmp)")
+    ap.add_argument("--only", choices=("embedded", "external", "report"))
+    ap.add_argument("--report-results", type=int, default=100_000)
     args = ap.parse_args()
-    if args.runs < 200:
-        print("bench_soak: use --runs >= 200", file=sys.stderr)
-        return 2
-    tmp = None
-    out = args.out
-    if out is None:
-        tmp = tempfile.mkdtemp(prefix="bench-soak-")
-        out = Path(tmp) / "soak"
-    cmd = [
-        sys.executable, "-m", "sitl_harness.soak", str(args.matrix), "--runs", str(args.runs),
-        "--workers", str(args.workers), "--seed", str(args.seed), "--out", str(out), "--quiet",
-    ]  # fmt: skip
-    if args.sim_speed:
-        cmd += ["--sim-speed", str(args.sim_speed)]
-    print("command:", " ".join(cmd), flush=True)
     print(f"machine: {os.cpu_count()} CPUs, load average before {os.getloadavg()}", flush=True)
-    base = _mem_used_kb()
-    peak = [base]
-    stop = threading.Event()
-
-    def sample() -> None:
-        while not stop.wait(0.25):
-            peak[0] = max(peak[0], _mem_used_kb())
-
-    sampler = threading.Thread(target=sample, daemon=True)
-    sampler.start()
-    t0 = time.monotonic()
-    proc = subprocess.run(cmd, cwd=REPO)
-    wall = time.monotonic() - t0
-    stop.set()
-    sampler.join()
-    load_after = os.getloadavg()
-    res = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines() if x.strip()]
-    rsamples = [json.loads(x) for x in (out / "resources.jsonl").read_text().splitlines()]
-    statuses: dict[str, int] = {}
-    for r in res:
-        statuses[r["status"]] = statuses.get(r["status"], 0) + 1
-    worker_rss = max(r.get("worker_maxrss_kb") or 0 for r in res)
-    fake_rss = max(r.get("fake_maxrss_kb") or 0 for r in res)
-    achieved = sorted(r.get("achieved_speed") or 0 for r in res)
-    during = [s for s in rsamples if s["runs"] >= 0]
-    soak_hwm = max(s.get("hwm_kb", 0) for s in during)
-    final_hwm = max(s.get("hwm_kb", 0) for s in rsamples)
-    first, last = during[0], during[-1]
-    child_max = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    print()
-    print(f"exit code {proc.returncode}; {len(res)} missions in {wall:.1f} s wall "
-          f"({args.workers} workers): {len(res) / wall * 3600:.0f} missions/hour")  # fmt: skip
-    reflown = sum(1 for r in res if r.get("starvation_retries"))
-    print(f"outcomes: {statuses}; flown again after harness starvation: {reflown}")
-    wall_p50 = sorted(r["worker_wall_s"] for r in res)[len(res) // 2]
-    cpu_p50 = sorted(r.get("cpu_s") or 0 for r in res)[len(res) // 2]
-    print(f"per mission: wall p50 {wall_p50:.2f} s, CPU p50 {cpu_p50:.2f} s, achieved sim "
-          f"speed p50 {achieved[len(achieved) // 2]:.1f}x (min {achieved[0]:.1f}x)")  # fmt: skip
-    print(f"peak RSS: soak process {soak_hwm / 1024:.1f} MB while flying (RSS "
-          f"{first['rss_kb'] / 1024:.1f} -> {last['rss_kb'] / 1024:.1f} MB from the first to the "
-          f"last run; threads {first['threads']} -> {last['threads']}, fds {first['fds']} -> "
-          f"{last['fds']}), {final_hwm / 1024:.0f} MB with the final report and plots; largest "
-          f"worker {worker_rss / 1024:.0f} MB, largest fake autopilot {fake_rss / 1024:.0f} MB "
-          f"(largest process seen: {child_max / 1024:.0f} MB)")  # fmt: skip
-    print(f"machine memory in use above the baseline, peak: {(peak[0] - base) / 1024:.0f} MB")
-    print(f"load average after {load_after}")
-    if tmp:
-        shutil.rmtree(tmp, ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp_:
+        tmp = Path(tmp_)
+        if args.only in (None, "embedded"):
+            out = tmp / "embedded"
+            wall, rc = _soak(args, out, [])
+            _summary(f"embedded LocalCluster, {args.workers} workers", out, wall, rc,
+                     args.workers, args._embedded_peaks)  # fmt: skip
+        if args.only in (None, "external"):
+            _external(args, tmp / "external", tmp)
+        if args.only in (None, "report"):
+            _report_bench(args.report_results, args.matrix, tmp)
+    print(f"load average after {os.getloadavg()}")
     return 0
 
 

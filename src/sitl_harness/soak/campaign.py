@@ -84,7 +84,8 @@ class SoakRunner:
         self.session_done = 0
         self.elapsed_before = 0.0
         self._lock_fd: int | None = None
-        self.pool: Any = None  # a DaskPool with --scheduler
+        self.pool: Any = None  # the DaskPool the runs fly on
+        self.lost_cluster: str | None = None  # why the cluster was lost mid-soak
 
     # -- setup ------------------------------------------------------------------------------------
     def _manifest(self) -> dict[str, Any]:
@@ -245,9 +246,9 @@ class SoakRunner:
                     except Exception as e:  # the verdict stands without its files
                         rec.setdefault("reasons", []).append(f"soak: records not unpacked: {e}")
                 self._results.put(self._record(spec, rec, run_dir))
-        except Exception as e:  # the client lost its scheduler: say so, stop
+        except Exception as e:  # the client lost its scheduler: the soak stops, resumable
             if not self._stop.is_set():
-                print(f"{PROG}: error: Dask: {type(e).__name__}: {e}", file=sys.stderr)
+                self.lost_cluster = f"{type(e).__name__}: {e}"
 
     def run(self) -> int:
         try:
@@ -338,6 +339,14 @@ class SoakRunner:
                 file=sys.stderr,
             )
             return EXIT_INTERRUPTED
+        if self.lost_cluster:
+            print(
+                f"{PROG}: error: the Dask cluster was lost ({self.lost_cluster}) after "
+                f"{len(self.done_ids)} finished runs (all saved in {self.results_path}); "
+                f"continue with --resume --out {self.out}",
+                file=sys.stderr,
+            )
+            return EXIT_FAILED
         if self.pool is not None:  # its workers are gone before their directories are
             self.pool.close()
             self.pool = None
