@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 from test_soak import SMALL, _alive, _descendants, _results, _soak, _wait_for  # tests/e2e
 
+from sitl_harness.soak import load_matrix, plan
+
 pytest.importorskip("distributed")
 pytestmark = pytest.mark.sitl
 
@@ -138,3 +140,30 @@ def test_bad_scheduler_is_one_line_and_exit_2_before_anything_is_flown(tmp_path,
     lines = err.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and message in lines[0], err
     assert not out.exists()
+
+
+def test_a_client_killed_mid_campaign_resumes_to_the_same_campaign(tmp_path, cluster):
+    """SIGKILL of the client in mid-campaign, then --resume on the same cluster: every run of
+    the plan (the uninterrupted campaign's run ids, cells and seeds) exactly once."""
+    address, _ = cluster
+    matrix = tmp_path / "small.toml"
+    matrix.write_text(SMALL)
+    out = tmp_path / "out"
+    args = (str(matrix), "--out", str(out), "--seed", "5", "--scheduler", address, "--quiet")
+    p = _soak(*args)
+    try:
+        _wait_for(lambda: len(_results(out)) >= 2, "2 results", p, timeout=180)
+        p.send_signal(signal.SIGKILL)
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert 2 <= len(_results(out)) < 8
+    p2 = _soak(*args, "--resume")
+    _, stderr = p2.communicate(timeout=400)
+    assert p2.returncode in (0, 1), stderr[-3000:]
+    res = _results(out)
+    expected = {s.run_id: (s.cell.key, s.seed) for s in plan(load_matrix(matrix), 5, 8)}
+    assert sorted(r["run_id"] for r in res) == sorted(expected)  # each once
+    assert {r["run_id"]: (r["cell_key"], r["seed"]) for r in res} == expected
