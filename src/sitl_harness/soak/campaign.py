@@ -285,6 +285,7 @@ class SoakRunner:
         t0 = time.monotonic()
         deadline = t0 + remaining if remaining is not None else None
         base = proc_status()
+        self.pool.refresh()
         self._log_resources(0, base, workers=max(1, self.pool.workers()))
         # One feeder: submits the plan's runs to the cluster, queues their records for us.
         workers = [

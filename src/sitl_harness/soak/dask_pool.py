@@ -118,6 +118,8 @@ class DaskPool:
             raise SoakError("the soak needs Dask: pip install 'dask[distributed]'") from None
         self.cluster = None
         self.work_dir = work_dir
+        self._threads: dict[str, int] = {}
+        self._running = 0
         if address is None:
             self.cluster = LocalCluster(
                 n_workers=workers,
@@ -142,27 +144,26 @@ class DaskPool:
             raise SoakError(msg) from None
 
     def workers(self) -> int:
-        """Workers connected now."""
-        try:
-            return len(self.client.scheduler_info(n_workers=-1)["workers"])
-        except Exception:  # a scheduler gone: no workers
-            return 0
+        """Workers connected, as of the last ``refresh``."""
+        return len(self._threads)
 
     def running(self) -> int:
-        """Runs being flown on the workers now."""
-        try:  # a worker's processing set holds its running task and any queued behind it
-            busy = self.client.processing()
-            threads = self.client.nthreads()
-            return sum(min(len(keys), threads.get(w, 1)) for w, keys in busy.items())
-        except Exception:
-            return 0
+        """Runs being flown on the workers, as of the last ``refresh``."""
+        return self._running
+
+    def refresh(self) -> None:
+        """Ask the scheduler for its workers and what they fly (two calls, made from the one
+        thread that feeds the cluster: the client then keeps a fixed set of connections)."""
+        try:
+            self._threads = self.client.nthreads()
+            busy = self.client.processing()  # a worker's running task and any queued on it
+            self._running = sum(min(len(keys), self._threads.get(w, 1)) for w, keys in busy.items())
+        except Exception:  # a scheduler gone: nothing
+            self._threads, self._running = {}, 0
 
     def _capacity(self) -> int:
-        try:
-            threads = sum(self.client.nthreads().values())
-        except Exception:
-            threads = 0
-        return 2 * max(1, threads)  # one queued behind each running: no worker waits for us
+        # One queued behind each running: no worker waits for the client.
+        return 2 * max(1, sum(self._threads.values()))
 
     def results(
         self,
@@ -194,6 +195,7 @@ class DaskPool:
                 running[fut] = spec
                 done.add(fut)
 
+        self.refresh()
         top_up()
         try:
             for fut in done:
@@ -204,6 +206,7 @@ class DaskPool:
                     rec = {"status": "crash", "reasons": [f"dask: {type(e).__name__}: {e}"]}
                 if stopped.is_set():
                     return
+                self.refresh()
                 yield spec, rec
                 top_up()
         finally:
