@@ -19,7 +19,7 @@ from sitl_harness.drone import Drone
 
 
 async def run(speed: float, sim_seconds: float) -> dict[str, float]:
-    with launch(LaunchOptions(speed=speed, seed=1)) as ap:
+    with launch(LaunchOptions(sim_speed=speed, seed=1)) as ap:
         d = Drone(speed)
         await d.connect(ap.mavsdk_url)
         await d.set_rates_for(20.0)

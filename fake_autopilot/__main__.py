@@ -87,10 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="start/home position (default: PX4 SITL's 47.397742,8.545594,488)",
     )
     p.add_argument(
+        "--sim-speed",
         "--speed",
+        dest="sim_speed",
         type=_speed,
         default=None,
-        help=f"sim speed factor, free-running (default {simspeed.STANDALONE_DEFAULT:g}: real time)",
+        metavar="X",
+        help=f"sim seconds per wall second, free-running (default "
+        f"{simspeed.STANDALONE_DEFAULT:g}: real time; --speed is the same option)",
     )
     p.add_argument(
         "--lockstep",
@@ -157,10 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
-    if args.lockstep and args.speed is not None:
-        raise UsageError("--speed does not apply with --lockstep: the client paces sim time")
-    if args.speed == simspeed.MAX and not args.lockstep:
-        raise UsageError("--speed max needs --lockstep: free-running time needs a finite pace")
+    if args.lockstep and args.sim_speed is not None:
+        raise UsageError("--sim-speed does not apply with --lockstep: the client paces sim time")
+    if args.sim_speed == simspeed.MAX and not args.lockstep:
+        raise UsageError("--sim-speed max needs --lockstep: free-running needs a finite pace")
     faults = []
     if args.faults:
         try:
@@ -174,7 +178,7 @@ def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
     return AutopilotConfig(
         connect=args.connect,
         home=args.home,
-        speed=simspeed.STANDALONE_DEFAULT if args.speed is None else args.speed,
+        sim_speed=simspeed.STANDALONE_DEFAULT if args.sim_speed is None else args.sim_speed,
         seed=args.seed,
         lockstep=args.lockstep,
         params_file=args.params,
@@ -223,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     if args.ready_json:
         print(json.dumps({"ready": True, "port": ap.local_port, "pid": _pid()}), flush=True)
-    pace = "lockstep" if args.lockstep else f"{ap.config.speed:g}x"
+    pace = "lockstep" if args.lockstep else f"{ap.config.sim_speed:g}x"
     logging.info("running %s, link %s (local port %d)", pace, args.connect, ap.local_port)
     ap.run()
     return 0

@@ -89,7 +89,7 @@ def _link_window(entry: TimelineEntry) -> LinkWindow:
 class AutopilotConfig:
     connect: str = "udpout:127.0.0.1:14540"
     home: tuple[float, float, float] = PX4_SITL_HOME
-    speed: float = 1.0
+    sim_speed: float = 1.0  # free-running pace (sim s per wall s)
     seed: int = 0
     params_file: Path | None = None
     param_overrides: dict[str, float] = field(default_factory=dict)
@@ -100,8 +100,8 @@ class AutopilotConfig:
     signing_key: bytes | None = None  # MAVLink 2 signing secret (32 bytes); None = unsigned
     physics_hz: float = 250.0
     exit_after_gcs_loss_s: float = 0.0  # wall seconds; 0 = never (a launcher sets it)
-    # Lockstep: sim time advances only when a LOCKSTEP grant arrives (docs/lockstep.md); ``speed``
-    # is then unused (the harness paces the grants).
+    # Lockstep: sim time advances only when a LOCKSTEP grant arrives (docs/lockstep.md);
+    # ``sim_speed`` is then unused (the harness paces the grants).
     lockstep: bool = False
     # Sim-time fault timeline: [{kind, at_s, duration_s, knobs...}] (sensors.parse_timeline)
     faults: list[dict[str, Any]] = field(default_factory=list)
@@ -125,7 +125,7 @@ class FakeAutopilot:
         self.params.set("MPC_THR_HOVER", round(self.sim.vehicle.hover_thrust_fraction, 3))
         self.commander = Commander(self.params, self.sim, self._status, self._mode_changed)
         self.telemetry = Telemetry(self)
-        self.clock = SimClock(speed=config.speed, dt=self.sim.dt)
+        self.clock = SimClock(speed=config.sim_speed, dt=self.sim.dt)
         self.epoch0 = time.time()
         # The timeline is validated before any file is opened (sensors.FaultError).
         timeline = parse_timeline(config.faults)

@@ -29,11 +29,11 @@ class LaunchError(RuntimeError):
 
 @dataclass
 class LaunchOptions:
-    """How to start the fake: free-running at ``speed``, or ``lockstep`` (a client that grants
-    sim time, like the harness's ``Drone``; ``speed`` is then unused)."""
+    """How to start the fake: free-running at ``sim_speed``, or ``lockstep`` (a client that grants
+    sim time, like the harness's ``Drone``; ``sim_speed`` is then unused)."""
 
     lockstep: bool = False
-    speed: float = 1.0
+    sim_speed: float = 1.0
     seed: int = 0
     home: tuple[float, float, float] | None = None
     params: dict[str, float] = field(default_factory=dict)
@@ -94,7 +94,7 @@ def command_line(opts: LaunchOptions, faults_path: Path | None) -> list[str]:
            "--ready-json", "--seed", str(opts.seed),
            "--exit-after-gcs-loss", repr(opts.exit_after_gcs_loss_s),
            "--log-level", opts.log_level]  # fmt: skip
-    cmd += ["--lockstep"] if opts.lockstep else ["--speed", repr(opts.speed)]
+    cmd += ["--lockstep"] if opts.lockstep else ["--sim-speed", repr(opts.sim_speed)]
     if opts.home:
         cmd += ["--home=" + ",".join(repr(float(x)) for x in opts.home)]  # -33.9 is data
     for k, v in opts.params.items():

@@ -88,7 +88,7 @@ def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> 
     timeline = timeline_entries(sc)  # the at_s faults; the fake runs them in sim time
     return LaunchOptions(
         lockstep=opts.lockstep,
-        speed=opts.sim_speed if not opts.lockstep else 1.0,
+        sim_speed=opts.sim_speed if not opts.lockstep else 1.0,
         seed=seed,
         home=(sc.a1.lat_deg, sc.a1.lon_deg, sc.a1.alt_m),
         params={**sim_params(sc), **opts.extra_params},

@@ -49,7 +49,7 @@ from .scenario import Scenario, find_scenarios, load_scenario
 
 @dataclass(frozen=True)
 class SitlConfig:
-    speed: float
+    sim_speed: float
     seed: int | None
     connect: str | None
     runs: Path | None
@@ -153,7 +153,7 @@ def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
 @pytest.fixture(scope="session")
 def sitl_config(pytestconfig: pytest.Config) -> SitlConfig:
     return SitlConfig(
-        speed=pytestconfig.getoption("--sitl-speed"),
+        sim_speed=pytestconfig.getoption("--sitl-speed"),
         seed=pytestconfig.getoption("--sitl-seed"),
         connect=pytestconfig.getoption("--sitl-connect"),
         runs=pytestconfig.getoption("--sitl-runs"),
@@ -205,7 +205,7 @@ def sitl_vehicle(request: pytest.FixtureRequest, sitl_vehicle_factory: Callable[
 
 @pytest_asyncio.fixture
 async def drone(sitl_vehicle: str, sitl_config: SitlConfig):
-    d = Drone(1.0) if sitl_config.connect else Drone(sitl_config.speed, lockstep=True)
+    d = Drone(1.0) if sitl_config.connect else Drone(sitl_config.sim_speed, lockstep=True)
     await d.connect(sitl_vehicle)
     try:
         yield d
@@ -229,7 +229,7 @@ def fly_scenario(sitl_config: SitlConfig, tmp_path: Path, request: pytest.Fixtur
     async def _fly(scenario: Scenario, **overrides):
         sc = scenario.with_overrides(**overrides) if overrides else scenario
         opts = FlightOptions(
-            sim_speed=sitl_config.speed,
+            sim_speed=sitl_config.sim_speed,
             seed=sitl_config.seed,
             connect_url=sitl_config.connect,
             run_dir=_run_dir(sitl_config, tmp_path, request.node.name, sc.name),

@@ -102,7 +102,7 @@ class Progress:
     t: float
     along_pct: float = math.nan
     cross_m: float = math.nan
-    speed_factor: float = math.nan
+    achieved_speed: float = math.nan  # recent sim s per wall s
 
 
 @dataclass
@@ -199,7 +199,7 @@ class MissionRunner:
         self._report(Progress(stage.value, t))
 
     def _report(self, p: Progress) -> None:
-        p.speed_factor = self.drone.clock.speed
+        p.achieved_speed = self.drone.clock.speed
         if self.progress:
             self.progress(p)
 

@@ -29,7 +29,7 @@ class ClockStalled(SimTimeout):
 
 @dataclass
 class SimClockView:
-    speed_hint: float = 1.0
+    sim_speed: float = 1.0  # the vehicle's pace as far as known: a hint until measured
     stall_wall_s: float = 3.0  # MAVSDK's own heartbeat timeout
     _samples: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=64))
     _first: tuple[float, float] | None = None
@@ -57,7 +57,7 @@ class SimClockView:
             (w0, s0), (w1, s1) = self._samples[0], self._samples[-1]
             if w1 - w0 > 0.05 and s1 > s0:
                 return (s1 - s0) / (w1 - w0)
-        return self.speed_hint
+        return self.sim_speed
 
     def achieved_speed(self) -> float:
         """Speed factor averaged since the first timestamp."""

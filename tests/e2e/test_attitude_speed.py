@@ -27,7 +27,7 @@ async def test_attitude_interface_holds_the_asked_speed(tmp_path, sitl_config, s
         HOME, a2[:2], altitude_m=5.0, speed_m_s=speed, control="attitude",
         guidance={"omega_rad_s": 0.3 * w_max, "delta_rad_s": 0.5 * w_max},
     )  # fmt: skip
-    out = await fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
+    out = await fly(sc, FlightOptions(sim_speed=sitl_config.sim_speed, run_dir=tmp_path))
     assert out.ok, f"{out.result.stage}: {out.result.reason}"
     t0, t1 = out.result.stage_times["track"]
     with open(tmp_path / "truth.csv", newline="") as f:

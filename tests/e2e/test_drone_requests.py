@@ -41,7 +41,7 @@ async def test_unanswered_request_times_out_in_sim_seconds_free_running(sitl_con
     if sitl_config.connect:
         pytest.skip("cuts the link with the bundled fake's SIM_LINK_ULOSS")
     speed = 10.0
-    with launch(LaunchOptions(speed=speed)) as ap:
+    with launch(LaunchOptions(sim_speed=speed)) as ap:
         drone = Drone(speed)
         await drone.connect(ap.mavsdk_url)
         try:

@@ -239,7 +239,7 @@ def check_truth(path: Path) -> None:
 def test_fake_autopilot_survives_hostile_input(tmp_path):
     rng = random.Random(SEED)
     truth = tmp_path / "truth.csv"
-    with launch(LaunchOptions(speed=SPEED, seed=SEED, truth_log=truth)) as ap:
+    with launch(LaunchOptions(sim_speed=SPEED, seed=SEED, truth_log=truth)) as ap:
         gcs = Gcs(ap.port)
         try:
             wait_for(gcs, "HEARTBEAT", lambda m: True, 5.0)

@@ -33,7 +33,7 @@ async def _position_updates(drone: Drone, wall_s: float) -> int:
 async def test_udpin_keeps_its_first_gcs():
     """Another local socket sending junk and valid MAVLink (a GCS heartbeat, an arm command)
     neither steals MAVSDK's downlink nor commands the vehicle, and is not answered."""
-    with launch(LaunchOptions(speed=SPEED, seed=11)) as ap:
+    with launch(LaunchOptions(sim_speed=SPEED, seed=11)) as ap:
         drone = Drone(sim_speed=SPEED)
         await drone.connect(ap.mavsdk_url)
         intruder = Gcs(ap.port, sysid=200)
@@ -70,7 +70,7 @@ async def test_udpin_keeps_its_first_gcs():
 def test_a_silent_peer_is_replaced():
     """When the GCS has been silent for 5 wall seconds (its process is gone), the next
     address that sends valid MAVLink becomes the peer: a restarted GCS gets the link back."""
-    with launch(LaunchOptions(speed=SPEED, seed=12)) as ap:
+    with launch(LaunchOptions(sim_speed=SPEED, seed=12)) as ap:
         first, second = Gcs(ap.port), Gcs(ap.port)
         try:
             first.recv(3.0, "HEARTBEAT")
@@ -101,7 +101,7 @@ def latest_sim_ms(gcs: Gcs) -> int:
 def test_a_flood_does_not_starve_the_physics():
     """The peer itself floods junk and valid frames: sim time keeps running (the receive
     work per loop iteration is bounded) and the link keeps answering."""
-    with launch(LaunchOptions(speed=SPEED, seed=13)) as ap:
+    with launch(LaunchOptions(sim_speed=SPEED, seed=13)) as ap:
         gcs = Gcs(ap.port)
         rng = random.Random(13)
         valid = b"".join(

@@ -17,7 +17,7 @@ SPEED = 10.0
 
 @pytest.fixture
 def gcs():
-    with launch(LaunchOptions(speed=SPEED, seed=3)) as ap:
+    with launch(LaunchOptions(sim_speed=SPEED, seed=3)) as ap:
         g = Gcs(ap.port)
         g.heartbeat()
         g.recv(3.0, "HEARTBEAT")

@@ -48,7 +48,7 @@ async def test_sitl_home_and_the_vehicle_factory(card, sitl_vehicle_factory, sit
     card.assert_within((10.250546006300228, 105.96175657854099), 1.0)
     assert card.tel.home_alt == pytest.approx(5.0, abs=0.5)
     url = sitl_vehicle_factory(home=(47.0, 8.0, 400.0))
-    other = Drone(sitl_config.speed, lockstep=True)
+    other = Drone(sitl_config.sim_speed, lockstep=True)
     await other.connect(url)
     try:
         await other.wait_until_ready(30.0)

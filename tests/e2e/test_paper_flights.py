@@ -38,7 +38,7 @@ async def test_both_offboard_interfaces_are_flown(tmp_path, sitl_config, control
     sc = load_scenario(find_scenarios()["flight_test_3"]).with_overrides(
         **{"mission.control": control}
     )
-    out = await fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
+    out = await fly(sc, FlightOptions(sim_speed=sitl_config.sim_speed, run_dir=tmp_path))
     assert out.ok, f"{out.result.stage}: {out.result.reason}"
     t0, t1 = out.result.stage_times["track"]
     sent = _sent_setpoints(tmp_path / "flight.tlog")

@@ -38,7 +38,7 @@ def _pytest(project: Path, *args: str) -> subprocess.CompletedProcess:
 
 def test_the_readme_test_file_passes_in_a_fresh_project(tmp_path, sitl_config):
     (tmp_path / "test_user_line.py").write_text(_readme_test_file())
-    p = _pytest(tmp_path, "--sitl-speed", str(simspeed.format_speed(sitl_config.speed)))
+    p = _pytest(tmp_path, "--sitl-speed", str(simspeed.format_speed(sitl_config.sim_speed)))
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-2000:]
     assert "1 passed" in p.stdout
     assert "asyncio" not in (tmp_path / "test_user_line.py").read_text().replace(
@@ -52,7 +52,7 @@ def test_a_far_start_is_refused_with_the_clis_message(tmp_path, sitl_config):
     thousands of km away and ``card.track`` refuses, as ``sitl-harness fly`` would."""
     user = _readme_test_file().replace("@pytest.mark.sitl_home(*A1)", "")
     (tmp_path / "test_user_far.py").write_text(user)
-    p = _pytest(tmp_path, "--sitl-speed", str(simspeed.format_speed(sitl_config.speed)))
+    p = _pytest(tmp_path, "--sitl-speed", str(simspeed.format_speed(sitl_config.sim_speed)))
     assert p.returncode == 1, p.stdout[-3000:]
     m = re.search(r"A1 is ([\d.]+) km from the vehicle, more than "
                   r"mission\.max_start_distance_m = 100 m: put the vehicle's home at A1 or "

@@ -46,7 +46,7 @@ def _scenario(**overrides):
 
 async def test_stage_timeout_names_the_stage_and_lands(tmp_path, sitl_config):
     sc = _scenario(**{"timeouts.climb_s": 0.5})
-    out = await fly(sc, FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path))
+    out = await fly(sc, FlightOptions(sim_speed=sitl_config.sim_speed, run_dir=tmp_path))
     assert out.result.status == ExitStatus.STAGE_FAILED
     assert out.result.stage == Stage.CLIMB
     assert "climb" in out.result.reason and "0.5 s" in out.result.reason
@@ -61,7 +61,7 @@ async def test_stage_timeout_names_the_stage_and_lands(tmp_path, sitl_config):
 async def test_cancel_mid_track_lands_and_keeps_records(tmp_path, sitl_config):
     sc = _scenario()
     tasks: list[asyncio.Future] = []
-    opts = FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path)
+    opts = FlightOptions(sim_speed=sitl_config.sim_speed, run_dir=tmp_path)
     opts.progress = _mid_track(lambda: tasks[0].cancel())
     task = asyncio.ensure_future(fly(sc, opts))
     tasks.append(task)
@@ -98,7 +98,7 @@ async def test_vehicle_gone_mid_track_is_a_stage_failure_not_a_hang(tmp_path, si
         for pid in mine:
             os.kill(pid, signal.SIGKILL)
 
-    opts = FlightOptions(sim_speed=sitl_config.speed, run_dir=tmp_path)
+    opts = FlightOptions(sim_speed=sitl_config.sim_speed, run_dir=tmp_path)
     opts.progress = _mid_track(kill_the_fake)
     out = await asyncio.wait_for(fly(sc, opts), 30.0)
     assert len(mine) == 1, mine
@@ -152,7 +152,7 @@ async def test_full_disk_mid_track_lands_first_and_names_what_was_not_written(
     logs = tmp_path / "fake_logs"
     logs.mkdir()
     run = small_fs / "run"
-    opts = FlightOptions(sim_speed=sitl_config.speed, run_dir=run, fake_logs_dir=logs)
+    opts = FlightOptions(sim_speed=sitl_config.sim_speed, run_dir=run, fake_logs_dir=logs)
     opts.progress = _mid_track(lambda: _fill(small_fs))
     out = await asyncio.wait_for(fly(_scenario(), opts), 120.0)
     assert out.result.status == ExitStatus.RECORDS_FAILED, out.result.reason
@@ -180,7 +180,7 @@ async def test_dead_sampler_fails_the_mission_and_lands(tmp_path, sitl_config):
     truth = tmp_path / "truth.csv"
     home = (sc.a1.lat_deg, sc.a1.lon_deg, sc.a1.alt_m)
     with launch(LaunchOptions(lockstep=True, home=home, truth_log=truth)) as ap:
-        drone = Drone(sitl_config.speed, lockstep=True)
+        drone = Drone(sitl_config.sim_speed, lockstep=True)
         try:
             runner = MissionRunner(sc, drone, ap.mavsdk_url, _RecorderWithABug(tmp_path / "run"))
             result = await asyncio.wait_for(runner.run(), 120.0)
@@ -204,7 +204,7 @@ async def test_a_start_550_m_away_within_the_limit_is_flown_to(tmp_path, sitl_co
     truth = tmp_path / "truth.csv"
     opts = LaunchOptions(lockstep=True, home=(home[0], home[1], a1.alt_m), truth_log=truth)
     with launch(opts) as ap:
-        drone = Drone(sitl_config.speed, lockstep=True)
+        drone = Drone(sitl_config.sim_speed, lockstep=True)
         try:
             runner = MissionRunner(sc, drone, ap.mavsdk_url, RunRecorder(tmp_path / "run"))
             result = await asyncio.wait_for(runner.run(), 240.0)

@@ -11,7 +11,7 @@ from sitl_harness.simclock import ClockStalled, SimClockView, SimTimeout
 
 
 def test_speed_is_estimated_from_timestamps():
-    c = SimClockView(speed_hint=1.0)
+    c = SimClockView(sim_speed=1.0)
     assert c.speed == 1.0 and not c.synced
     for i in range(20):
         c.observe(sim_s=i * 0.5, wall_s=100.0 + i * 0.025)  # 0.5 sim s every 25 ms: 20x
@@ -29,7 +29,7 @@ def test_a_clock_reset_is_detected():
 
 
 def test_now_never_runs_far_past_a_stalled_link():
-    c = SimClockView(speed_hint=10.0)
+    c = SimClockView(sim_speed=10.0)
     c.observe(5.0, time.monotonic() - 10.0)  # last timestamp 10 s of wall ago
     assert c.now() == pytest.approx(5.5)  # at most 0.5 sim s of extrapolation
     assert c.newest() == 5.0  # the timestamp itself
@@ -37,7 +37,7 @@ def test_now_never_runs_far_past_a_stalled_link():
 
 
 def test_now_never_goes_back_when_the_vehicle_slows_down():
-    c = SimClockView(speed_hint=10.0)
+    c = SimClockView(sim_speed=10.0)
     w = time.monotonic()
     for i in range(20):
         c.observe(i * 0.1, w - 0.2 + i * 0.01)  # 10x until 10 ms ago
@@ -50,7 +50,7 @@ def test_now_never_goes_back_when_the_vehicle_slows_down():
 
 
 def test_before_the_first_timestamp():
-    c = SimClockView(speed_hint=10.0)
+    c = SimClockView(sim_speed=10.0)
     assert c.newest() == 0.0 and c.now() == 0.0 and c.silent_for() == float("inf")
 
 
@@ -63,7 +63,7 @@ async def _feed(c: SimClockView, speed: float) -> None:
 
 
 async def test_sleep_and_wait_are_in_sim_seconds():
-    c = SimClockView(speed_hint=20.0)
+    c = SimClockView(sim_speed=20.0)
     feeder = asyncio.ensure_future(_feed(c, 20.0))
     try:
         await asyncio.sleep(0.05)
@@ -79,7 +79,7 @@ async def test_sleep_and_wait_are_in_sim_seconds():
 
 
 async def test_a_dead_link_raises_instead_of_hanging():
-    c = SimClockView(speed_hint=20.0, stall_wall_s=0.3)
+    c = SimClockView(sim_speed=20.0, stall_wall_s=0.3)
     c.observe(1.0)
     t0 = time.monotonic()
     with pytest.raises(ClockStalled):

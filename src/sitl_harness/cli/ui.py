@@ -54,8 +54,8 @@ class Ui:
         if math.isfinite(p.along_pct):
             parts.append(f"along {p.along_pct:5.1f} %")
             parts.append(f"xt {p.cross_m:+.3f} m")
-        if math.isfinite(p.speed_factor):
-            parts.append(f"x{p.speed_factor:.1f}")
+        if math.isfinite(p.achieved_speed):
+            parts.append(f"x{p.achieved_speed:.1f}")
         line = "  ".join(parts)
         pad = max(0, self._width - len(line))
         sys.stderr.write("\r" + line + " " * pad)
