@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import math
+import re
 import signal
 import sys
 from pathlib import Path
@@ -210,9 +211,28 @@ def _signing_key(args: argparse.Namespace) -> bytes | None:
     return None
 
 
+def home_as_data(argv: list[str]) -> list[str]:
+    """``--home -33.86,151.21,20`` as one ``--home=...`` word: a coordinate is data, and
+    argparse takes a word starting with ``-`` (and not a plain number) for an option."""
+    out: list[str] = []
+    it = iter(argv)
+    for a in it:
+        if a == "--home":
+            nxt = next(it, None)
+            if nxt is not None and re.match(r"^-(\d|\.\d)", nxt):
+                out.append(f"--home={nxt}")
+                continue
+            out.append(a)
+            if nxt is not None:
+                out.append(nxt)
+            continue
+        out.append(a)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(home_as_data(sys.argv[1:] if argv is None else argv))
     logging.basicConfig(level=args.log_level.upper(), format="fake-autopilot: %(message)s")
     try:
         ap = FakeAutopilot(config_from_args(args))

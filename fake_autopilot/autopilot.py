@@ -270,10 +270,10 @@ class FakeAutopilot:
         """The truth log ends with the state at exit (a lockstep flight stops the moment the
         harness has seen what it waited for, often between two 50 Hz rows)."""
         if self._truth_f:
-            if self._last_truth_t < self.sim.t:
-                with contextlib.suppress(OSError):
-                    self._write_truth()
-            self._truth_f.close()
+            if self._truth_w and self._last_truth_t < self.sim.t:
+                self._guard_truth(self._write_truth)
+            with contextlib.suppress(OSError):
+                self._truth_f.close()
             self._truth_f = None
         self.link.close()
 
@@ -298,7 +298,7 @@ class FakeAutopilot:
         if self._truth_w and t + 1e-9 >= self._next_truth:
             self._next_truth = t + 1.0 / self.config.truth_rate_hz
             self._last_truth_t = t
-            self._write_truth()
+            self._guard_truth(self._write_truth)
         send = self.link.send
         for msg in self._outbox:
             send(msg, t)
@@ -306,9 +306,17 @@ class FakeAutopilot:
         if flush:
             self.link.flush()
 
+    def _guard_truth(self, write: Any) -> None:
+        """A full disk (or any write error) ends the truth log, never the flight."""
+        try:
+            write()
+        except OSError as e:
+            logging.getLogger(__name__).warning("truth log: %s: no more rows", e.strerror or e)
+            self._truth_w = None
+
     def _flush(self) -> None:
-        if self._truth_f:
-            self._truth_f.flush()
+        if self._truth_f and self._truth_w:
+            self._guard_truth(self._truth_f.flush)
         if self.link.tlog:
             self.link.tlog.flush()
 

@@ -13,6 +13,7 @@ timed in sim seconds and draw from the simulation's seeded generator.
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import logging
 import random
@@ -146,15 +147,30 @@ class TlogWriter:
     def __init__(self, path: Path, epoch0_s: float) -> None:
         self._f: BinaryIO = open(path, "wb")  # noqa: SIM115 - closed in close()
         self.epoch0_s = epoch0_s
+        self.failed: OSError | None = None
 
     def write(self, t_sim: float, frame: bytes) -> None:
-        self._f.write(struct.pack(">Q", int((self.epoch0_s + t_sim) * 1e6)) + frame)
+        if self.failed is None:
+            try:
+                self._f.write(struct.pack(">Q", int((self.epoch0_s + t_sim) * 1e6)) + frame)
+            except OSError as e:
+                self._fail(e)
 
     def flush(self) -> None:
-        self._f.flush()
+        if self.failed is None:
+            try:
+                self._f.flush()
+            except OSError as e:
+                self._fail(e)
+
+    def _fail(self, e: OSError) -> None:
+        """A full disk (or any write error) ends the tlog, never the flight."""
+        self.failed = e
+        log.warning("tlog: %s: no more frames are recorded", e.strerror or e)
 
     def close(self) -> None:
-        self._f.close()
+        with contextlib.suppress(OSError):
+            self._f.close()
 
 
 def parse_signing_key(text: str) -> bytes:

@@ -161,3 +161,38 @@ def test_exit_after_gcs_loss_counts_from_start():
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+def test_a_negative_home_latitude_by_hand_is_data():
+    """``--home -33.86,151.21,20`` (two words, south of the equator) is a coordinate, not an
+    unknown option: the process starts there."""
+    p = subprocess.Popen(
+        [*FAKE, "--connect", "udpin:127.0.0.1:0", "--ready-json", "--home", "-33.86,151.21,20",
+         "--exit-after-gcs-loss", "5"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        line = p.stdout.readline()
+        assert json.loads(line)["ready"], p.stderr.read()
+    finally:
+        p.terminate()
+        p.wait(10)
+
+
+async def test_a_full_disk_ends_the_logs_not_the_flight():
+    """Truth log and tlog on /dev/full (every write: ENOSPC): the fake keeps flying and answers."""
+    from sitl_harness.drone import Drone
+
+    opts = LaunchOptions(lockstep=True, truth_log="/dev/full", tlog="/dev/full")
+    with launch(opts) as ap:
+        d = Drone(lockstep=True)
+        await d.connect(ap.mavsdk_url)
+        try:
+            await d.wait_until_ready(30.0)
+            await d.arm()
+            await d.takeoff(2.5)
+            assert d.tel.in_air and abs(d.tel.rel_alt - 2.5) < 0.3
+            assert ap.alive()
+        finally:
+            await d.close()
+        assert "no more" in ap.stderr_text()

@@ -117,7 +117,12 @@ async def _fly_one(pr: PlannedRun, plan: Plan, mlog: MavsdkLog) -> RunResult:
     if connect_failed:
         remove_run_dir(pr)
         return RunResult(pr, summary, False, connect_failed=True)
-    write_json_atomic(run_dir / "summary.json", summary)
+    try:
+        write_json_atomic(run_dir / "summary.json", summary)
+    except OSError as e:  # a full disk: the flight is over and the vehicle safe; say so, go on
+        summary.setdefault("unwritten", {})["summary.json"] = str(e)
+        ui.err(f"{PROG}: warning: {run_dir}: summary.json not written: {e.strerror or e}")
+        return RunResult(pr, summary, False)
     try:
         export_run(run_dir, sc, summary, plots=plan.plots)
         summary = json.loads((run_dir / "summary.json").read_text())
