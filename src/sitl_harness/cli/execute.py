@@ -122,12 +122,13 @@ async def _fly_one(pr: PlannedRun, plan: Plan, mlog: MavsdkLog) -> RunResult:
     except OSError as e:  # a full disk: the flight is over and the vehicle safe; say so, go on
         summary.setdefault("unwritten", {})["summary.json"] = str(e)
         ui.err(f"{PROG}: warning: {run_dir}: summary.json not written: {e.strerror or e}")
-        return RunResult(pr, summary, False)
-    try:
-        export_run(run_dir, sc, summary, plots=plan.plots)
-        summary = json.loads((run_dir / "summary.json").read_text())
-    except Exception as e:  # the flight is recorded: say what failed and go on
-        ui.err(f"{PROG}: warning: {run_dir}: exporting table/plots failed: {e}")
+        ok = False
+    else:
+        try:
+            export_run(run_dir, sc, summary, plots=plan.plots)
+            summary = json.loads((run_dir / "summary.json").read_text())
+        except Exception as e:  # the flight is recorded: say what failed and go on
+            ui.err(f"{PROG}: warning: {run_dir}: exporting table/plots failed: {e}")
     if interrupted:
         raise _Interrupted(run_dir)
     return RunResult(pr, summary, ok)
