@@ -28,7 +28,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from mavsdk.plugins.offboard import Attitude, PositionNedYaw, VelocityNedYaw
 
-from .lockstep import LockstepClock
+from .lockstep import REQUEST_FLOW_SPEED, LockstepClock
 from .simclock import SimClockView, SimTimeout
 
 NAN = float("nan")
@@ -156,9 +156,11 @@ class Drone:
         self.url = url
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(config)
-        if not self.lockstep and self.sim_speed > 1.0:
-            # In lockstep sim time stands while a request waits: MAVSDK's default is right.
-            wall = max(MIN_REQUEST_TIMEOUT_WALL_S, REQUEST_TIMEOUT_SIM_S / self.sim_speed)
+        # Lockstep: sim time stands while a request waits, so MAVSDK's default is right, unless
+        # the link may delay or drop it; then time flows at REQUEST_FLOW_SPEED meanwhile.
+        pace = REQUEST_FLOW_SPEED if self.requests_need_time else self.sim_speed
+        if (not self.lockstep or self.requests_need_time) and pace > 1.0:
+            wall = max(MIN_REQUEST_TIMEOUT_WALL_S, REQUEST_TIMEOUT_SIM_S / pace)
             self.request_timeout_wall_s = wall if set_request_timeout(self._mavsdk, wall) else 0.5
         try:
             await self._mavsdk.add_any_connection(url)

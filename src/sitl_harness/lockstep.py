@@ -29,6 +29,7 @@ GRANT_RESEND_WALL_S = 1.0  # no marker after this long: send the same grant agai
 DRAIN_YIELDS = 3  # loop turns after a marker, for every stream callback queued before it
 MAX_GRANT_S = 0.05  # the longest grant: what arrives during one is stamped with its start
 IDLE_GRANT_S = 0.05  # the grant when only tasks waiting on a request (no wake-up time) wait
+REQUEST_FLOW_SPEED = 10.0  # the pace of sim time while a request waits on a faulty link
 
 
 def grid_after(t: float, step: float) -> float:
@@ -186,18 +187,26 @@ class LockstepClock:
         finally:
             self._open_ended.discard(task)
 
+    async def delegate(self, aw: Awaitable[T]) -> T:
+        """Await ``aw`` (other participants doing the work) without holding time; when it is
+        done the caller holds time again until it waits or ends, so what it does next (tear
+        down, cancel the sampler) happens before any further grant."""
+        task = asyncio.current_task()
+        assert task is not None
+        self.join(task)
+        self._delegating.add(task)
+        self._kick()
+        try:
+            return await aw
+        finally:
+            self._delegating.discard(task)
+
     async def shielded(self, coro: Coroutine[Any, Any, T]) -> T:
         """``asyncio.shield(coro)`` for a participant: the shielded task takes its place, so a
         cancelled mission's make-safe path still gets time."""
-        task = asyncio.current_task()
-        assert task is not None
         inner = asyncio.get_running_loop().create_task(coro)
         self.join(inner)
-        self._delegating.add(task)
-        try:
-            return await asyncio.shield(inner)
-        finally:
-            self._delegating.discard(task)
+        return await self.delegate(asyncio.shield(inner))
 
     # -- the scheduler -----------------------------------------------------------------------------
     def _left(self, task: asyncio.Task) -> None:
@@ -218,6 +227,7 @@ class LockstepClock:
                 wakes = [w for w, _ in self._sleepers.values()]
                 limit = grid_after(self._t, MAX_GRANT_S)
                 target = min(min(wakes), limit) if wakes else grid_after(self._t, IDLE_GRANT_S)
+                t0 = self._t
                 await self._grant(target)
                 due = [(tk, f) for tk, (w, f) in self._sleepers.items() if w <= self._t + EPS_S]
                 for task, fut in due:
@@ -226,6 +236,11 @@ class LockstepClock:
                         fut.set_result(None)
                 if due:
                     break  # the woken tasks run; the last to wait again kicks the next grant
+                if self._open_ended:
+                    # A request waits on a link that delays or drops: time flows at most
+                    # REQUEST_FLOW_SPEED x real time, or MAVSDK's wall-clock retries would
+                    # let whole stages of sim time pass before one ACK gets through.
+                    await asyncio.sleep((self._t - t0) / REQUEST_FLOW_SPEED)
         except BaseException as e:  # the vehicle is gone: every waiter learns it
             self._failure = e if isinstance(e, SimTimeout) else ClockStalled(str(e))
             for _, fut in list(self._sleepers.values()):

@@ -253,7 +253,11 @@ class MissionRunner:
         sampler = self._sampler
         waiting = {body} if sampler is None else {body, sampler}
         try:
-            await asyncio.wait(waiting, return_when=asyncio.FIRST_COMPLETED)
+            # In lockstep the body and the sampler get the time; the mission task holds it
+            # again as soon as one of them ends (no grant races the tear-down).
+            await self.drone.clock.delegate(
+                asyncio.wait(waiting, return_when=asyncio.FIRST_COMPLETED)
+            )
         finally:
             if not body.done():
                 body.cancel()

@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import deque
-from collections.abc import Callable, Coroutine
+from collections.abc import Awaitable, Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -94,6 +94,10 @@ class SimClockView:
 
     async def shielded(self, coro: Coroutine[Any, Any, T]) -> T:
         return await asyncio.shield(coro)
+
+    async def delegate(self, aw: Awaitable[T]) -> T:
+        """Lockstep hands time to other tasks meanwhile; here time runs anyway."""
+        return await aw
 
     async def while_waiting(self, aw: Coroutine[Any, Any, T]) -> T:
         """Lockstep lets time flow during such a wait; here it flows anyway."""
