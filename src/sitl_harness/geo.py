@@ -11,6 +11,10 @@ Two families live here:
   or is measured. Along-track is measured from A1 toward A2, cross-track is positive to the
   right of A1->A2 (note §1).
 
+The fake autopilot keeps its own plain-float WGS84 converter (``fake_autopilot/geodesy.py``) on
+purpose: it is a separate process and package that must not import the harness (it is checked
+against pymap3d in ``tests/unit/test_fake_geodesy.py``).
+
 Angles are bearings: from north, positive clockwise.
 """
 

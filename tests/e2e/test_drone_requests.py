@@ -7,12 +7,7 @@ from __future__ import annotations
 import pytest
 
 from fake_autopilot.launcher import LaunchOptions, launch
-from sitl_harness.drone import (
-    MIN_REQUEST_TIMEOUT_WALL_S,
-    REQUEST_TIMEOUT_SIM_S,
-    Drone,
-    VehicleError,
-)
+from sitl_harness.drone import Drone, VehicleError
 
 pytestmark = pytest.mark.sitl
 
@@ -51,8 +46,8 @@ async def test_unanswered_request_times_out_in_sim_seconds_free_running(sitl_con
 
 
 async def _unanswered_arm_free_running(drone: Drone, speed: float) -> None:
-    expected_wall = max(MIN_REQUEST_TIMEOUT_WALL_S, REQUEST_TIMEOUT_SIM_S / speed)
-    assert drone.request_timeout_wall_s == pytest.approx(expected_wall)
+    assert speed == 10.0
+    assert drone.request_timeout_wall_s == pytest.approx(0.05)  # 0.5 s of sim time at 10x
     await drone.wait_until_ready(30.0)
     await drone.set_param("SIM_LINK_ULOSS", 100.0)  # from now on nothing reaches the vehicle
     retries: list[str] = []

@@ -65,9 +65,14 @@ async def test_every_stream_is_live_and_consistent(card, drone: Drone, sitl_conf
     assert abs(odo.position_body.z_m - pvn.position.down_m) < 0.2
     assert 0 < bat.remaining_percent <= 100 and bat.voltage_v > 14.0
     assert health.is_global_position_ok and health.is_home_position_ok
-    # Sim-time epoch: starts at the launch wall time and runs speed times faster.
-    now_us = time.time() * 1e6
-    assert now_us - 60e6 < epoch < now_us + 3600e6
+    # Sim-time epoch: the launch's wall time plus sim seconds. It starts within seconds of
+    # now, and advances with sim time, not wall time (lockstep runs far faster than real time).
+    assert abs(epoch - time.time() * 1e6) < 30e6, epoch
+    t1 = drone.clock.now()
+    await drone.clock.sleep(20.0)
+    epoch2 = await first(t.subscribe_unix_epoch_time(), drone.clock)
+    ran = (epoch2 - epoch) * 1e-6
+    assert ran == pytest.approx(drone.clock.now() - t1, abs=1.5), ran
 
 
 async def test_battery_drains_and_status_text_streams(card, drone: Drone):
