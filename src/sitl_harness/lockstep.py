@@ -175,31 +175,27 @@ class LockstepClock:
         if self._send is not None:
             await self._grant(self._t)
 
-    async def while_waiting(self, aw: Coroutine[Any, Any, T]) -> T:
+    async def while_waiting(self, aw: Awaitable[T]) -> T:
         """Await ``aw`` (a request the link may delay) with time flowing meanwhile."""
-        task = asyncio.current_task()
-        assert task is not None
-        self.join(task)
-        self._open_ended.add(task)
-        self._kick()
-        try:
-            return await aw
-        finally:
-            self._open_ended.discard(task)
+        return await self._away(self._open_ended, aw)
 
     async def delegate(self, aw: Awaitable[T]) -> T:
         """Await ``aw`` (other participants doing the work) without holding time; when it is
         done the caller holds time again until it waits or ends, so what it does next (tear
         down, cancel the sampler) happens before any further grant."""
+        return await self._away(self._delegating, aw)
+
+    async def _away(self, group: set[asyncio.Task], aw: Awaitable[T]) -> T:
+        """The calling participant counts as waiting (in ``group``) while it awaits ``aw``."""
         task = asyncio.current_task()
         assert task is not None
         self.join(task)
-        self._delegating.add(task)
+        group.add(task)
         self._kick()
         try:
             return await aw
         finally:
-            self._delegating.discard(task)
+            group.discard(task)
 
     async def shielded(self, coro: Coroutine[Any, Any, T]) -> T:
         """``asyncio.shield(coro)`` for a participant: the shielded task takes its place, so a
