@@ -38,6 +38,7 @@ from typing import Any
 
 from fake_autopilot.mixer import QuadXMixer
 from fake_autopilot.rotation import euler_to_quat, quat_to_euler, quat_yaw, wrap_pi
+from fake_autopilot.state import VehicleState
 from fake_autopilot.vehicle import GRAVITY_M_S2, QuadParams
 
 NAN = math.nan
@@ -195,26 +196,12 @@ class ControlGains:
 
 # ============================================================ data interfaces
 @dataclass(slots=True)
-class Estimate:
-    """What the controller sees (estimator output, not truth).
+class Estimate(VehicleState):
+    """What the controller sees (estimator output, not truth): a ``VehicleState``.
 
     Any object with these attributes works (e.g. a ``RigidBodyState`` for
     perfect-state control).
     """
-
-    pn: float = 0.0
-    pe: float = 0.0
-    pd: float = 0.0
-    vn: float = 0.0
-    ve: float = 0.0
-    vd: float = 0.0
-    qw: float = 1.0
-    qx: float = 0.0
-    qy: float = 0.0
-    qz: float = 0.0
-    p: float = 0.0
-    q: float = 0.0
-    r: float = 0.0
 
     @classmethod
     def from_state(cls, s: Any) -> Estimate:

@@ -44,6 +44,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from fake_autopilot.rotation import quat_tilt, quat_to_euler
+from fake_autopilot.state import VehicleState
 from fake_autopilot.vehicle import GRAVITY_M_S2, QuadParams
 
 _G = GRAVITY_M_S2
@@ -54,22 +55,9 @@ def _zero4() -> list[float]:
 
 
 @dataclass(slots=True)
-class RigidBodyState:
-    """True vehicle state: NED position/velocity, body→NED quaternion, FRD body rates."""
+class RigidBodyState(VehicleState):
+    """True vehicle state: the ``VehicleState`` plus rotor speeds and ground contact."""
 
-    pn: float = 0.0
-    pe: float = 0.0
-    pd: float = 0.0
-    vn: float = 0.0
-    ve: float = 0.0
-    vd: float = 0.0
-    qw: float = 1.0
-    qx: float = 0.0
-    qy: float = 0.0
-    qz: float = 0.0
-    p: float = 0.0
-    q: float = 0.0
-    r: float = 0.0
     motor_omega: list[float] = field(default_factory=_zero4)
     """Rotor speeds, rad/s, PX4 motor order 1..4."""
     on_ground: bool = True

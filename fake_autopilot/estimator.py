@@ -57,7 +57,9 @@ class EstimatorConfig:
 
 @dataclass
 class Estimator:
-    """Estimated local NED position/velocity and validity flags."""
+    """Estimated local NED position/velocity and validity flags. Not a ``state.VehicleState``
+    on purpose: its own states are a filter's (biases, history, baro error); the controller
+    gets a ``control.Estimate`` (a ``VehicleState``) built from it (``Simulation.estimate``)."""
 
     config: EstimatorConfig
     rng: random.Random
