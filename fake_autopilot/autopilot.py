@@ -216,7 +216,7 @@ class FakeAutopilot:
                 for msg in link.receive(self.sim.t, bypass=is_grant):
                     if is_grant(msg):
                         self._grant(ls, msg)
-                    elif ls.admit(msg, self.sim.t):
+                    elif ls.admit(msg):
                         self._handle(msg)
                 self._between_grants()
                 if self._gcs_gone():
@@ -247,10 +247,7 @@ class FakeAutopilot:
             # too, so this one is not subject to its faults (a latency would hold it forever).
             self.link.send(self.telemetry.heartbeat_now(wall), self.sim.t, faulted=False)
         self._queue_rebroadcasts(wall)
-        t = self.sim.t
-        for msg in self._outbox:
-            self.link.send(msg, t)
-        self._outbox.clear()
+        self._send_outbox(self.sim.t)
         self.link.flush()
 
     def _queue_state_changes(self) -> None:
@@ -299,19 +296,23 @@ class FakeAutopilot:
             self._next_truth = t + 1.0 / self.config.truth_rate_hz
             self._last_truth_t = t
             self._guard_truth(self._write_truth)
+        self._send_outbox(t)
+        if flush:
+            self.link.flush()
+
+    def _send_outbox(self, t: float) -> None:
+        """Everything queued for the link (answers, state changes, telemetry) at sim ``t``."""
         send = self.link.send
         for msg in self._outbox:
             send(msg, t)
         self._outbox.clear()
-        if flush:
-            self.link.flush()
 
     def _guard_truth(self, write: Any) -> None:
         """A full disk (or any write error) ends the truth log, never the flight."""
         try:
             write()
         except OSError as e:
-            logging.getLogger(__name__).warning("truth log: %s: no more rows", e.strerror or e)
+            log.warning("truth log: %s: no more rows", e.strerror or e)
             self._truth_w = None
 
     def _flush(self) -> None:

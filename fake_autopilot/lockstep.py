@@ -13,11 +13,13 @@ setpoint and posts it separately) would undo it; ``Lockstep.admit`` drops such a
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Any
 
 from .mavlink import mav
 
+log = logging.getLogger(__name__)
 NAME = b"LOCKSTEP"
 LOCKSTEP_IDLE_WALL_S = 0.1  # how long the loop waits for a datagram while time stands
 
@@ -58,12 +60,11 @@ class Lockstep:
     setpoint, the one before it, and the window the newest arrived in."""
 
     window: int = 0
-    stale_dropped: int = 0
     _current: tuple[int, bytes] | None = None
     _previous: tuple[int, bytes] | None = None
     _current_window: int = -1
 
-    def admit(self, msg: Any, t_sim: float) -> bool:
+    def admit(self, msg: Any) -> bool:
         """Whether to handle ``msg`` now. Every message is, except a copy of the setpoint
         *before* the newest arriving in the same window as the newest (a stale re-send)."""
         if msg.get_msgId() not in SETPOINT_IDS:
@@ -72,7 +73,9 @@ class Lockstep:
         if key == self._current:
             return True  # a repeat of the newest: it refreshes the offboard timer
         if key == self._previous and self._current_window == self.window:
-            self.stale_dropped += 1
+            log.info(
+                "dropped a stale re-send of the previous setpoint (grant window %d)", self.window
+            )
             return False
         self._previous, self._current, self._current_window = self._current, key, self.window
         return True

@@ -61,8 +61,6 @@ class LockstepClock:
         self._heard_wall = time.monotonic()
         self._first: tuple[float, float] | None = None  # (wall, sim) of the first marker
         self._recent: deque[tuple[float, float]] = deque(maxlen=64)
-        self.grants = 0
-        self.resent_grants = 0
 
     @property
     def max_speed(self) -> float:
@@ -260,7 +258,6 @@ class LockstepClock:
         k = self._k
         fut = asyncio.get_running_loop().create_future()
         self._marker = (k, fut)
-        self.grants += 1
         await self._send(k, target_ms)
         sent = time.monotonic()
         while True:
@@ -273,7 +270,6 @@ class LockstepClock:
                         f"no timestamp from the vehicle for {time.monotonic() - sent:.0f} s "
                         "(wall): the lockstep marker did not come"
                     ) from None
-                self.resent_grants += 1
                 await self._send(k, target_ms)
         for _ in range(DRAIN_YIELDS):  # the telemetry sent before the marker reaches the cache
             await asyncio.sleep(0)
