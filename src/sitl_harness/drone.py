@@ -28,6 +28,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from mavsdk.plugins.offboard import Attitude, PositionNedYaw, VelocityNedYaw
 
+from .inbox import Inbox
 from .lockstep import REQUEST_FLOW_SPEED, LockstepClock
 from .simclock import SimClockView, SimTimeout
 
@@ -118,6 +119,12 @@ class StreamRates:
     attitude_hz: float = 20.0
 
 
+UNREAD_STREAMS = ("odometry", "attitude_quaternion", "position_velocity_ned", "fixedwing_metrics")
+"""Streams the cache does not read (ODOMETRY, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+VFR_HUD): switched off (MAVSDK's rate -1, SET_MESSAGE_INTERVAL -1) so neither the vehicle nor
+MAVSDK spends time on them; PX4 applies intervals per link, so a ground station keeps them."""
+
+
 class Drone:
     """Connect, wait until ready, arm, take off, fly offboard, land: the flight-card mechanics."""
 
@@ -143,7 +150,7 @@ class Drone:
         self.url = ""
         self._mavsdk: Mavsdk | None = None
         self.system: Any = None
-        self._tasks: list[asyncio.Task] = []
+        self._inbox: Inbox | None = None
         self._on_status = on_status
         self.command_retries = 3  # repeats of a request that timed out (see ``_do``)
         self.request_timeout_wall_s = 0.5  # MAVSDK's per attempt (see ``set_request_timeout``)
@@ -175,6 +182,7 @@ class Drone:
         self.telemetry = TelemetryAsync(system)
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
+        self._offboard = self.offboard._plugin  # the binding's synchronous plugin behind it
         self.param = ParamAsync(system)
         self.failure = FailureAsync(system)
         self.info = InfoAsync(system)
@@ -185,11 +193,19 @@ class Drone:
             await self._wait_wall(lambda: self.clock.synced, 5.0, "first attitude timestamp")
 
     async def _start_lockstep(self, system: Any, clock: LockstepClock) -> None:
-        """Read the step-done markers (MavlinkDirect) and make the first grant."""
+        """Read the step-done markers (MavlinkDirect, through the same inbox as telemetry, so
+        a marker is applied after everything sent before it) and make the first grant."""
         self.direct = MavlinkDirectAsync(system)
-        self._tasks.append(asyncio.create_task(self._read_markers(clock)))
-        for _ in range(3):
-            await asyncio.sleep(0)  # the marker subscription is in place before the grant
+        self._direct = self.direct._plugin  # the binding's synchronous plugin behind it
+
+        def on_marker(m: Any) -> None:
+            with contextlib.suppress(ValueError, KeyError, TypeError):
+                f = json.loads(m.fields_json)
+                if f.get("name") == "LOCKSTEP":
+                    clock.on_marker(int(f["value"]), int(f["time_boot_ms"]))
+
+        assert self._inbox is not None
+        self._direct.subscribe_message("NAMED_VALUE_INT", self._inbox.subscriber(on_marker))
         try:
             await asyncio.wait_for(clock.attach(self._send_grant), 10.0)
         except (TimeoutError, SimTimeout):
@@ -198,16 +214,11 @@ class Drone:
                 "started with --lockstep?"
             ) from None
 
-    async def _send_grant(self, k: int, target_ms: int) -> None:
+    def _send_grant(self, k: int, target_ms: int) -> None:
+        """Sent from the loop's own thread: MAVSDK only queues it for its io thread (no
+        executor hop), behind the setpoint this thread sent before it."""
         fields = json.dumps({"time_boot_ms": target_ms, "name": "LOCKSTEP", "value": k})
-        await self.direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
-
-    async def _read_markers(self, clock: LockstepClock) -> None:
-        async for m in self.direct.subscribe_message("NAMED_VALUE_INT"):
-            with contextlib.suppress(ValueError, KeyError, TypeError):
-                f = json.loads(m.fields_json)
-                if f.get("name") == "LOCKSTEP":
-                    clock.on_marker(int(f["value"]), int(f["time_boot_ms"]))
+        self._direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
 
     async def set_rates(self, rates: StreamRates) -> None:
         """Ask for what the runner reads (best effort: some vehicles refuse rate changes)."""
@@ -215,22 +226,24 @@ class Drone:
             await self.telemetry.set_rate_position(rates.position_hz)
         with contextlib.suppress(Exception):
             await self.telemetry.set_rate_attitude_euler(rates.attitude_hz)
+        for stream in UNREAD_STREAMS:
+            with contextlib.suppress(Exception):
+                await getattr(self.telemetry, f"set_rate_{stream}")(-1.0)
 
     async def set_rates_for(self, control_rate_hz: float) -> None:
         await self.set_rates(StreamRates(control_rate_hz, control_rate_hz))
 
     def _start_streams(self) -> None:
-        t = self.telemetry
+        """Subscribe the cache to what the runner reads, through one ``Inbox``: MAVSDK's
+        callbacks (its one callback thread, arrival order) are applied on the loop in order."""
         c = self.tel
         clock = self.clock
+        self._inbox = Inbox(asyncio.get_running_loop(), clock.heard)
+        # The binding's synchronous plugin behind ``TelemetryAsync`` (no second C++ plugin).
+        t = self.telemetry._plugin
 
         def now() -> float:
             return clock.now()
-
-        async def pump(gen, apply) -> None:
-            async for item in gen:
-                apply(item)
-                clock.heard()
 
         def on_att(a):
             if a.timestamp_us:
@@ -286,33 +299,32 @@ class Drone:
                 g.absolute_altitude_m,
             )
 
+        def setter(name: str) -> Callable[[Any], None]:
+            return lambda v: setattr(c, name, v)
+
         streams = [
-            (t.subscribe_attitude_euler(), on_att),
-            (t.subscribe_position(), on_pos),
-            (t.subscribe_velocity_ned(), on_vel),
-            (t.subscribe_armed(), lambda v: setattr(c, "armed", v)),
-            (t.subscribe_in_air(), lambda v: setattr(c, "in_air", v)),
-            (t.subscribe_landed_state(), lambda v: setattr(c, "landed_state", v)),
-            (t.subscribe_flight_mode(), lambda v: setattr(c, "flight_mode", v)),
-            (t.subscribe_health(), on_health),
-            (t.subscribe_health_all_ok(), lambda v: setattr(c, "health_all_ok", v)),
-            (t.subscribe_gps_info(), on_gps),
-            (t.subscribe_raw_gps(), on_raw_gps),
-            (t.subscribe_home(), on_home),
-            (t.subscribe_battery(), lambda b: setattr(c, "battery_pct", b.remaining_percent)),
-            (t.subscribe_status_text(), on_text),
-            (t.subscribe_ground_truth(), on_truth),
+            (t.subscribe_attitude_euler, on_att),
+            (t.subscribe_position, on_pos),
+            (t.subscribe_velocity_ned, on_vel),
+            (t.subscribe_armed, setter("armed")),
+            (t.subscribe_in_air, setter("in_air")),
+            (t.subscribe_landed_state, setter("landed_state")),
+            (t.subscribe_flight_mode, setter("flight_mode")),
+            (t.subscribe_health, on_health),
+            (t.subscribe_health_all_ok, setter("health_all_ok")),
+            (t.subscribe_gps_info, on_gps),
+            (t.subscribe_raw_gps, on_raw_gps),
+            (t.subscribe_home, on_home),
+            (t.subscribe_battery, lambda b: setattr(c, "battery_pct", b.remaining_percent)),
+            (t.subscribe_status_text, on_text),
+            (t.subscribe_ground_truth, on_truth),
         ]
-        for gen, apply in streams:
-            self._tasks.append(asyncio.create_task(pump(gen, apply)))
+        for subscribe, apply in streams:
+            subscribe(self._inbox.subscriber(apply))
 
     async def close(self) -> None:
-        for task in self._tasks:
-            task.cancel()
-        for task in self._tasks:
-            with contextlib.suppress(BaseException):
-                await task
-        self._tasks.clear()
+        if self._inbox is not None:
+            self._inbox.closed = True  # MAVSDK's callbacks may still fire until destroy()
         if self._mavsdk is not None:
             with contextlib.suppress(Exception):
                 await self._mavsdk.destroy()
@@ -426,14 +438,16 @@ class Drone:
             return 0.5
 
     # -- offboard ------------------------------------------------------------------------------
+    # Setpoints go out synchronously from the loop's thread (MAVSDK sends them at once from
+    # the caller's thread): no executor hop, and in order with the grant that follows them.
     async def set_velocity_ned(self, vn: float, ve: float, vd: float, yaw_deg: float) -> None:
-        await self.offboard.set_velocity_ned(VelocityNedYaw(vn, ve, vd, yaw_deg))
+        self._offboard.set_velocity_ned(VelocityNedYaw(vn, ve, vd, yaw_deg))
 
     async def set_position_ned(self, n: float, e: float, d: float, yaw_deg: float) -> None:
-        await self.offboard.set_position_ned(PositionNedYaw(n, e, d, yaw_deg))
+        self._offboard.set_position_ned(PositionNedYaw(n, e, d, yaw_deg))
 
     async def set_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float):
-        await self.offboard.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
+        self._offboard.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
 
     async def start_offboard(self, timeout_s: float = 5.0) -> None:
         await self._do("offboard start", self.offboard.start)

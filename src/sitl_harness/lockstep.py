@@ -26,7 +26,6 @@ T = TypeVar("T")
 
 EPS_S = 1e-6  # a wake-up this close to the time reached is due (grants are whole ms)
 GRANT_RESEND_WALL_S = 1.0  # no marker after this long: send the same grant again (idempotent)
-DRAIN_YIELDS = 3  # loop turns after a marker, for every stream callback queued before it
 MAX_GRANT_S = 0.05  # the longest grant: what arrives during one is stamped with its start
 IDLE_GRANT_S = 0.05  # the grant when only tasks waiting on a request (no wake-up time) wait
 REQUEST_FLOW_SPEED = 10.0  # the pace of sim time while a request waits on a faulty link
@@ -46,7 +45,7 @@ class LockstepClock:
         self._max_speed = max_speed
         self._pace: tuple[float, float] | None = None  # (wall, sim) the cap counts from
         self.stall_wall_s = stall_wall_s  # no marker or heartbeat this long: the vehicle is gone
-        self._send: Callable[[int, int], Awaitable[None]] | None = None
+        self._send: Callable[[int, int], None] | None = None
         self._t = 0.0
         self._k = 0
         self._synced = False
@@ -73,9 +72,11 @@ class LockstepClock:
         self._pace = None  # the new cap counts from the next grant
 
     # -- the link ------------------------------------------------------------------------------
-    async def attach(self, send_grant: Callable[[int, int], Awaitable[None]]) -> None:
-        """Start granting through ``send_grant(k, target_ms)``: a grant of the time already
-        reached answers with the vehicle's clock (and proves it is in lockstep)."""
+    async def attach(self, send_grant: Callable[[int, int], None]) -> None:
+        """Start granting through ``send_grant(k, target_ms)`` (it only queues the message):
+        a grant of the time already reached answers with the vehicle's clock (and proves it
+        is in lockstep). The marker must reach ``on_marker`` after every message the vehicle
+        sent before it (``drone.Inbox``)."""
         self._send = send_grant
         await self._grant(0.0)
         self._synced = True
@@ -256,23 +257,32 @@ class LockstepClock:
         await self._throttle(target_ms * 1e-3)
         self._k += 1
         k = self._k
-        fut = asyncio.get_running_loop().create_future()
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
         self._marker = (k, fut)
-        await self._send(k, target_ms)
         sent = time.monotonic()
-        while True:
-            try:
-                t = await asyncio.wait_for(asyncio.shield(fut), GRANT_RESEND_WALL_S)
-                break
-            except TimeoutError:
-                if self.silent_for() > self.stall_wall_s:
-                    raise ClockStalled(
+
+        def no_marker() -> None:  # GRANT_RESEND_WALL_S without the marker: re-send or fail
+            nonlocal resend
+            if fut.done():
+                return
+            if self.silent_for() > self.stall_wall_s:
+                fut.set_exception(
+                    ClockStalled(
                         f"no timestamp from the vehicle for {time.monotonic() - sent:.0f} s "
                         "(wall): the lockstep marker did not come"
-                    ) from None
-                await self._send(k, target_ms)
-        for _ in range(DRAIN_YIELDS):  # the telemetry sent before the marker reaches the cache
-            await asyncio.sleep(0)
+                    )
+                )
+                return
+            self._send(k, target_ms)
+            resend = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
+
+        self._send(k, target_ms)
+        resend = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
+        try:
+            t = await fut
+        finally:
+            resend.cancel()
         self._t = max(self._t, t)
         wall = time.monotonic()
         if self._first is None:

@@ -22,7 +22,7 @@ class Vehicle:
         self.clock = clock
         self.grants: list[int] = []
 
-    async def send(self, k: int, target_ms: int) -> None:
+    def send(self, k: int, target_ms: int) -> None:
         self.grants.append(target_ms)
         asyncio.get_running_loop().call_soon(self.clock.on_marker, k, target_ms)
 

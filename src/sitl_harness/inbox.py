@@ -1,0 +1,65 @@
+"""MAVSDK's stream callbacks, applied on the event loop in the order they arrived.
+
+MAVSDK calls every subscription callback of every plugin from its one callback thread, in
+arrival order. ``Inbox.post`` (on that thread) only appends to one queue; the event loop
+applies the whole queue in that order, woken once per batch rather than once per message (one
+``call_soon_threadsafe``, not one per message and stream as ``mavsdk.asyncio``'s generators
+do). So when a lockstep marker is applied, everything the vehicle sent before it has been
+applied too, by construction rather than by counting loop turns.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+class Inbox:
+    """A FIFO of ``(apply, item)`` posted from MAVSDK's thread, drained on ``loop``."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, on_batch: Callable[[], None]) -> None:
+        self._loop = loop
+        self._on_batch = on_batch  # once per drain: something arrived from the vehicle
+        self._queue: deque[tuple[Callable[[Any], None], Any]] = deque()
+        self._scheduled = False
+        self.closed = False
+
+    def subscriber(self, apply: Callable[[Any], None]) -> Callable[[Any, Any], None]:
+        """A MAVSDK callback ``(data, user_data)`` that posts ``data`` for ``apply``."""
+
+        def callback(data: Any, _user_data: Any = None) -> None:
+            self.post(apply, data)
+
+        return callback
+
+    def post(self, apply: Callable[[Any], None], item: Any) -> None:
+        """On MAVSDK's callback thread: queue ``item``; wake the loop if it is not yet woken.
+        (A post racing a drain at worst wakes the loop once more for an empty queue.)"""
+        if self.closed:
+            return
+        self._queue.append((apply, item))
+        if not self._scheduled:
+            self._scheduled = True
+            try:
+                self._loop.call_soon_threadsafe(self.drain)
+            except RuntimeError:  # the loop is closed: the drone is gone
+                self.closed = True
+
+    def drain(self) -> None:
+        """On the loop: apply everything queued, in order."""
+        self._scheduled = False
+        queue = self._queue
+        if not queue:
+            return
+        while queue:
+            apply, item = queue.popleft()
+            try:
+                apply(item)
+            except Exception:  # a bad message must not stop the others
+                log.exception("telemetry callback %s failed", getattr(apply, "__name__", apply))
+        self._on_batch()
