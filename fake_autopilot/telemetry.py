@@ -83,6 +83,7 @@ class Telemetry:
         }
         self._next_heartbeat = 0.0
         self.last_heartbeat_wall = 0.0
+        self._next_any = 0.0  # the earliest next_due of an enabled stream (0: look now)
 
     # -- scheduling ----------------------------------------------------------------------------
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
@@ -97,6 +98,7 @@ class Telemetry:
         else:
             self.interval[msg_id] = max(interval_us * 1e-6, 0.002)
         self.next_due[msg_id] = self.ap.sim.t
+        self._next_any = 0.0
         return True
 
     def due(self, t: float, wall: float) -> list[Any]:
@@ -107,12 +109,19 @@ class Telemetry:
         ):
             self._next_heartbeat = t + 1.0 / HEARTBEAT_HZ
             out.append(self.heartbeat_now(wall))
+        if t + 1e-9 < self._next_any:
+            return out  # most steps: no stream is due
+        next_due, nearest = self.next_due, math.inf
         for msg_id, interval in self.interval.items():
-            if interval > 0 and t + 1e-9 >= self.next_due[msg_id]:
-                self.next_due[msg_id] = max(self.next_due[msg_id] + interval, t)
+            if interval <= 0:
+                continue
+            if t + 1e-9 >= next_due[msg_id]:
+                next_due[msg_id] = max(next_due[msg_id] + interval, t)
                 msg = self.builders[msg_id]()
                 if msg is not None:
                     out.append(msg)
+            nearest = min(nearest, next_due[msg_id])
+        self._next_any = nearest
         return out
 
     def heartbeat_now(self, wall: float) -> Any:
