@@ -150,7 +150,7 @@ class FakeAutopilot:
         self._truth_w: Any = None
         self._next_truth = 0.0
         self._last_truth_t = -1.0
-        self._last_gcs_wall = None
+        self._last_gcs_wall: float | None = None
         self._home_count = 0
         self._lockstep = Lockstep() if config.lockstep else None
         self.ready = threading.Event()
@@ -635,7 +635,8 @@ class FakeAutopilot:
             "velocity" if not all(math.isnan(v) for v in vel) else
             "acceleration"
         )  # fmt: skip
-        sp = TrajectorySetpoint(pos, vel, acc, yaw, yaw_rate)
+        # pos, vel, acc are built per axis: 3-tuples that mypy sees as tuple[float, ...]
+        sp = TrajectorySetpoint(pos, vel, acc, yaw, yaw_rate)  # type: ignore[arg-type]
         ob = OffboardSetpoint(sp, kind, self.sim.t)
         if frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED, mav.MAV_FRAME_BODY_FRD):
             ob.body_velocity = (
@@ -667,7 +668,8 @@ class FakeAutopilot:
         pos = (NAN, NAN, NAN) if m & 7 == 7 else (n, e, d)
         vel = tuple(NAN if m & b else v for b, v in ((8, msg.vx), (16, msg.vy), (32, msg.vz)))
         yaw = NAN if m & 1024 else msg.yaw
-        sp = TrajectorySetpoint(pos, vel, (NAN, NAN, NAN), yaw, NAN if m & 2048 else msg.yaw_rate)
+        # vel is built per axis: a 3-tuple that mypy sees as tuple[float, ...]
+        sp = TrajectorySetpoint(pos, vel, (NAN, NAN, NAN), yaw, NAN if m & 2048 else msg.yaw_rate)  # type: ignore[arg-type]
         c.set_offboard(OffboardSetpoint(sp, "position", self.sim.t))
 
     def _on_attitude_target(self, msg: Any) -> None:

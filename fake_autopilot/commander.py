@@ -10,11 +10,17 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal, Protocol
 
 from . import modes
+from .battery import Battery
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
+from .dynamics import RigidBodyState
+from .estimator import Estimator
+from .geodesy import GeoOrigin
 from .modes import Main, Mode, Sub
 from .params import ParamTable
+from .sensors import GpsSensor
 
 NAN = float("nan")
 
@@ -28,6 +34,29 @@ ON_GROUND, IN_AIR, TAKING_OFF, LANDING = 1, 2, 3, 4
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = 0, 1, 2, 3, 4, 5, 6
 
 FORCE_MAGIC = 21196
+
+#: What ``Commander.update`` returns: a setpoint to fly, "idle" (armed on the ground, motors
+#: at idle) or None (disarmed, motors off). ``Simulation.step`` takes the same.
+Command = TrajectorySetpoint | AttitudeSetpoint | RateSetpoint | Literal["idle"] | None
+
+
+class VehicleView(Protocol):
+    """What the commander reads of the vehicle: ``fake_autopilot.simulation.Simulation``."""
+
+    @property
+    def t(self) -> float: ...  # sim time, s
+    @property
+    def yaw_est(self) -> float: ...  # estimated yaw, rad
+    @property
+    def origin(self) -> GeoOrigin: ...
+    @property
+    def truth(self) -> RigidBodyState: ...  # for the land detector's ground contact
+    @property
+    def est(self) -> Estimator: ...
+    @property
+    def gps(self) -> GpsSensor: ...
+    @property
+    def battery(self) -> Battery: ...
 
 
 def _finite(x: float) -> bool:
@@ -56,10 +85,23 @@ class Carrot:
     ve: float = 0.0
     vd: float = 0.0
 
-    def reset(self, n: float, e: float, d: float, vn=0.0, ve=0.0, vd=0.0) -> None:
+    def reset(
+        self, n: float, e: float, d: float, vn: float = 0.0, ve: float = 0.0, vd: float = 0.0
+    ) -> None:
         self.n, self.e, self.d, self.vn, self.ve, self.vd = n, e, d, vn, ve, vd
 
-    def step(self, dt, tn, te, td, v_xy, v_up, v_dn, acc=2.0) -> None:
+    def step(
+        self,
+        dt: float,
+        tn: float,
+        te: float,
+        td: float,
+        v_xy: float,
+        v_up: float,
+        v_dn: float,
+        acc: float = 2.0,
+    ) -> None:
+        """Move ``dt`` s towards (tn, te, td) m NED at most v_xy / v_up / v_dn m/s, acc m/s²."""
         dn, de = tn - self.n, te - self.e
         dist = math.hypot(dn, de)
         speed = min(v_xy, math.sqrt(2.0 * acc * 0.8 * dist)) if dist > 1e-6 else 0.0
@@ -89,7 +131,7 @@ class Carrot:
 @dataclass
 class Commander:
     params: ParamTable
-    sim: object  # fake_autopilot.simulation.Simulation (duck-typed to avoid a cycle)
+    sim: VehicleView
     status: Callable[[int, str], None]
     mode_changed: Callable[[], None]
     armed: bool = False
@@ -222,8 +264,9 @@ class Commander:
         self._set_mode(modes.TAKEOFF)
         if _finite(alt_amsl):  # a finite p7 is AMSL (PX4 FlightTaskTakeoff)
             est = self.sim.est
-            home_amsl = self.sim.origin.alt_m - (self.home_ned[2] if self.home_ned else 0.0)
-            self.target = (est.pn, est.pe, self.home_ned[2] - (alt_amsl - home_amsl))
+            home_d = self.home_ned[2] if self.home_ned else 0.0  # set on arming
+            home_amsl = self.sim.origin.alt_m - home_d
+            self.target = (est.pn, est.pe, home_d - (alt_amsl - home_amsl))
         return ACCEPTED
 
     def land(self) -> int:
@@ -241,10 +284,11 @@ class Commander:
             return ACCEPTED
         needs_pos = mode in (modes.HOLD, modes.RTL, modes.TAKEOFF, modes.POSCTL, modes.MISSION)
         if mode == modes.OFFBOARD:
-            if not self.offboard_fresh():
+            ob = self.offboard
+            if ob is None or not self.offboard_fresh():
                 self.status(CRITICAL, "Switching to Offboard denied: no offboard signal")
                 return TEMP_REJECTED
-            if self.offboard.kind in ("position", "velocity") and not self.local_position_ok():
+            if ob.kind in ("position", "velocity") and not self.local_position_ok():
                 self.status(CRITICAL, "Switching to Offboard denied: no local position")
                 return TEMP_REJECTED
         elif mode == modes.MISSION:
@@ -282,7 +326,7 @@ class Commander:
         self.offboard = sp
 
     # -- periodic ------------------------------------------------------------------------------
-    def update(self, dt: float):
+    def update(self, dt: float) -> Command:
         """One control step: land detector, failsafes, and the setpoint to fly."""
         if self.home_ned is None and not self.armed and self.sim.est.global_valid(self.t):
             self.set_home_here()  # PX4 sets home once the position estimate is valid
@@ -298,7 +342,7 @@ class Commander:
         v = self.cruise_speed if _finite(self.cruise_speed) else self.params["MPC_XY_CRUISE"]
         return min(v, self.params["MPC_XY_VEL_MAX"])
 
-    def _setpoint(self, dt: float):
+    def _setpoint(self, dt: float) -> TrajectorySetpoint | AttitudeSetpoint | RateSetpoint:
         p, est, c = self.params, self.sim.est, self.carrot
         yaw = self.target_yaw if _finite(self.target_yaw) else self.sim.yaw_est
         up, dn = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
@@ -312,6 +356,7 @@ class Commander:
                 (NAN, NAN, NAN), (NAN, NAN, p["MPC_LAND_SPEED"]), (0.0, 0.0, NAN), yaw, NAN
             )
         if self.mode == modes.TAKEOFF:
+            assert self.target is not None  # set on entering TAKEOFF
             tn, te, td = self.target
             c.step(dt, tn, te, td, 1.0, p["MPC_TKO_SPEED"], dn)
             if abs(est.pd - td) < 0.1 and abs(est.vd) < 0.3:
@@ -355,16 +400,18 @@ class Commander:
                 )
             return c.setpoint(yaw)
         if self.mode == modes.OFFBOARD and self.offboard is not None:
-            return self._offboard_setpoint()
+            return self._offboard_setpoint(self.offboard)
         return c.setpoint(yaw)
 
-    def _offboard_setpoint(self):
-        ob = self.offboard
-        if ob.body_velocity is not None:
+    def _offboard_setpoint(
+        self, ob: OffboardSetpoint
+    ) -> TrajectorySetpoint | AttitudeSetpoint | RateSetpoint:
+        sp = ob.setpoint
+        # A body-frame velocity comes only with a trajectory setpoint (SET_POSITION_TARGET_*).
+        if ob.body_velocity is not None and isinstance(sp, TrajectorySetpoint):
             f, r, dwn = ob.body_velocity
             yaw = self.sim.yaw_est
             cy, sy = math.cos(yaw), math.sin(yaw)
-            sp = ob.setpoint
             return TrajectorySetpoint(
                 sp.position,
                 (f * cy - r * sy, f * sy + r * cy, dwn),

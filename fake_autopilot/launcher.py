@@ -129,8 +129,10 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
         text=True,
     )
     handle = LaunchedAutopilot(proc, 0, err, faults_path)
+    out = proc.stdout
+    assert out is not None  # stdout=PIPE
     sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
+    sel.register(out, selectors.EVENT_READ)
     deadline = time.monotonic() + timeout_s
     try:
         while True:
@@ -139,7 +141,7 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
                 raise LaunchError(f"fake autopilot not ready within {timeout_s:.0f} s")
             if not sel.select(left):
                 continue
-            line = proc.stdout.readline()
+            line = out.readline()
             if not line:
                 proc.wait(5)
                 msg = handle.stderr_text().strip().splitlines()
@@ -148,7 +150,7 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
                 info = json.loads(line)
                 if info.get("ready"):
                     handle.port = int(info["port"])
-                    proc.stdout.close()
+                    out.close()
                     return handle
     except BaseException:
         handle.stop()

@@ -292,7 +292,7 @@ class MavlinkLink:
     def flush(self) -> None:
         """Send the queued frames as one datagram: a syscall costs far more than a frame, and
         MAVSDK (like pymavlink) parses every frame in a datagram."""
-        if not self._batch:
+        if not self._batch or self.peer is None:  # frames are queued only once there is a peer
             return
         data = b"".join(self._batch)
         n = len(self._batch)

@@ -111,7 +111,7 @@ def udp_port_owners(port: int) -> list[int]:
     the same ephemeral port to another process as soon as it is free, so a bound port alone
     says nothing about who holds it."""
     wanted = {f"socket:[{i}]" for i in _udp_inodes(port)}
-    owners = []
+    owners: list[int] = []
     if not wanted:
         return owners
     for pid in processes():
@@ -167,7 +167,7 @@ def reap_orphans() -> None:
 def alive(pid: int) -> bool:
     """Running (not a zombie, not gone)."""
     f = _stat_fields(pid)
-    return bool(f) and f[0] != "Z"
+    return bool(f and f[0] != "Z")
 
 
 def descendants(root: int) -> list[int]:

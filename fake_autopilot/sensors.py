@@ -189,7 +189,7 @@ class GpsSensor:
             fix = self._apply_fault(t, self._sample(t, truth, period))
             if fix is not None:
                 delayed = f is not None and f.kind == GpsFaultKind.DELAYED
-                latency = c.latency_s + (f.delay_s if delayed else 0.0)
+                latency = c.latency_s + (f.delay_s if f is not None and delayed else 0.0)
                 self._pending.append((t + latency, fix))
         out = None
         while self._pending and self._pending[0][0] <= t + 1e-9:

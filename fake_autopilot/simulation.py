@@ -9,6 +9,7 @@ import random
 from dataclasses import dataclass, field
 
 from .battery import Battery
+from .commander import Command
 from .control import ControlCascade, ControlGains, ControlLimits, Estimate
 from .dynamics import QuadrotorDynamics
 from .estimator import Estimator, EstimatorConfig
@@ -89,7 +90,7 @@ class Simulation:
         s, e, q = self.truth, self.est, self.est_q
         return Estimate(e.pn, e.pe, e.pd, e.vn, e.ve, e.vd, q[0], q[1], q[2], q[3], s.p, s.q, s.r)
 
-    def step(self, setpoint, armed: bool, landed: bool = False) -> None:
+    def step(self, setpoint: Command, armed: bool, landed: bool = False) -> None:
         """Advance one ``dt``: control (on the estimate) -> physics -> sensors -> estimator.
 
         ``landed`` (the commander's land detector) lets the cascade idle on the ground and run
