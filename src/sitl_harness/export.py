@@ -82,7 +82,7 @@ class ExportError(RuntimeError):
 
 def read_events(path: Path) -> list[dict[str, Any]]:
     """``events.jsonl`` as a list (a line cut short by a kill is skipped)."""
-    out = []
+    out: list[dict[str, Any]] = []
     if not path.exists():
         return out
     for line in path.read_text(encoding="utf-8", errors="replace").splitlines():

@@ -70,8 +70,8 @@ def wrap_pi(angle: float | np.ndarray) -> float | np.ndarray:
     if isinstance(angle, np.ndarray):
         w = np.remainder(angle + math.pi, _TWO_PI) - math.pi  # [-pi, pi)
         return np.where(w <= -math.pi, w + _TWO_PI, w)
-    w = math.remainder(float(angle), _TWO_PI)  # [-pi, pi]
-    return math.pi if w <= -math.pi else w
+    r = math.remainder(float(angle), _TWO_PI)  # [-pi, pi]
+    return math.pi if r <= -math.pi else r
 
 
 @overload
@@ -83,8 +83,8 @@ def wrap_180(deg: float | np.ndarray) -> float | np.ndarray:
     if isinstance(deg, np.ndarray):
         w = np.remainder(deg + 180.0, 360.0) - 180.0  # [-180, 180)
         return np.where(w <= -180.0, w + 360.0, w)
-    w = math.remainder(float(deg), 360.0)  # [-180, 180]
-    return 180.0 if w <= -180.0 else w
+    r = math.remainder(float(deg), 360.0)  # [-180, 180]
+    return 180.0 if r <= -180.0 else r
 
 
 # --------------------------------------------------------------------------------------------

@@ -111,7 +111,7 @@ ASYNC_FIXTURES = frozenset({"drone", "card", "fly_scenario"})
 
 
 @pytest.hookimpl(hookwrapper=True, trylast=True)
-def pytest_pycollect_makeitem(collector: Any, name: str, obj: object) -> Generator[None]:
+def pytest_pycollect_makeitem(collector: Any, name: str, obj: object) -> Generator[None, Any, None]:
     """Mark ``async def`` tests that use the plugin's vehicle fixtures ``asyncio`` (inside
     pytest-asyncio's own wrapper, which then runs them in its strict mode as well)."""
     outcome = yield
@@ -183,7 +183,7 @@ def sitl_vehicle_factory(sitl_config: SitlConfig) -> Generator[Callable[..., str
         opts = LaunchOptions(
             lockstep=True,
             seed=(sitl_config.seed or 0) if seed is None else seed,
-            home=home,  # type: ignore[arg-type]
+            home=home,
             params=dict(params or {}),
         )
         ap = launch(opts)

@@ -33,7 +33,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any, BinaryIO, TextIO
+from typing import IO, Any, BinaryIO, TextIO, cast
 
 import numpy as np
 
@@ -266,7 +266,8 @@ class RunRecorder:
                 self._csv.flush()
             except OSError as e:
                 self.failed("telemetry.csv", e)
-                self._csv = _discard(self._csv)
+                _discard(self._csv)
+                self._csv = None
 
     def event(self, t: float, kind: str, **data: Any) -> None:
         if self._events:
@@ -275,7 +276,8 @@ class RunRecorder:
                 self._events.flush()
             except OSError as e:
                 self.failed("events.jsonl", e)
-                self._events = _discard(self._events)
+                _discard(self._events)
+                self._events = None
 
     def write_summary(self, summary: dict[str, Any]) -> bool:
         """Write ``summary.json``; False (and noted in :attr:`errors`) if it could not be."""
@@ -302,7 +304,6 @@ def _discard(f: TextIO) -> None:
     """Close a file whose write failed, dropping what its buffer still holds."""
     with contextlib.suppress(OSError):
         f.close()
-    return None
 
 
 # --- MAVLink framing and tlog ------------------------------------------------------------------
@@ -386,7 +387,8 @@ class TlogRelay:
                     addr = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
                 except socket.gaierror as e:
                     raise RelayError(f"cannot resolve host {host!r}: {e.strerror}") from None
-                self.vehicle = addr[0][4][:2]
+                ip, vport = addr[0][4][:2]  # AF_INET: (host, port)
+                self.vehicle = (str(ip), int(vport))
                 self._bind(self._ext, "0.0.0.0", 0)
             self._bind(self._int, "127.0.0.1", 0)
         except BaseException:
@@ -434,10 +436,10 @@ class TlogRelay:
             while not self._stop.is_set():
                 events = sel.select(0.1)
                 for key, _ in events:
-                    sock = key.fileobj
+                    sock = cast(socket.socket, key.fileobj)  # registered above
                     for _ in range(256):  # drain, but let the other side have its turn
                         try:
-                            data, addr = sock.recvfrom(65535)  # type: ignore[union-attr]
+                            data, addr = sock.recvfrom(65535)
                         except OSError:  # BlockingIOError: drained; others: peer gone
                             break
                         if tlog:

@@ -99,7 +99,7 @@ class SimClockView:
         """Lockstep hands time to other tasks meanwhile; here time runs anyway."""
         return await aw
 
-    async def while_waiting(self, aw: Coroutine[Any, Any, T]) -> T:
+    async def while_waiting(self, aw: Awaitable[T]) -> T:
         """Lockstep lets time flow during such a wait; here it flows anyway."""
         return await aw
 

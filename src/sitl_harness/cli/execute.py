@@ -158,7 +158,8 @@ def _connect_error(plan: Plan, summary: dict[str, Any]) -> UsageError:
     url = plan.connect.url if plan.connect else "?"
     reason = str(summary.get("reason") or "")
     if "BIND_ERROR" in reason:
-        return UsageError(f"--connect {url}: port {plan.connect.port} is already in use")
+        port = plan.connect.port if plan.connect else "?"
+        return UsageError(f"--connect {url}: port {port} is already in use")
     m = re.search(r"within (\d+) s", reason)
     if "no autopilot answered" in reason or "no first attitude" in reason:
         wait = f" within {m[1]} s" if m else ""
@@ -174,6 +175,7 @@ async def _fly_all(plan: Plan) -> tuple[list[RunResult], bool]:
     landed, the records are closed) and stop the batch."""
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
+    assert task is not None  # run by asyncio.run
     with contextlib.suppress(NotImplementedError, RuntimeError):
         loop.add_signal_handler(signal.SIGTERM, task.cancel)
     mlog = MavsdkLog()

@@ -188,7 +188,7 @@ def cmd_scenario_run(args: argparse.Namespace, argv: list[str]) -> int:
 
 def cmd_scenario_list(args: argparse.Namespace, argv: list[str]) -> int:
     found = find_scenarios()
-    items = []
+    items: list[dict[str, Any]] = []
     for name, path in found.items():
         try:
             sc = load_scenario(path)

@@ -11,6 +11,7 @@ import os
 import re
 import sys
 from collections.abc import Callable
+from typing import NoReturn
 
 from fake_autopilot.simspeed import format_speed
 
@@ -32,7 +33,7 @@ __all__ = ["build_parser", "join_negative_values", "main"]
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage block) raised as :class:`UsageError`."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
 

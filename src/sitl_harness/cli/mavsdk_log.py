@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import time
 from pathlib import Path
+from typing import TextIO
 
 from mavsdk.logging import log_subscribe, log_unsubscribe
 
@@ -15,7 +16,7 @@ class MavsdkLog:
     """MAVSDK's own log lines go to the run's ``mavsdk.log`` instead of the terminal."""
 
     def __init__(self) -> None:
-        self.file = None
+        self.file: TextIO | None = None
         self._subscribed = False
 
     def open(self, path: Path) -> None:

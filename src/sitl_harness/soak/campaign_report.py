@@ -61,7 +61,7 @@ def build_report(
     walls: list[float] = []
     cpu: list[float] = []
     rss: list[float] = []
-    by_kind: dict[str, dict[str, list[float]]] = {}
+    by_kind: dict[str, dict[str, list[float | None]]] = {}  # None: not measured
     skipped: list[int] = []
     path = out / RESULTS_NAME
     for r in read_records(path, skipped) if path.exists() else ():
@@ -323,7 +323,8 @@ def write_plots(rep: dict[str, Any], outdir: Path) -> list[Path]:
     for kind, d in sorted(kinds.items()):
         pts = [(x, y) for x, y in zip(d["duration"], d["xt"], strict=True) if y is not None]
         if pts:
-            ax.scatter(*zip(*pts, strict=True), s=12, label=kind, alpha=0.7)
+            xs, ys = zip(*pts, strict=True)
+            ax.scatter(xs, ys, s=12, label=kind, alpha=0.7)
     ax.set_xlabel("fault duration, s")
     ax.set_ylabel("max cross-track during the fault, m")
     ax.set_title("Cross-track during the fault (ground truth)")

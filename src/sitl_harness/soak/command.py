@@ -13,7 +13,7 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from .. import argtypes
 from .campaign import (
@@ -196,7 +196,7 @@ def _replay(m: Matrix, args: argparse.Namespace) -> int:
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         raise SoakError(f"{message} (see '{self.prog} --help')")
 
 

@@ -350,10 +350,11 @@ def _criteria(label: str, c: Any) -> Criteria:
                 )
             if not isinstance(v, list) or len(v) != 2:
                 raise SoakError(f"{label}: {where}: expected [base_m, per_s], got {v!r}")
-            ct[pol] = tuple(
+            base_m, per_s = (
                 float(check_value(label, where, spec, x))
                 for spec, x in zip(_CROSS_TRACK, v, strict=True)
             )
+            ct[pol] = (base_m, per_s)
     kw["cross_track"] = ct
     return Criteria(**kw)
 
