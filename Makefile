@@ -18,6 +18,7 @@ paper: $(BIN)/sitl-harness
 test: $(BIN)/sitl-harness
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 	$(BIN)/pytest
 
 bench: $(BIN)/sitl-harness
