@@ -10,6 +10,7 @@ import re
 import signal
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from . import simspeed
 from .autopilot import PX4_SITL_HOME, AutopilotConfig, FakeAutopilot
@@ -61,7 +62,7 @@ def _param(text: str) -> tuple[str, float]:
 class _Parser(argparse.ArgumentParser):
     """One-line errors, exit code 2 (no usage dump)."""
 
-    def error(self, message: str) -> None:  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: error: {message}", file=sys.stderr)
         raise SystemExit(2)
 

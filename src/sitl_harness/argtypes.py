@@ -1,8 +1,11 @@
-"""Command-line value types (argparse ``type=`` callables), shared by the CLI and the soak.
+"""Command-line value types (argparse ``type=`` callables) and the options built on them,
+shared by the CLI and the soak.
 
-Each raises ``argparse.ArgumentTypeError`` with a message naming the value and the rule, which
-the parsers print as one line (exit code 2). Sim speed and seed follow the one spec in
-``fake_autopilot.simspeed`` (the fake autopilot's own parser uses it too).
+Each type raises ``argparse.ArgumentTypeError`` with a message naming the value and the rule,
+which the parsers print as one line (exit code 2). Sim speed and seed follow the one spec in
+``fake_autopilot.simspeed`` (the fake autopilot's own parser uses it too). ``add_sim_speed``,
+``add_seed`` and ``add_format`` add an option the ``sitl-harness`` commands and the soak share
+(one flag, one type, one set of choices); each command words its own help and default.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import argparse
 import math
 import re
 from collections.abc import Callable
+from typing import Any, Protocol
 
 from fake_autopilot import simspeed
 
@@ -45,24 +49,6 @@ def latlon(text: str) -> tuple[float, float]:
     return lat, lon
 
 
-def altitude(text: str) -> float:
-    v = number(text, "altitude")
-    if not 0.0 < v <= ALTITUDE_CEILING_M:
-        raise argparse.ArgumentTypeError(
-            f"altitude must be > 0 and <= {ALTITUDE_CEILING_M:g} m (the ceiling), got {v:g}"
-        )
-    return v
-
-
-def speed(text: str) -> float:
-    v = number(text, "speed")
-    if not 0.0 < v <= MAX_SPEED_M_S:
-        raise argparse.ArgumentTypeError(
-            f"speed must be > 0 and <= {MAX_SPEED_M_S:g} m/s (the vehicle's limit), got {v:g}"
-        )
-    return v
-
-
 def sim_speed(text: str) -> float:
     """``max`` (``math.inf``) or a factor in ``simspeed.RANGE``."""
     try:
@@ -78,18 +64,22 @@ def seed(text: str) -> int:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def positive_up_to(what: str, hi: float, unit: str) -> Callable[[str], float]:
-    """An argparse type: a number in (0, ``hi``] ``unit``; ``what`` names it in the error."""
+def positive_up_to(what: str, hi: float, unit: str, why: str = "") -> Callable[[str], float]:
+    """An argparse type: a number in (0, ``hi``] ``unit``; ``what`` names it in the error and
+    ``why``, if given, says where ``hi`` comes from."""
 
     def parse(text: str) -> float:
         v = number(text, what)
         if not 0.0 < v <= hi:
-            raise argparse.ArgumentTypeError(f"{what} must be in (0, {hi:g}] {unit}, got {v:g}")
+            rule = f"> 0 and <= {hi:g} {unit} ({why})" if why else f"in (0, {hi:g}] {unit}"
+            raise argparse.ArgumentTypeError(f"{what} must be {rule}, got {v:g}")
         return v
 
     return parse
 
 
+altitude = positive_up_to("altitude", ALTITUDE_CEILING_M, "m", "the ceiling")
+speed = positive_up_to("speed", MAX_SPEED_M_S, "m/s", "the vehicle's limit")
 timeout = positive_up_to("timeout", 3600.0, "s")
 start_distance = positive_up_to("distance", 100_000.0, "m")
 
@@ -159,3 +149,30 @@ def duration(text: str) -> float:
     if not 0 < v <= 30 * 86400:
         raise argparse.ArgumentTypeError(f"duration {text!r} must be > 0 and at most 30 days")
     return v
+
+
+# --- options shared by the sitl-harness commands and the soak ----------------------------------
+
+#: ``--format`` of a report on stdout (``scenario run``, ``report``, ``soak``).
+REPORT_FORMATS = ("text", "markdown", "json")
+
+
+class Options(Protocol):
+    """Where options are added: an ``argparse.ArgumentParser`` or one of its argument groups."""
+
+    def add_argument(self, *name_or_flags: str, **kwargs: Any) -> argparse.Action: ...
+
+
+def add_sim_speed(p: Options, metavar: str, help: str) -> None:
+    """``--sim-speed``: ``max`` or a factor of real time (:func:`sim_speed`)."""
+    p.add_argument("--sim-speed", type=sim_speed, metavar=metavar, help=help)
+
+
+def add_seed(p: Options, metavar: str, help: str, default: int | None = None) -> None:
+    """``--seed``: the seed of the fake autopilot's random sources (:func:`seed`)."""
+    p.add_argument("--seed", type=seed, default=default, metavar=metavar, help=help)
+
+
+def add_format(p: Options, help: str) -> None:
+    """``--format text|markdown|json`` (default text) of the report printed on stdout."""
+    p.add_argument("--format", choices=REPORT_FORMATS, default="text", help=help)

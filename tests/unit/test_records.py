@@ -460,6 +460,41 @@ def test_parse_latlon_rejects(text: str, fragment: str):
         argtypes.latlon(text)
 
 
+@pytest.mark.parametrize(
+    "parse, text, message",
+    [(argtypes.altitude, "120.5", "altitude must be > 0 and <= 120 m (the ceiling), got 120.5"),
+     (argtypes.altitude, "0", "altitude must be > 0 and <= 120 m (the ceiling), got 0"),
+     (argtypes.speed, "12.5", "speed must be > 0 and <= 12 m/s (the vehicle's limit), got 12.5"),
+     (argtypes.timeout, "-1", "timeout must be in (0, 3600] s, got -1"),
+     (argtypes.start_distance, "1e6", "distance must be in (0, 100000] m, got 1e+06")],
+)  # fmt: skip
+def test_bounded_numbers_say_the_rule(parse, text: str, message: str):
+    with pytest.raises(argparse.ArgumentTypeError) as e:
+        parse(text)
+    assert str(e.value) == message
+    assert parse("0.5") == 0.5
+
+
+def test_fly_scenario_run_and_soak_share_sim_speed_seed_and_format():
+    p = build_parser()
+    fly = ["fly", "--from", "1,2", "--to", "1,3"]
+    soak = ["soak", "m.toml"]
+    for argv in (fly, ["scenario", "run", "x"], soak):
+        args = p.parse_args([*argv, "--sim-speed", "max", "--seed", "7"])
+        assert (args.sim_speed, args.seed) == (math.inf, 7)
+        with pytest.raises(UsageError, match=r"--seed: seed must be in \[0, 2\^63\), got -1"):
+            p.parse_args([*argv, "--seed=-1"])
+        with pytest.raises(UsageError, match=r"--sim-speed: sim speed must be in \[0.05, 200\]"):
+            p.parse_args([*argv, "--sim-speed", "0"])
+    assert p.parse_args(fly).seed is None  # the scenario's, or 0
+    assert p.parse_args(soak).seed == 0
+    for argv in (soak, ["report", "r"], ["scenario", "run", "x"]):
+        assert p.parse_args(argv).format == "text"
+        assert p.parse_args([*argv, "--format", "markdown"]).format == "markdown"
+        with pytest.raises(UsageError, match="--format: invalid choice: 'html'"):
+            p.parse_args([*argv, "--format", "html"])
+
+
 def test_negative_values_are_joined_to_their_option():
     argv = ["fly", "--from", "-33.86,151.21", "--to", "-33.87,151.2", "--wind", "-3,0", "--quiet"]
     assert join_negative_values(argv) == [

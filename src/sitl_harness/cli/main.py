@@ -54,48 +54,47 @@ Negative coordinates: --from -33.86,151.21 works (or --from=-33.86,151.21)."""
 
 
 def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
-    keep = "" if fly_defaults else " (default: the scenario's)"
+    """The mission, vehicle and output options of ``fly`` (``fly_defaults``: its defaults in
+    the help) and ``scenario run`` (which defaults to each scenario's own values)."""
+
+    def default(fly_value: str) -> str:
+        return f" (default {fly_value})" if fly_defaults else " (default: the scenario's)"
+
     g = p.add_argument_group("mission")
     g.add_argument(
         "--alt",
         type=argtypes.altitude,
         metavar="M",
-        help=f"altitude above home, (0, {argtypes.ALTITUDE_CEILING_M:g}] m"
-        + (" (default 5)" if fly_defaults else keep),
+        help=f"altitude above home, (0, {argtypes.ALTITUDE_CEILING_M:g}] m" + default("5"),
     )
     g.add_argument(
         "--speed-mps",
         type=argtypes.speed,
         metavar="V",
-        help=f"ground speed along the line, (0, {argtypes.MAX_SPEED_M_S:g}] m/s"
-        + (" (default 2)" if fly_defaults else keep),
+        help=f"ground speed along the line, (0, {argtypes.MAX_SPEED_M_S:g}] m/s" + default("2"),
     )
     g.add_argument(
         "--law",
         choices=("paper", "boundary_layer", "soft_landing"),
-        help="guidance law variant (docs/guidance-law.md §4)"
-        + (" (default soft_landing)" if fly_defaults else keep),
+        help="guidance law variant (docs/guidance-law.md §4)" + default("soft_landing"),
     )
     g.add_argument(
         "--control",
         choices=("attitude", "velocity"),
-        help="offboard interface" + (" (default velocity)" if fly_defaults else keep),
+        help="offboard interface" + default("velocity"),
     )
     g = p.add_argument_group("vehicle")
-    g.add_argument(
-        "--sim-speed",
-        type=argtypes.sim_speed,
-        metavar="X|max",
-        help="at most X times real time: the bundled fake autopilot runs in lockstep with the "
+    argtypes.add_sim_speed(
+        g,
+        "X|max",
+        "at most X times real time: the bundled fake autopilot runs in lockstep with the "
         "harness, so the flight is the same at any speed "
         f"(default {format_speed(DEFAULT_SIM_SPEED)})",
     )
-    g.add_argument(
-        "--seed",
-        type=argtypes.seed,
-        metavar="N",
-        help="seed of every random source of the fake autopilot"
-        + (" (default 0)" if fly_defaults else keep),
+    argtypes.add_seed(
+        g,
+        "N",
+        "seed of every random source of the fake autopilot" + default("0"),
     )
     g.add_argument(
         "--wind",
@@ -148,9 +147,7 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
 
 def _add_table_options(p: argparse.ArgumentParser, format_help: str) -> None:
     """``--format`` and ``--metrics`` of the Table I comparison (``scenario run``, ``report``)."""
-    p.add_argument(
-        "--format", choices=("text", "markdown", "json"), default="text", help=format_help
-    )
+    argtypes.add_format(p, format_help)
     p.add_argument(
         "--metrics",
         choices=("truth", "seen"),

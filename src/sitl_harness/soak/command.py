@@ -63,13 +63,7 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="W",
         help="missions in parallel (default: the matrix's [soak] workers)",
     )
-    p.add_argument(
-        "--seed",
-        type=argtypes.seed,
-        default=0,
-        metavar="S",
-        help="base seed: run k flies seed S + k // cells (default 0)",
-    )
+    argtypes.add_seed(p, "S", "base seed: run k flies seed S + k // cells (default 0)", default=0)
     p.add_argument(
         "--out",
         type=Path,
@@ -81,12 +75,7 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         action="store_true",
         help="continue the soak in --out DIR: skip finished runs, fly the rest",
     )
-    p.add_argument(
-        "--sim-speed",
-        type=argtypes.sim_speed,
-        metavar="X",
-        help="sim speed factor (default: the matrix's)",
-    )
+    argtypes.add_sim_speed(p, "X", "sim speed factor (default: the matrix's)")
     p.add_argument(
         "--run-timeout",
         type=float,
@@ -105,12 +94,7 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="N",
         help="keep the records of the first N failed runs (default 20)",
     )
-    p.add_argument(
-        "--format",
-        choices=("text", "markdown", "json"),
-        default="text",
-        help="report format on stdout (report.md is always written)",
-    )
+    argtypes.add_format(p, "report format on stdout (report.md is always written)")
     p.add_argument(
         "--scheduler",
         metavar="tcp://HOST:PORT",
