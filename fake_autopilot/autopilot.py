@@ -30,6 +30,7 @@ from .geodesy import GeoOrigin
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
 from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_grant, marker
 from .mavlink import mav
+from .mission_transfer import MissionTransfer
 from .params import INT32, ParamError, ParamTable
 from .sensors import GpsFault, GpsFaultKind, TimelineEntry, parse_timeline
 from .simulation import Simulation, quat_to_euler
@@ -125,6 +126,8 @@ class FakeAutopilot:
         self.params.set("MPC_THR_HOVER", round(self.sim.vehicle.hover_thrust_fraction, 3))
         self.commander = Commander(self.params, self.sim, self._status, self._mode_changed)
         self.telemetry = Telemetry(self)
+        nav = self.commander.navigator
+        self.missions = MissionTransfer(nav.load, nav.set_current, self._status)
         self.clock = SimClock(speed=config.sim_speed, dt=self.sim.dt)
         self.epoch0 = time.time()
         # The timeline is validated before any file is opened (sensors.FaultError).
@@ -291,6 +294,7 @@ class FakeAutopilot:
         wall = time.monotonic()
         self._queue_state_changes()
         self._outbox.extend(self.telemetry.due(t, wall))
+        self._mission_messages(t)
         self._queue_rebroadcasts(wall if self._lockstep else t)
         if self._truth_w and t + 1e-9 >= self._next_truth:
             self._next_truth = t + 1.0 / self.config.truth_rate_hz
@@ -450,9 +454,21 @@ class FakeAutopilot:
         target = getattr(msg, "target_system", 0)
         if target not in (0, 1):
             return
+        if self.missions.handle(msg, self.sim.t):
+            self._mission_messages(self.sim.t)
+            return
         handler = self._handlers.get(mid)
         if handler:
             handler(self, msg)
+
+    def _mission_messages(self, t: float) -> None:
+        """The mission protocol's timers and progress at sim ``t``, and what they send."""
+        c = self.commander
+        self.missions.tick(t)
+        c.navigator.tick(t, c.mission_state())
+        for out in (self.missions.out, c.navigator.out):
+            self._outbox.extend(out)
+            out.clear()
 
     def _ack(self, msg: Any, result: int, progress: int = 0) -> None:
         self._outbox.append(

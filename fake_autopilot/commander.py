@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from . import modes
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .modes import Main, Mode, Sub
+from .navigator import Navigator
 from .params import ParamTable
 
 NAN = float("nan")
@@ -116,6 +117,10 @@ class Commander:
     _bat_warned: bool = False
     _takeoff_started: float = 0.0
     events: list[tuple[float, str]] = field(default_factory=list)
+    navigator: Navigator = field(init=False)  # AUTO.MISSION (navigator.py)
+
+    def __post_init__(self) -> None:
+        self.navigator = Navigator(self.params, self.sim, self.status)
 
     # -- helpers -------------------------------------------------------------------------------
     @property
@@ -141,10 +146,16 @@ class Commander:
             self.target_yaw = self.sim.yaw_est
         if mode == modes.RTL:
             self._rtl_phase = "climb"
+        if mode == modes.MISSION:
+            self.navigator.start(self.in_air)
         if mode == modes.TAKEOFF:
             self._takeoff_started = self.t
             home_d = self.home_ned[2] if self.home_ned else est.pd
             self.target = (est.pn, est.pe, home_d - self.params["MIS_TAKEOFF_ALT"])
+
+    @property
+    def _mission_landing(self) -> bool:
+        return self.mode == modes.MISSION and self.navigator.landing
 
     @property
     def _rtl_landing(self) -> bool:
@@ -177,7 +188,7 @@ class Commander:
             return "low battery"
         if self.mode == modes.OFFBOARD and not self.offboard_fresh():
             return "offboard signal lost"
-        if self.mode in (modes.MISSION,):
+        if self.mode == modes.MISSION and self.navigator.check(self.home_ned) is not None:
             return "no valid mission"
         return None
 
@@ -247,8 +258,8 @@ class Commander:
             if self.offboard.kind in ("position", "velocity") and not self.local_position_ok():
                 self.status(CRITICAL, "Switching to Offboard denied: no local position")
                 return TEMP_REJECTED
-        elif mode == modes.MISSION:
-            self.status(CRITICAL, "Switching to Mission denied: no valid mission")
+        elif mode == modes.MISSION and (why := self.navigator.check(self.home_ned)):
+            self.status(CRITICAL, f"Switching to Mission denied: {why}")
             return TEMP_REJECTED
         elif mode == modes.TAKEOFF:
             return self.takeoff(NAN)
@@ -290,9 +301,35 @@ class Commander:
         self._failsafes()
         if not self.armed:
             return None
-        if not self.in_air and self.mode not in (modes.TAKEOFF, modes.OFFBOARD):
+        flying_mission = self.mode == modes.MISSION and not self.navigator.finished
+        if (
+            not self.in_air
+            and self.mode not in (modes.TAKEOFF, modes.OFFBOARD)
+            and not flying_mission
+        ):
             return "idle"
         return self._setpoint(dt)
+
+    # -- what the navigator asks of the commander -----------------------------------------------
+    def cruise(self) -> float:
+        return self._cruise()
+
+    def home_d(self) -> float:
+        return self.home_ned[2] if self.home_ned else self.sim.est.pd
+
+    def mission_rtl(self) -> None:
+        self._set_mode(modes.RTL)
+
+    def mission_finished(self) -> None:
+        """Finished: hold in the air; landed (a mission ending in a land), stay and disarm."""
+        if self.in_air:
+            self._set_mode(modes.HOLD)
+
+    def mission_state(self) -> int:
+        valid = self.navigator.feasibility(self.home_ned) is None
+        return self.navigator.mission_state(
+            self.mode == modes.MISSION, self.mode == modes.HOLD, valid
+        )
 
     def _cruise(self) -> float:
         v = self.cruise_speed if _finite(self.cruise_speed) else self.params["MPC_XY_CRUISE"]
@@ -354,6 +391,8 @@ class Commander:
                     (home[0], home[1], NAN), (0.0, 0.0, p["MPC_LAND_SPEED"]), (NAN,) * 3, yaw, NAN
                 )
             return c.setpoint(yaw)
+        if self.mode == modes.MISSION:
+            return self.navigator.setpoint(dt, self)
         if self.mode == modes.OFFBOARD and self.offboard is not None:
             return self._offboard_setpoint()
         return c.setpoint(yaw)
@@ -388,7 +427,9 @@ class Commander:
                 self.status(INFO, "Takeoff detected")
                 self.mode_changed()
         else:
-            descending_cmd = self.mode == modes.LAND or self.blind or self._rtl_landing
+            descending_cmd = (
+                self.mode == modes.LAND or self.blind or self._rtl_landing or self._mission_landing
+            )
             settled = truth.on_ground and abs(truth.vd) < 0.3
             if settled and (descending_cmd or self.mode in (modes.HOLD, modes.OFFBOARD)):
                 if self._ground_since is None:
@@ -400,7 +441,9 @@ class Commander:
             else:
                 self._ground_since = None
         if self.in_air:
-            landing = self.mode == modes.LAND or self.blind or self._rtl_landing
+            landing = (
+                self.mode == modes.LAND or self.blind or self._rtl_landing or self._mission_landing
+            )
             self.landed_state = (
                 LANDING if landing else (TAKING_OFF if self.mode == modes.TAKEOFF else IN_AIR)
             )
@@ -446,7 +489,7 @@ class Commander:
         # is back, then land on it), 2 descend (level, to the ground, whatever happens).
         pos_ok = self.local_position_ok()
         needs_pos = (
-            self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF)
+            self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF, modes.MISSION)
             or (
                 self.mode == modes.OFFBOARD
                 and self.offboard is not None

@@ -47,6 +47,11 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _i("EKF2_NOAID_TOUT", 5_000_000, 500_000, 1_000_000_000, "Dead-reckoning limit, us"),
     _f("RTL_RETURN_ALT", 30.0, 0.0, 150.0, "Return altitude above home, m"),
     _f("NAV_ACC_RAD", 1.0, 0.05, 200.0, "Acceptance radius for goto/RTL, m"),
+    # Mission (navigator.py)
+    _f("NAV_MC_ALT_RAD", 0.8, 0.05, 200.0, "Mission altitude acceptance radius, m"),
+    _f("MIS_DIST_1WP", 900.0, 0.0, 10000.0, "Max first-waypoint distance from home, m (0 off)"),
+    _f("MIS_YAW_ERR", 12.0, 0.0, 90.0, "Mission heading acceptance, deg"),
+    _f("MIS_YAW_TMT", -1.0, -1.0, 20.0, "Mission heading timeout, s (<0 none)"),
     # Multicopter position control
     _f("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, "Max horizontal speed, m/s"),
     _f("MPC_XY_CRUISE", 5.0, 0.0, 20.0, "Cruise speed in auto modes, m/s"),
