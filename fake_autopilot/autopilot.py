@@ -126,8 +126,8 @@ class FakeAutopilot:
         self.params.set("MPC_THR_HOVER", round(self.sim.vehicle.hover_thrust_fraction, 3))
         self.commander = Commander(self.params, self.sim, self._status, self._mode_changed)
         self.telemetry = Telemetry(self)
-        nav = self.commander.navigator
-        self.missions = MissionTransfer(nav.load, nav.set_current, self._status)
+        c = self.commander
+        self.missions = MissionTransfer(c.mission_loaded, c.navigator.set_current, self._status)
         self.clock = SimClock(speed=config.sim_speed, dt=self.sim.dt)
         self.epoch0 = time.time()
         # The timeline is validated before any file is opened (sensors.FaultError).

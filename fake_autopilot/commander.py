@@ -317,6 +317,13 @@ class Commander:
     def home_d(self) -> float:
         return self.home_ned[2] if self.home_ned else self.sim.est.pd
 
+    def mission_loaded(self, items: list, current: int) -> None:
+        """A mission was stored (or cleared): the navigator starts over on it and, home known,
+        the feasibility check speaks now (PX4 checks after each upload)."""
+        self.navigator.load(items, current)
+        if items and self.home_ned is not None:
+            self.navigator.check(self.home_ned)
+
     def mission_rtl(self) -> None:
         self._set_mode(modes.RTL)
 

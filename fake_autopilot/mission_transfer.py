@@ -179,8 +179,10 @@ def check_item(item: Item, mission_type: int) -> int:
         return ERROR
     cmd = item.command
     if cmd not in COMMANDS[mission_type]:
-        other = any(cmd in COMMANDS[t] for t in COMMANDS if t != mission_type)
-        return ERROR if other else UNSUPPORTED
+        # A fence or rally item in a mission is an error; anything a fence or rally plan does
+        # not know (a waypoint in a fence) is unsupported, as PX4's parser answers.
+        misplaced = mission_type == MISSION and cmd in FENCE_COMMANDS | RALLY_COMMANDS
+        return ERROR if misplaced else UNSUPPORTED
     if item.frame not in POSITION_FRAMES and item.frame != MISSION_FRAME:
         return UNSUPPORTED_FRAME
     if cmd in (NAV_FENCE_POLY_INCL, NAV_FENCE_POLY_EXCL) and not (

@@ -180,7 +180,7 @@ class Navigator:
             n, e, _ = self.sim.origin.to_ned(first.lat, first.lon, self.sim.origin.alt_m)
             dist = math.hypot(n - home[0], e - home[1])
             if dist > limit:
-                return f"First waypoint too far away: {dist:.0f} m, {limit:.0f} m max"
+                return f"first waypoint too far ({dist:.0f} m)"  # > MIS_DIST_1WP
         return None
 
     def check(self, home: Vec3 | None) -> str | None:
