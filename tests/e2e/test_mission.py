@@ -12,6 +12,7 @@ import pytest
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+from mavsdk.asyncio.plugins.failure import FailureType
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from sitl_harness.drone import Drone
@@ -167,6 +168,22 @@ async def test_mission_raw_with_jump_and_camera_then_rtl_and_disarm(card, drone:
         reached.stop()
     assert reached.seqs == [0, 1, 2, 3, 1, 2, 3], reached.seqs  # a DO_JUMP is never reached
     card.assert_home_within(1.5)
+
+
+async def test_gps_loss_in_a_mission_runs_the_position_loss_failsafe(card, drone: Drone):
+    """GPS off on a mission leg: after EKF2_NOAID_TOUT and COM_POS_FS_DELAY the existing
+    failsafe (COM_POSCTL_NAVL = 1) lands it, as it does in Hold or Offboard."""
+    await drone.param.set_param_int("SYS_FAILURE_EN", 1)
+    await card.wait_until_ready()
+    mission = MissionAsync(drone.system)
+    await mission.upload_mission(MissionPlan([_item(drone, 0, 0, 8), _item(drone, 80, 0, 8)]))
+    await card.arm()
+    await mission.start_mission()
+    await drone.wait_until(lambda: _north(drone) > 10.0, 60.0, "on the first leg")
+    await drone.inject_gps_failure(FailureType.OFF)
+    await drone.wait_until(lambda: drone.tel.flight_mode == FlightMode.LAND, 15.0, "failsafe")
+    assert drone.saw_status("no position estimate, landing")
+    await drone.wait_until(lambda: not drone.tel.armed, 60.0, "landed and disarmed")
 
 
 def _north(drone: Drone) -> float:
