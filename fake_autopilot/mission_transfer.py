@@ -30,7 +30,8 @@ CAPACITY = {MISSION: 1000, FENCE: 64, RALLY: 32}
 
 # MAV_MISSION_RESULT
 ACCEPTED, ERROR, UNSUPPORTED_FRAME, UNSUPPORTED, NO_SPACE, INVALID = 0, 1, 2, 3, 4, 5
-INVALID_PARAM1, INVALID_SEQUENCE, DENIED, CANCELLED = 6, 13, 14, 15
+INVALID_PARAM1, INVALID_PARAM5, INVALID_PARAM6 = 6, 10, 11
+INVALID_SEQUENCE, DENIED, CANCELLED = 13, 14, 15
 
 RETRY_S = 0.25  # re-request of the awaited item (PX4 MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT)
 TIMEOUT_S = 5.0  # no partner message for this long ends a transfer (PX4 _action_timeout)
@@ -185,6 +186,10 @@ def check_item(item: Item, mission_type: int) -> int:
         return ERROR if misplaced else UNSUPPORTED
     if item.frame not in POSITION_FRAMES and item.frame != MISSION_FRAME:
         return UNSUPPORTED_FRAME
+    if item.has_position and not abs(item.x) <= 900_000_000:
+        return INVALID_PARAM5  # latitude off the Earth
+    if item.has_position and not abs(item.y) <= 1_800_000_000:
+        return INVALID_PARAM6
     if cmd in (NAV_FENCE_POLY_INCL, NAV_FENCE_POLY_EXCL) and not (
         math.isfinite(item.param1) and item.param1 >= 3
     ):

@@ -9,10 +9,10 @@ import json
 import math
 
 import pytest
+from mavsdk.asyncio.plugins.failure import FailureType
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
-from mavsdk.asyncio.plugins.failure import FailureType
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from sitl_harness.drone import Drone

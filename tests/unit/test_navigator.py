@@ -145,6 +145,11 @@ def test_transfer_refusals():
     assert w.send(_item_msg(0, frame=1))[0].type == mt.UNSUPPORTED_FRAME
     w.send(mav.MAVLink_mission_count_message(1, 1, 1, 0))
     assert w.send(_item_msg(0, mtype=1, cmd=5001, p1=4))[0].type == mt.ERROR  # wrong type
+    w.send(mav.MAVLink_mission_count_message(1, 1, 1, 0))
+    off_earth = mav.MAVLink_mission_item_int_message(
+        1, 1, 0, 6, 16, 0, 1, NAN, NAN, NAN, NAN, 2_000_000_000, 0, math.inf, 0
+    )
+    assert w.send(off_earth)[0].type == mt.INVALID_PARAM5
     assert w.send(mav.MAVLink_mission_count_message(1, 1, 2000, 0))[0].type == mt.NO_SPACE
     assert w.send(mav.MAVLink_mission_count_message(1, 1, 1, 7))[0].type == mt.INVALID
     w.send(mav.MAVLink_mission_count_message(1, 1, 2, 0))
