@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
+from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from .drone import Drone, VehicleError
@@ -31,7 +32,7 @@ from .geo import wrap_pi
 from .gpswatch import GpsWatch
 from .guidance import GuidanceInput, guidance_step
 from .records import RunRecorder
-from .scenario import GpsLossPolicy, Scenario
+from .scenario import ControlMode, GpsLossPolicy, Scenario
 from .setpoints import SetpointInterface, TrackState, interface_for
 from .simclock import SimTimeout
 
@@ -346,6 +347,11 @@ class MissionRunner:
             self.sc.mission.control, self.hover_thrust, self.params.tilt_max_rad
         )
         await self._stage(Stage.CLIMB, self._climb())
+        if self.sc.mission.control == ControlMode.MISSION:
+            self._begin(Stage.TRACK)
+            await self._track_mission()
+            await self._stage(Stage.HOLD, self._hold(offboard=False))
+            return
         await self._stage(Stage.OFFBOARD, self._start_offboard())
         self._begin(Stage.TRACK)
         await self._track()
@@ -461,10 +467,11 @@ class MissionRunner:
                     await pump
             await stream(lead_in_s)
 
-    async def _hold(self) -> None:
+    async def _hold(self, offboard: bool = True) -> None:
         """Offboard off (PX4 Hold), reposition onto A2, hover ``hold_s``."""
         d, sc = self.drone, self.sc
-        await d.stop_offboard()
+        if offboard:
+            await d.stop_offboard()
         a2 = self.frame.a2
         alt = d.tel.home_alt + sc.mission.altitude_m
         await d.goto(a2.lat_deg, a2.lon_deg, alt, math.degrees(self.frame.bearing_rad))
@@ -584,6 +591,60 @@ class MissionRunner:
             if remaining <= 0.02 or (
                 math.hypot(remaining, cross) < m.acceptance_radius_m and speed < 0.3
             ):
+                self.rec.event(t, "arrived", along=along, cross=cross)
+                return
+
+    async def _track_mission(self) -> None:
+        """The baseline (``mission.control = "mission"``): no law, the autopilot flies the
+        line itself. A1 (the start point) and A2 go up as a two-waypoint mission through
+        MAVSDK's Mission plugin (speed ``mission.speed_m_s``, A2's acceptance radius
+        ``mission.acceptance_radius_m``, heading along the line) and the vehicle's own
+        position controller follows the line between them; the stage ends when the mission
+        is finished. Telemetry is sampled as for the law's flights, so it scores the same."""
+        d, sc, fr = self.drone, self.sc, self.frame
+        m = sc.mission
+        nan = math.nan
+        yaw = math.degrees(fr.bearing_rad)
+
+        def waypoint(lat: float, lon: float, fly_through: bool, radius: float) -> MissionItem:
+            return MissionItem(
+                lat, lon, m.altitude_m, m.speed_m_s, fly_through, nan, nan,
+                MissionItem.CameraAction.NONE, nan, nan, radius, yaw, nan,
+                MissionItem.VehicleAction.NONE,
+            )  # fmt: skip
+
+        lat, lon = self.start_point()
+        plan = MissionPlan(
+            [
+                waypoint(lat, lon, True, nan),
+                waypoint(fr.a2.lat_deg, fr.a2.lon_deg, False, m.acceptance_radius_m),
+            ]
+        )
+        mission = MissionAsync(d.system)
+        await d._do("mission upload", lambda: mission.upload_mission(plan))
+        await d._do("mission start", mission.start_mission)
+        dt = 1.0 / m.control_rate_hz
+        deadline = d.clock.now() + sc.track_timeout_s()
+        t_next = period_start(d.clock.now(), dt)
+        started = False
+        while True:
+            t_next += dt
+            await d.clock.sleep_until(t_next)
+            t, tel = d.clock.now(), d.tel
+            if t > deadline:
+                raise MissionError(Stage.TRACK, f"A2 not reached within {sc.track_timeout_s():g} s")
+            started = started or tel.flight_mode == FlightMode.MISSION
+            if started and tel.flight_mode not in (FlightMode.MISSION, FlightMode.HOLD):
+                mode = tel.flight_mode.name if tel.flight_mode else "?"
+                raise MissionError(
+                    Stage.TRACK, f"vehicle left the mission (now {mode})", ExitStatus.FAILSAFE
+                )
+            n, e, _ = fr.to_ned(tel.lat, tel.lon, 0.0)
+            along, cross = fr.track(n, e)
+            self.hooks.tracking(along / fr.length_m, t)
+            if t_next % 0.25 < dt:
+                self._report(Progress(Stage.TRACK.value, t, 100 * along / fr.length_m, cross))
+            if started and await mission.is_mission_finished():
                 self.rec.event(t, "arrived", along=along, cross=cross)
                 return
 

@@ -68,6 +68,7 @@ class ControlMode(StrEnum):
 
     ATTITUDE = "attitude"
     VELOCITY = "velocity"
+    MISSION = "mission"  # the baseline: the autopilot flies A1->A2 as a two-waypoint mission
 
 
 class GpsLossPolicy(StrEnum):

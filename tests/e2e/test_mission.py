@@ -192,3 +192,23 @@ def _north(drone: Drone) -> float:
 
 def _east(drone: Drone) -> float:
     return (drone.tel.lon - drone.tel.home_lon) * M_PER_DEG * math.cos(math.radians(drone.tel.lat))
+
+
+async def test_mission_baseline_flies_a1_a2_and_is_scored_like_the_law(tmp_path):
+    """``mission.control = "mission"``: flight test 3's line flown by the autopilot as a
+    two-waypoint mission through MAVSDK Mission, scored by the same Table I metrics."""
+    import dataclasses
+
+    from fake_autopilot import simspeed
+    from sitl_harness.mission import FlightOptions, fly
+    from sitl_harness.scenario import ControlMode, find_scenarios, load_scenario
+
+    sc = load_scenario(find_scenarios()["flight_test_3"])
+    sc = dataclasses.replace(
+        sc, mission=dataclasses.replace(sc.mission, control=ControlMode.MISSION)
+    )
+    out = await fly(sc, FlightOptions(sim_speed=simspeed.MAX, run_dir=tmp_path))
+    assert out.ok, f"{out.result.stage}: {out.result.reason}"
+    m = out.truth
+    assert m is not None and m.n_tracking_samples > 50
+    assert m.cross_track_max_m < 0.3 and m.final_error_m < 0.5, m

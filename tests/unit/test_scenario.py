@@ -224,7 +224,11 @@ def test_example_message(tmp_path: Path) -> None:
         ("timeouts.connect_s", 0.0, "must be > 0"),
         ("timeouts.track_s", -1.0, "must be >= 0"),
         # bad enum values
-        ("mission.control", "joystick", "must be one of 'attitude', 'velocity', got 'joystick'"),
+        (
+            "mission.control",
+            "joystick",
+            "must be one of 'attitude', 'velocity', 'mission', got 'joystick'",
+        ),
         ("guidance.variant", "bang_bang", "must be one of 'paper', 'boundary_layer'"),
         ("gps_loss.policy", "panic", "must be one of 'continue', 'hover', 'land', 'abort'"),
     ],
