@@ -386,7 +386,7 @@ class Commander:
         v = self.cruise_speed if _finite(self.cruise_speed) else self.params["MPC_XY_CRUISE"]
         return min(v, self.params["MPC_XY_VEL_MAX"])
 
-    def _setpoint(self, dt: float) -> TrajectorySetpoint | AttitudeSetpoint | RateSetpoint:
+    def _setpoint(self, dt: float) -> Command:
         p, est, c = self.params, self.sim.est, self.carrot
         yaw = self.target_yaw if _finite(self.target_yaw) else self.sim.yaw_est
         up, dn = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]

@@ -206,7 +206,7 @@ class Navigator:
             self._phase = "climb"
         self._send_current()
 
-    def setpoint(self, dt: float, c: Any) -> TrajectorySetpoint | str:
+    def setpoint(self, dt: float, c: Any) -> TrajectorySetpoint:
         """One control step of AUTO.MISSION; ``c`` is the Commander (speed, home, modes)."""
         if self.finished:
             return self._hold()
@@ -220,7 +220,7 @@ class Navigator:
                 return sp
         return self._hold()
 
-    def _fly(self, dt: float, item: Item, c: Any) -> TrajectorySetpoint | str | None:
+    def _fly(self, dt: float, item: Item, c: Any) -> TrajectorySetpoint | None:
         """The setpoint for ``item``, or None if it completed now (the next one runs)."""
         cmd = item.command
         if self._phase == "climb":  # started on the ground: up in place first
@@ -228,11 +228,14 @@ class Navigator:
         if cmd == mt.DO_CHANGE_SPEED:
             if math.isfinite(item.param2) and item.param2 > 0:
                 c.change_speed(item.param2)
-            return self._advance()
+            self._advance()
+            return None
         if cmd == mt.DO_JUMP:
-            return self._jump(item)
+            self._jump(item)
+            return None
         if cmd in mt.PAYLOAD_COMMANDS:
-            return self._advance()  # no camera, gimbal or servo: stepped over, as PX4
+            self._advance()  # no camera, gimbal or servo: stepped over, as PX4
+            return None
         if cmd == mt.NAV_RETURN_TO_LAUNCH:
             c.mission_rtl()
             return self._hold()
@@ -243,7 +246,7 @@ class Navigator:
             return self._climb(dt, d, c, then="done")
         return self._position_item(dt, item, c)
 
-    def _position_item(self, dt: float, item: Item, c: Any) -> TrajectorySetpoint | str | None:
+    def _position_item(self, dt: float, item: Item, c: Any) -> TrajectorySetpoint | None:
         p, est = self.params, self.sim.est
         if self._phase in ("", "track"):
             target = self._item_ned(item, c)
@@ -291,13 +294,16 @@ class Navigator:
             if item.command == mt.NAV_LOITER_UNLIM:
                 return self._hold()
             if self.sim.t - self._phase_t + 1e-9 >= max(0.0, wait if math.isfinite(wait) else 0.0):
-                return self._advance()
+                self._advance()
+                return None
             return self._hold()
         if self._phase == "descend":
             if not c.in_air:
                 self.landing = False
-                return self._advance()
-            n, e, _ = self._hold_sp
+                self._advance()
+                return None
+            est = self.sim.est
+            n, e, _ = self._hold_sp or (est.pn, est.pe, est.pd)
             return TrajectorySetpoint(
                 (n, e, NAN), (0.0, 0.0, p["MPC_LAND_SPEED"]), (NAN, NAN, NAN), self._yaw, NAN
             )
@@ -316,7 +322,8 @@ class Navigator:
             self._hold_sp = (n, e, d)
             self.tracker = None
             if then == "done":
-                return self._advance()
+                self._advance()
+                return None
             self._phase = ""
             return self._hold()
         return TrajectorySetpoint(tr.point, tr.velocity, (NAN, NAN, NAN), self._yaw, NAN)
@@ -325,7 +332,8 @@ class Navigator:
         if self._phase != "hold":
             self._phase, self._phase_t = "hold", self.sim.t
         if self.sim.t - self._phase_t + 1e-9 >= (seconds if math.isfinite(seconds) else 0.0):
-            return self._advance()
+            self._advance()
+            return None
         return self._hold()
 
     def _jump(self, item: Item) -> None:
@@ -357,7 +365,7 @@ class Navigator:
             self._send_current()
             c.mission_finished()
 
-    def _hold(self) -> TrajectorySetpoint | str:
+    def _hold(self) -> TrajectorySetpoint:
         if self._hold_sp is None:
             est = self.sim.est
             self._hold_sp = (est.pn, est.pe, est.pd)

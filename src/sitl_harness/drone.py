@@ -23,6 +23,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
 from mavsdk.asyncio.plugins.info import InfoAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
+from mavsdk.asyncio.plugins.mission import MissionAsync, MissionPlan
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
@@ -185,6 +186,7 @@ class Drone:
         self._offboard = self.offboard._plugin  # the binding's synchronous plugin behind it
         self.param = ParamAsync(system)
         self.failure = FailureAsync(system)
+        self.mission = MissionAsync(system)
         self.info = InfoAsync(system)
         self._start_streams()
         if isinstance(self.clock, LockstepClock):
@@ -457,6 +459,16 @@ class Drone:
 
     async def stop_offboard(self) -> None:
         await self._do("offboard stop", self.offboard.stop)
+
+    # -- missions (the autopilot flies them itself) --------------------------------------------
+    async def upload_mission(self, plan: MissionPlan) -> None:
+        await self._do("mission upload", lambda: self.mission.upload_mission(plan))
+
+    async def start_mission(self) -> None:
+        await self._do("mission start", self.mission.start_mission)
+
+    async def mission_finished(self) -> bool:
+        return bool(await self.mission.is_mission_finished())
 
     # -- failure injection ---------------------------------------------------------------------
     async def inject_gps_failure(self, failure_type: FailureType) -> None:

@@ -252,7 +252,8 @@ class LockstepClock:
             await self._grant_now(target_s)
 
     async def _grant_now(self, target_s: float) -> None:
-        assert self._send is not None
+        send = self._send
+        assert send is not None
         target_ms = max(0, math.ceil((target_s - EPS_S) * 1000.0))
         await self._throttle(target_ms * 1e-3)
         self._k += 1
@@ -261,9 +262,9 @@ class LockstepClock:
         fut = loop.create_future()
         self._marker = (k, fut)
         sent = time.monotonic()
+        resend: list[asyncio.TimerHandle] = []
 
         def no_marker() -> None:  # GRANT_RESEND_WALL_S without the marker: re-send or fail
-            nonlocal resend
             if fut.done():
                 return
             if self.silent_for() > self.stall_wall_s:
@@ -274,15 +275,15 @@ class LockstepClock:
                     )
                 )
                 return
-            self._send(k, target_ms)
-            resend = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
+            send(k, target_ms)
+            resend[0] = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
 
-        self._send(k, target_ms)
-        resend = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
+        send(k, target_ms)
+        resend.append(loop.call_later(GRANT_RESEND_WALL_S, no_marker))
         try:
             t = await fut
         finally:
-            resend.cancel()
+            resend[0].cancel()
         self._t = max(self._t, t)
         wall = time.monotonic()
         if self._first is None:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
-from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+from mavsdk.asyncio.plugins.mission import MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from .drone import Drone, VehicleError
@@ -620,9 +620,8 @@ class MissionRunner:
                 waypoint(fr.a2.lat_deg, fr.a2.lon_deg, False, m.acceptance_radius_m),
             ]
         )
-        mission = MissionAsync(d.system)
-        await d._do("mission upload", lambda: mission.upload_mission(plan))
-        await d._do("mission start", mission.start_mission)
+        await d.upload_mission(plan)
+        await d.start_mission()
         dt = 1.0 / m.control_rate_hz
         deadline = d.clock.now() + sc.track_timeout_s()
         t_next = period_start(d.clock.now(), dt)
@@ -644,7 +643,7 @@ class MissionRunner:
             self.hooks.tracking(along / fr.length_m, t)
             if t_next % 0.25 < dt:
                 self._report(Progress(Stage.TRACK.value, t, 100 * along / fr.length_m, cross))
-            if started and await mission.is_mission_finished():
+            if started and await d.mission_finished():
                 self.rec.event(t, "arrived", along=along, cross=cross)
                 return
 
