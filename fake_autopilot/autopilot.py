@@ -125,7 +125,7 @@ class FakeAutopilot:
         self.sim = Simulation(self.origin, self.params, self.rng, dt=1.0 / config.physics_hz)
         self.params.set("MPC_THR_HOVER", round(self.sim.vehicle.hover_thrust_fraction, 3))
         self.commander = Commander(self.params, self.sim, self._status, self._mode_changed)
-        self.telemetry = Telemetry(self)
+        self.telemetry = Telemetry(self.sim, self.commander, self.epoch_s)
         c = self.commander
         self.missions = MissionTransfer(c.mission_loaded, c.navigator.set_current, self._status)
         self.clock = SimClock(speed=config.sim_speed, dt=self.sim.dt)

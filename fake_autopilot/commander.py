@@ -148,7 +148,7 @@ class Commander:
     target_yaw: float = NAN
     carrot: Carrot = field(default_factory=Carrot)
     blind: bool = False  # descending without a position estimate
-    _armed_at: float = 0.0
+    armed_at: float = 0.0
     _ground_since: float | None = None
     _air_since: float | None = None
     _rtl_phase: str = ""
@@ -243,7 +243,7 @@ class Commander:
             self.status(CRITICAL, f"Arming denied: {reason}")
             return TEMP_REJECTED
         self.armed = True
-        self._armed_at = self.t
+        self.armed_at = self.t
         self.in_air = False
         self.set_home_here()
         self.status(INFO, "Armed by external command")
@@ -514,7 +514,7 @@ class Commander:
             and self._air_since is None
             and self.mode != modes.TAKEOFF
             and p["COM_DISARM_PRFLT"] >= 0
-            and t - self._armed_at > p["COM_DISARM_PRFLT"]
+            and t - self.armed_at > p["COM_DISARM_PRFLT"]
         ):
             self.disarm(True, "auto preflight disarming")
 

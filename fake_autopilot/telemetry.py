@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from . import modes
+from .commander import Commander
 from .mavlink import mav
-
-if TYPE_CHECKING:
-    from .autopilot import FakeAutopilot
+from .simulation import Simulation
 
 # SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR)
 GYRO, ACCEL, MAG, BARO, GPS_BIT, RC = 0x1, 0x2, 0x4, 0x8, 0x20, 0x10000
@@ -55,8 +54,13 @@ def _i16(x: float) -> int:
 class Telemetry:
     """Builds messages from the autopilot's state and schedules the periodic ones."""
 
-    def __init__(self, ap: FakeAutopilot) -> None:
-        self.ap = ap
+    def __init__(
+        self, sim: Simulation, commander: Commander, epoch_s: Callable[[float], float]
+    ) -> None:
+        """``epoch_s(t_sim)``: the unix time of a sim time (the run's start epoch plus it)."""
+        self.sim = sim
+        self.commander = commander
+        self.epoch_s = epoch_s
         self.interval: dict[int, float] = {
             k: (1.0 / v if v > 0 else 0.0) for k, v in DEFAULT_RATES_HZ.items()
         }
@@ -97,7 +101,7 @@ class Telemetry:
             self.interval[msg_id] = 1.0 / hz if hz > 0 else 0.0
         else:
             self.interval[msg_id] = max(interval_us * 1e-6, 0.002)
-        self.next_due[msg_id] = self.ap.sim.t
+        self.next_due[msg_id] = self.sim.t
         self._next_any = 0.0
         return True
 
@@ -136,14 +140,14 @@ class Telemetry:
     # -- builders ------------------------------------------------------------------------------
     @property
     def _ms(self) -> int:
-        return int(self.ap.sim.t * 1000.0) & 0xFFFFFFFF
+        return int(self.sim.t * 1000.0) & 0xFFFFFFFF
 
     @property
     def _us(self) -> int:
-        return int(self.ap.sim.t * 1e6)
+        return int(self.sim.t * 1e6)
 
     def heartbeat(self) -> Any:
-        c = self.ap.commander
+        c = self.commander
         base = 1  # CUSTOM_MODE_ENABLED
         if c.armed:
             base |= 128
@@ -162,17 +166,16 @@ class Telemetry:
         )
 
     def health_bits(self) -> int:
-        ap = self.ap
         health = PRESENT & ~GPS_BIT & ~PREARM
-        gps = ap.sim.gps.last_output
-        if gps is not None and gps.fix_type >= 3 and ap.sim.est.gps_ok(ap.sim.t):
+        gps = self.sim.gps.last_output
+        if gps is not None and gps.fix_type >= 3 and self.sim.est.gps_ok(self.sim.t):
             health |= GPS_BIT
-        if ap.commander.armed or ap.commander.prearm_failure() is None:
+        if self.commander.armed or self.commander.prearm_failure() is None:
             health |= PREARM
         return health
 
     def sys_status(self) -> Any:
-        b = self.ap.sim.battery
+        b = self.sim.battery
         return mav.MAVLink_sys_status_message(
             PRESENT, PRESENT, self.health_bits(), 250,
             int(b.voltage_v * 1000), int(b.current_a * 100), int(b.remaining_pct),
@@ -180,16 +183,15 @@ class Telemetry:
         )  # fmt: skip
 
     def extended_sys_state(self) -> Any:
-        return mav.MAVLink_extended_sys_state_message(0, self.ap.commander.landed_state)
+        return mav.MAVLink_extended_sys_state_message(0, self.commander.landed_state)
 
     def global_position_int(self) -> Any | None:
-        ap = self.ap
-        est = ap.sim.est
-        if not est.global_valid(ap.sim.t):
+        est = self.sim.est
+        if not est.global_valid(self.sim.t):
             return None  # PX4 sends GLOBAL_POSITION_INT only while the global position is valid
-        lat, lon, alt = ap.sim.origin.to_geodetic(est.pn, est.pe, est.pd)
-        home_d = ap.commander.home_ned[2] if ap.commander.home_ned else 0.0
-        hdg = math.degrees(ap.sim.yaw_est) % 360.0
+        lat, lon, alt = self.sim.origin.to_geodetic(est.pn, est.pe, est.pd)
+        home_d = self.commander.home_ned[2] if self.commander.home_ned else 0.0
+        hdg = math.degrees(self.sim.yaw_est) % 360.0
         return mav.MAVLink_global_position_int_message(
             self._ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
             _i32((home_d - est.pd) * 1000),
@@ -197,29 +199,28 @@ class Telemetry:
         )  # fmt: skip
 
     def local_position_ned(self) -> Any | None:
-        ap = self.ap
-        est = ap.sim.est
-        if not est.global_valid(ap.sim.t):
+        est = self.sim.est
+        if not est.global_valid(self.sim.t):
             return None  # MAVSDK marks local position OK on every LOCAL_POSITION_NED
         return mav.MAVLink_local_position_ned_message(
             self._ms, est.pn, est.pe, est.pd, est.vn, est.ve, est.vd
         )
 
     def attitude(self) -> Any:
-        s = self.ap.sim
+        s = self.sim
         r, p, y = s.est_euler
         t = s.truth
         return mav.MAVLink_attitude_message(self._ms, r, p, y, t.p, t.q, t.r)
 
     def attitude_quaternion(self) -> Any:
-        s = self.ap.sim
+        s = self.sim
         q, t = s.est_q, s.truth
         return mav.MAVLink_attitude_quaternion_message(
             self._ms, q[0], q[1], q[2], q[3], t.p, t.q, t.r, [0.0, 0.0, 0.0, 0.0]
         )
 
     def odometry(self) -> Any | None:
-        s = self.ap.sim
+        s = self.sim
         est, q, t = s.est, s.est_q, s.truth
         if not est.global_valid(s.t):
             return None
@@ -231,7 +232,7 @@ class Telemetry:
         )  # fmt: skip
 
     def gps_raw_int(self) -> Any:
-        s = self.ap.sim
+        s = self.sim
         fix = s.gps.last_output
         if fix is None:
             return mav.MAVLink_gps_raw_int_message(
@@ -250,7 +251,7 @@ class Telemetry:
         )  # fmt: skip
 
     def battery_status(self) -> Any:
-        b = self.ap.sim.battery
+        b = self.sim.battery
         n_cells = b.params.battery_cells
         cells = [65535] * 10
         per_cell = int(b.voltage_v * 1000 / n_cells)
@@ -266,27 +267,26 @@ class Telemetry:
         )  # fmt: skip
 
     def home_position(self) -> Any | None:
-        ap = self.ap
-        home = ap.commander.home_ned
+        home = self.commander.home_ned
         if home is None:
             return None
-        lat, lon, alt = ap.sim.origin.to_geodetic(*home)
+        lat, lon, alt = self.sim.origin.to_geodetic(*home)
         return mav.MAVLink_home_position_message(
             _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000), home[0], home[1], home[2],
             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._us,
         )  # fmt: skip
 
     def gps_global_origin(self) -> Any:
-        o = self.ap.sim.origin
+        o = self.sim.origin
         return mav.MAVLink_gps_global_origin_message(
             _i32(o.lat_deg * 1e7), _i32(o.lon_deg * 1e7), _i32(o.alt_m * 1000), self._us
         )
 
     def system_time(self) -> Any:
-        return mav.MAVLink_system_time_message(int(self.ap.epoch_s(self.ap.sim.t) * 1e6), self._ms)
+        return mav.MAVLink_system_time_message(int(self.epoch_s(self.sim.t) * 1e6), self._ms)
 
     def vfr_hud(self) -> Any:
-        s = self.ap.sim
+        s = self.sim
         est = s.est
         gs = math.hypot(est.vn, est.ve)
         hdg = int(math.degrees(s.yaw_est) % 360.0)
@@ -296,7 +296,7 @@ class Telemetry:
 
     def hil_state_quaternion(self) -> Any:
         """Ground truth (MAVSDK Telemetry.ground_truth)."""
-        s = self.ap.sim
+        s = self.sim
         t = s.truth
         lat, lon, alt = s.origin.to_geodetic(t.pn, t.pe, t.pd)
         return mav.MAVLink_hil_state_quaternion_message(
@@ -308,7 +308,7 @@ class Telemetry:
         )  # fmt: skip
 
     def estimator_status(self) -> Any:
-        s = self.ap.sim
+        s = self.sim
         est = s.est
         flags = 1 | 2 | 4 | 8 | 16 if est.global_valid(s.t) else 1 | 4 | 32
         return mav.MAVLink_estimator_status_message(
@@ -331,6 +331,6 @@ class Telemetry:
         )  # fmt: skip
 
     def flight_information(self) -> Any:
-        c = self.ap.commander
-        arm_us = int(self.ap.epoch_s(c._armed_at) * 1e6) if c.armed else 0
+        c = self.commander
+        arm_us = int(self.epoch_s(c.armed_at) * 1e6) if c.armed else 0
         return mav.MAVLink_flight_information_message(self._ms, arm_us, 0, 0, 0)
