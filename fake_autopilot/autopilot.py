@@ -194,7 +194,7 @@ class FakeAutopilot:
                     self._handle(msg)
                 steps = min(clock.due_steps(), 50)
                 for _ in range(steps):
-                    self._step()
+                    self.step()
                     if steps > 5:
                         for msg in link.receive(sim.t):
                             self._handle(msg)
@@ -233,7 +233,7 @@ class FakeAutopilot:
         target = msg.time_boot_ms * 1e-3
         sim, link = self.sim, self.link
         while sim.t + 1e-9 < target:
-            self._step(flush=False)
+            self.step(flush=False)
             for m in link.release_due(sim.t):  # messages a link latency held back
                 self._handle(m)
         ls.window += 1
@@ -278,7 +278,9 @@ class FakeAutopilot:
         self.link.close()
 
     # -- one step ------------------------------------------------------------------------------
-    def _step(self, flush: bool = True) -> None:
+    def step(self, flush: bool = True) -> None:
+        """One physics step of the whole vehicle (the lockstep grant and the free-running loop
+        run these; tests may too): commander, simulation, telemetry, truth log."""
         sim, c = self.sim, self.commander
         if sim.t + 1e-9 >= self._next_timeline_s:
             self._run_timeline()

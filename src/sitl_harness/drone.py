@@ -66,6 +66,10 @@ FAILURE_EN_WALL_S = 1.0  # how long MAVSDK may take to learn SYS_FAILURE_EN (wal
 class VehicleError(RuntimeError):
     """A vehicle operation failed; the message names the operation and the reason."""
 
+    def __init__(self, message: str, reason: str = "") -> None:
+        super().__init__(message)
+        self.reason = reason  # MAVSDK's result name (TIMEOUT, DENIED, ...) when there is one
+
 
 @dataclass
 class TelemetryCache:
@@ -153,7 +157,7 @@ class Drone:
         self.system: Any = None
         self._inbox: Inbox | None = None
         self._on_status = on_status
-        self.command_retries = 3  # repeats of a request that timed out (see ``_do``)
+        self.command_retries = 3  # repeats of a request that timed out (see ``request``)
         self.request_timeout_wall_s = 0.5  # MAVSDK's per attempt (see ``set_request_timeout``)
         self.on_command_retry: Callable[[float, str], None] | None = None
 
@@ -354,7 +358,7 @@ class Drone:
         await self.wait_until(lambda: math.isfinite(self.tel.home_alt), timeout_s, "home position")
 
     # -- actions -------------------------------------------------------------------------------
-    async def _do(self, what: str, request: Callable[[], Awaitable[Any]]) -> Any:
+    async def request(self, what: str, request: Callable[[], Awaitable[Any]]) -> Any:
         """Run one MAVSDK request; on TIMEOUT (MAVSDK's own retries all lost, as on a lossy
         link) send it again, up to ``command_retries`` times, unless the vehicle is gone (the
         clock's stall rule: nothing heard for ``stall_wall_s`` of wall time). A short outage
@@ -372,16 +376,16 @@ class Drone:
                 reason = getattr(getattr(e, "result", None), "name", None) or str(e)
                 heard = self.clock.silent_for() < self.clock.stall_wall_s
                 if reason != "TIMEOUT" or attempt == self.command_retries or not heard:
-                    raise VehicleError(f"{what}: {reason}") from None
+                    raise VehicleError(f"{what}: {reason}", reason) from None
                 if self.on_command_retry is not None:
                     self.on_command_retry(self.clock.now(), what)
         raise AssertionError("unreachable")
 
     async def set_takeoff_altitude(self, alt_m: float) -> None:
-        await self._do("set_takeoff_altitude", lambda: self.action.set_takeoff_altitude(alt_m))
+        await self.request("set_takeoff_altitude", lambda: self.action.set_takeoff_altitude(alt_m))
 
     async def arm(self, timeout_s: float = 10.0) -> None:
-        await self._do("arm", self.action.arm)
+        await self.request("arm", self.action.arm)
         await self.wait_until(lambda: self.tel.armed, timeout_s, "armed")
 
     async def takeoff(
@@ -396,8 +400,8 @@ class Drone:
             await self.set_takeoff_altitude(alt_m)
             target = alt_m
         if target is None:
-            target = await self._do("get_takeoff_altitude", self.action.get_takeoff_altitude)
-        await self._do("takeoff", self.action.takeoff)
+            target = await self.request("get_takeoff_altitude", self.action.get_takeoff_altitude)
+        await self.request("takeoff", self.action.takeoff)
         await self.wait_until(
             lambda: (
                 self.tel.in_air
@@ -410,7 +414,7 @@ class Drone:
 
     async def land(self, timeout_s: float = 60.0, wait: bool = True) -> None:
         """Land (AUTO.LAND); with ``wait``, until the vehicle is on the ground."""
-        await self._do("land", self.action.land)
+        await self.request("land", self.action.land)
         if wait:
             await self.wait_until(lambda: not self.tel.in_air, timeout_s, "landed")
 
@@ -418,19 +422,21 @@ class Drone:
         await self.wait_until(lambda: not self.tel.armed, timeout_s, "disarmed")
 
     async def hold(self) -> None:
-        await self._do("hold", self.action.hold)
+        await self.request("hold", self.action.hold)
 
     async def goto(self, lat: float, lon: float, alt_amsl: float, yaw_deg: float) -> None:
-        await self._do(
+        await self.request(
             "goto_location", lambda: self.action.goto_location(lat, lon, alt_amsl, yaw_deg)
         )
 
     async def set_param(self, name: str, value: float, integer: bool = False) -> None:
-        """Set a parameter (Param plugin), retried like every request (see ``_do``)."""
+        """Set a parameter (Param plugin), retried like every request (see ``request``)."""
         if integer:
-            await self._do(f"set {name}", lambda: self.param.set_param_int(name, int(value)))
+            await self.request(f"set {name}", lambda: self.param.set_param_int(name, int(value)))
         else:
-            await self._do(f"set {name}", lambda: self.param.set_param_float(name, float(value)))
+            await self.request(
+                f"set {name}", lambda: self.param.set_param_float(name, float(value))
+            )
 
     async def hover_thrust(self) -> float:
         """PX4's MPC_THR_HOVER (normalised collective), or 0.5 if the vehicle has none."""
@@ -452,41 +458,53 @@ class Drone:
         self._offboard.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
 
     async def start_offboard(self, timeout_s: float = 5.0) -> None:
-        await self._do("offboard start", self.offboard.start)
+        await self.request("offboard start", self.offboard.start)
         await self.wait_until(
             lambda: self.tel.flight_mode == FlightMode.OFFBOARD, timeout_s, "offboard mode"
         )
 
     async def stop_offboard(self) -> None:
-        await self._do("offboard stop", self.offboard.stop)
+        await self.request("offboard stop", self.offboard.stop)
 
     # -- missions (the autopilot flies them itself) --------------------------------------------
     async def upload_mission(self, plan: MissionPlan) -> None:
-        await self._do("mission upload", lambda: self.mission.upload_mission(plan))
+        await self.request("mission upload", lambda: self.mission.upload_mission(plan))
 
     async def start_mission(self) -> None:
-        await self._do("mission start", self.mission.start_mission)
+        await self.request("mission start", self.mission.start_mission)
 
     async def mission_finished(self) -> bool:
         return bool(await self.mission.is_mission_finished())
 
     # -- failure injection ---------------------------------------------------------------------
-    async def inject_gps_failure(self, failure_type: FailureType) -> None:
-        """Failure.inject. MAVSDK checks its own cached SYS_FAILURE_EN first, which it learns
-        from the vehicle's re-broadcast some ms of *wall* time after a change; a DISABLED
-        within ``FAILURE_EN_WALL_S`` of wall time is asked again (in lockstep time stands)."""
+    async def inject_gps_failure(self, failure_type: FailureType, enable: bool = False) -> None:
+        """Failure.inject, sent as every ``request``. MAVSDK checks its own cached
+        SYS_FAILURE_EN first, which it learns from the vehicle's re-broadcast some ms of *wall*
+        time after a change (protocol note §9): a DISABLED is asked again for up to
+        ``FAILURE_EN_WALL_S`` of wall time (in lockstep time stands meanwhile). With ``enable``
+        (the fault engine), a vehicle that refuses (DENIED: SYS_FAILURE_EN is 0) gets
+        SYS_FAILURE_EN = 1 first, and a re-broadcast MAVSDK missed is made once more."""
         end = time.monotonic() + FAILURE_EN_WALL_S
-        while True:
+        for attempt in range(20):
             try:
-                await self._do(
+                await self.request(
                     "inject GPS failure",
                     lambda: self.failure.inject(FailureUnit.SENSOR_GPS, failure_type, 0),
                 )
                 return
             except VehicleError as e:
-                if not str(e).endswith("DISABLED") or time.monotonic() > end:
+                late = time.monotonic() > end
+                if attempt == 19 or not (
+                    (enable and e.reason == "DENIED") or (e.reason == "DISABLED" and not late)
+                ):
                     raise
-            await asyncio.sleep(0.01)
+                if e.reason == "DENIED":
+                    await self.set_param("SYS_FAILURE_EN", 1, integer=True)
+                elif enable and attempt in (4, 12):  # the re-broadcast was missed: again
+                    await self.set_param("SYS_FAILURE_EN", 0, integer=True)
+                    await self.set_param("SYS_FAILURE_EN", 1, integer=True)
+            await asyncio.sleep(max(0.01, self.clock.wall_for(0.1)))
+        raise AssertionError("unreachable")
 
     # -- helpers -------------------------------------------------------------------------------
     async def system_info(self) -> Any:

@@ -30,7 +30,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from mavsdk.asyncio.plugins.failure import FailureError, FailureResult, FailureType, FailureUnit
+from mavsdk.asyncio.plugins.failure import FailureType
 
 from .runner import MissionHooks, Stage
 from .scenario import FaultSpec, Scenario, ScenarioError
@@ -339,12 +339,13 @@ class ScenarioFaults(MissionHooks):
                     t_on = self.drone.clock.now()
                 else:
                     await self._set_params(p.params)
-                    await self._inject(_FAILURE_TYPE[p.kind])
+                    await self.drone.inject_gps_failure(_FAILURE_TYPE[p.kind], enable=True)
                     t_on = self.drone.clock.now()
         except asyncio.CancelledError:
             raise
         except Exception as e:
-            self._error(p, f"inject failed: {getattr(getattr(e, 'result', None), 'name', e)}")
+            reason = getattr(e, "reason", "") or getattr(getattr(e, "result", None), "name", e)
+            self._error(p, f"inject failed: {reason}")
             return
         act = _Active(p, t_on)
         self._active[p.index] = act
@@ -362,32 +363,6 @@ class ScenarioFaults(MissionHooks):
         await self.drone.set_param("SIM_LINK_OUT_AT", t_on)
         return t_on
 
-    async def _inject(self, ftype: FailureType) -> None:
-        """Failure.inject, retried while MAVSDK's cached SYS_FAILURE_EN is still 0 (it learns
-        of the change from the vehicle's re-broadcast, protocol note §9), and re-sent up to
-        ``command_retries`` times after a TIMEOUT (a repeat of the fault in force is a no-op on
-        the vehicle)."""
-        failure = self.drone.failure
-        timeouts = 0
-        for attempt in range(20):
-            try:
-                await failure.inject(FailureUnit.SENSOR_GPS, ftype, 0)
-                return
-            except FailureError as e:
-                if e.result == FailureResult.TIMEOUT and timeouts < self.drone.command_retries:
-                    timeouts += 1  # every send lost (a lossy link): re-send, as Drone._do does
-                    continue
-                if e.result not in (FailureResult.DISABLED, FailureResult.DENIED):
-                    raise
-                if attempt == 19:
-                    raise
-                if e.result == FailureResult.DENIED:
-                    await self.drone.set_param("SYS_FAILURE_EN", 1, integer=True)
-                elif attempt in (4, 12):  # the re-broadcast was missed: make another one
-                    await self.drone.set_param("SYS_FAILURE_EN", 0, integer=True)
-                    await self.drone.set_param("SYS_FAILURE_EN", 1, integer=True)
-                await asyncio.sleep(max(0.02, self.drone.clock.wall_for(0.1)))
-
     async def _clear_after(self, act: _Active) -> None:
         await self.drone.clock.sleep_until(act.t_on + act.fault.duration_s)
         async with self._lock:
@@ -401,7 +376,7 @@ class ScenarioFaults(MissionHooks):
             if p.is_link:
                 await self._set_params(dict.fromkeys(p.params, 0.0))
             else:
-                await self._inject(FailureType.OK)
+                await self.drone.inject_gps_failure(FailureType.OK, enable=True)
         except Exception as e:
             self._error(p, f"clear failed: {getattr(getattr(e, 'result', None), 'name', e)}")
             return

@@ -1,6 +1,7 @@
 """MAVSDK requests through the tester object over a link that loses them: a request MAVSDK gave
-up on is sent again while the vehicle is still heard (``Drone._do``). In lockstep sim time stands
-while a request waits; free-running, MAVSDK's per-attempt timeout is kept in sim seconds."""
+up on is sent again while the vehicle is still heard (``Drone.request``). In lockstep sim time
+stands while a request waits; free-running, MAVSDK's per-attempt timeout is kept in sim
+seconds."""
 
 from __future__ import annotations
 

@@ -15,9 +15,6 @@ from mavsdk.plugins.action import ActionError, ActionResult
 from mavsdk.plugins.failure import FailureError, FailureResult, FailureType
 
 from sitl_harness.drone import Drone, VehicleError
-from sitl_harness.faults import ScenarioFaults
-from sitl_harness.records import RunRecorder
-from sitl_harness.scenario import load_scenario, resolve_scenario
 
 
 class Request:
@@ -45,7 +42,7 @@ def _heard_drone() -> tuple[Drone, list[tuple[float, str]]]:
 async def test_timeouts_are_retried_and_reported():
     d, retries = _heard_drone()
     req = Request(ActionResult.TIMEOUT, ActionResult.TIMEOUT)
-    assert await d._do("land", req) == "done"
+    assert await d.request("land", req) == "done"
     assert req.calls == 3
     assert [what for _, what in retries] == ["land", "land"]
     assert all(t >= 100.0 for t, _ in retries)
@@ -55,7 +52,7 @@ async def test_gives_up_after_command_retries():
     d, retries = _heard_drone()
     req = Request(*[ActionResult.TIMEOUT] * 10)
     with pytest.raises(VehicleError, match=r"^land: TIMEOUT$"):
-        await d._do("land", req)
+        await d.request("land", req)
     assert req.calls == d.command_retries + 1 == 4
     assert len(retries) == 3
 
@@ -64,7 +61,7 @@ async def test_a_refusal_is_not_retried():
     d, retries = _heard_drone()
     req = Request(ActionResult.COMMAND_DENIED)
     with pytest.raises(VehicleError, match=r"^arm: COMMAND_DENIED$"):
-        await d._do("arm", req)
+        await d.request("arm", req)
     assert req.calls == 1 and not retries
 
 
@@ -73,7 +70,7 @@ async def test_a_silent_vehicle_is_not_retried():
     d.clock.observe(101.0, time.monotonic() - 10.0)  # last heard 10 s (wall) ago
     req = Request(ActionResult.TIMEOUT)
     with pytest.raises(VehicleError, match="TIMEOUT"):
-        await d._do("land", req)
+        await d.request("land", req)
     assert req.calls == 1 and not retries
 
 
@@ -91,14 +88,12 @@ class FlakyFailurePlugin:
 
 
 @pytest.mark.parametrize(("timeouts", "ok"), [(3, True), (4, False)])
-async def test_fault_engine_resends_a_timed_out_injection(timeouts: int, ok: bool):
+async def test_a_timed_out_injection_is_sent_again(timeouts: int, ok: bool):
     d, _ = _heard_drone()
     d.failure = FlakyFailurePlugin(timeouts)
-    sc = load_scenario(resolve_scenario("soak/lines/line40_velocity"))
-    engine = ScenarioFaults(sc, d, RunRecorder(None))
     if ok:
-        await engine._inject(FailureType.OFF)
+        await d.inject_gps_failure(FailureType.OFF, enable=True)
     else:
-        with pytest.raises(FailureError):
-            await engine._inject(FailureType.OFF)
+        with pytest.raises(VehicleError, match="TIMEOUT"):
+            await d.inject_gps_failure(FailureType.OFF, enable=True)
     assert d.failure.calls == min(timeouts + 1, d.command_retries + 1)

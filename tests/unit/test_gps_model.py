@@ -423,7 +423,7 @@ def _autopilot(faults=None, **params) -> FakeAutopilot:
 
 def _step_until(ap: FakeAutopilot, t: float) -> None:
     while ap.sim.t < t - 1e-9:
-        ap._step()
+        ap.step()
 
 
 def test_timeline_starts_stacks_and_clears_faults():
@@ -438,7 +438,7 @@ def test_timeline_starts_stacks_and_clears_faults():
     try:
         seen = []
         while ap.sim.t < 6.0:
-            ap._step()
+            ap.step()
             f = ap.sim.gps.fault
             cur = (f.kind.value if f else "", ap.link.faults.describe(ap.sim.t))
             if not seen or seen[-1][1] != cur:
