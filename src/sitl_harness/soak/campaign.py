@@ -33,6 +33,7 @@ from fake_autopilot import simspeed
 from .campaign_report import build_report, fmt_s, render_report, write_plots
 from .matrix import Matrix, SoakError
 from .plan import RunSpec, payload, plan
+from .report_html import plot_kept_runs, write_html
 from .store import LOCK_NAME, RESOURCES_NAME, ResultsStore, has_content, lock_out
 from .supervisor import Supervisor, fly_attempt, fly_retrying_starved, proc_status
 
@@ -364,6 +365,12 @@ class SoakRunner:
             write_plots(rep, self.out / "plots")
         except Exception as e:  # the report stands without its pictures
             print(f"{PROG}: warning: plots not written: {e}", file=sys.stderr)
+        for warning in plot_kept_runs(rep, self.out):
+            print(f"{PROG}: warning: {warning}", file=sys.stderr)
+        try:
+            write_html(rep, self.out)
+        except OSError as e:
+            print(f"{PROG}: warning: report.html not written: {e}", file=sys.stderr)
         self._log_resources(-1, proc_status())  # after the report and plots (runs = -1)
         if not self.o.quiet:
             print(render_report(rep, self.o.fmt))

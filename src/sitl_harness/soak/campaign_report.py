@@ -26,21 +26,38 @@ def fmt_s(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-_DIST = ("xt_fault_max_m", "xt_after_max_m", "recover_s", "final_error_m")
+_DIST = ("xt_fault_max_m", "xt_after_max_m", "xt_track_max_m", "recover_s", "final_error_m")
+_QS = (0, 25, 50, 75, 95, 100)
 
 
-def _dist(values: list[float]) -> dict[str, float | None]:
+def _dist(values: list[float | None]) -> dict[str, float | None]:
+    """n, min, p25, p50, p75, p95, max of the finite values (one numpy pass)."""
     import numpy as np
 
-    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    v = np.array([math.nan if x is None else x for x in values], dtype=float)
+    v = v[np.isfinite(v)]
     if not v.size:
-        return {"n": 0, "p50": None, "p95": None, "max": None}
-    return {
-        "n": int(v.size),
-        "p50": float(np.percentile(v, 50)),
-        "p95": float(np.percentile(v, 95)),
-        "max": float(v.max()),
-    }
+        return {"n": 0, "min": None, "p25": None, "p50": None, "p75": None, "p95": None,
+                "max": None}  # fmt: skip
+    q = np.percentile(v, _QS)
+    return {"n": int(v.size), **{k: float(x) for k, x in zip(
+        ("min", "p25", "p50", "p75", "p95", "max"), q, strict=True)}}  # fmt: skip
+
+
+_AXES = ("scenario", "onset", "duration_s", "wind", "policy")  # of a cell, as in its records
+
+
+def interfaces(m: Matrix) -> dict[str, str]:
+    """Scenario name -> its offboard interface (``mission.control``), for the report's panels."""
+    from ..scenario import ScenarioError, load_scenario
+
+    found = {}
+    for name, path in m.scenario_paths.items():
+        try:
+            found[name] = load_scenario(path).mission.control.value
+        except (OSError, ScenarioError):
+            found[name] = "?"
+    return found
 
 
 def build_report(
@@ -68,7 +85,8 @@ def build_report(
         c = cells.setdefault(
             r["cell"],
             {"key": r["cell_key"], "fault": r["fault"], "runs": 0, "passed": 0,
-             "crashes": 0, "hangs": 0, "failsafes": {}, **{k: [] for k in _DIST}},
+             "crashes": 0, "hangs": 0, "failsafes": {}, "bound_m": None,
+             **{k: r.get(k) for k in _AXES}, **{k: [] for k in _DIST}},
         )  # fmt: skip
         c["runs"] += 1
         totals["runs"] += 1
@@ -90,6 +108,8 @@ def build_report(
                         "reasons",
                         "outcome",
                         "records",
+                        "records_host",
+                        "worker_host",
                     )
                 }
             )
@@ -109,6 +129,8 @@ def build_report(
         met = r.get("metrics", {}) or {}
         for k in _DIST:
             c[k].append(met.get(k))
+        if c["bound_m"] is None:
+            c["bound_m"] = met.get("bound_m")
         kind = by_kind.setdefault(r["fault"], {"duration": [], "xt": [], "rec": [], "ok": []})
         kind["duration"].append(r.get("duration_s") or 0.0)
         kind["xt"].append(met.get("xt_fault_max_m") or met.get("xt_track_max_m"))
@@ -126,8 +148,8 @@ def build_report(
         rows.append({
             "cell": idx, "key": c["key"], "fault": c["fault"], "runs": c["runs"],
             "passed": c["passed"], "pass_rate": c["passed"] / c["runs"], "crashes": c["crashes"],
-            "hangs": c["hangs"], "failsafes": c["failsafes"],
-            **{k: _dist(c[k]) for k in _DIST},
+            "hangs": c["hangs"], "failsafes": c["failsafes"], "bound_m": c["bound_m"],
+            **{k: c[k] for k in _AXES}, **{k: _dist(c[k]) for k in _DIST},
         })  # fmt: skip
     resources: dict[str, Any] = {}
     rpath = out / RESOURCES_NAME
@@ -188,6 +210,7 @@ def build_report(
         "resources": resources,
         "worker": {"wall_s": _dist(walls), "cpu_s": _dist(cpu), "peak_rss_kb": _dist(rss)},
         "criteria": m.criteria.to_dict(),
+        "interfaces": interfaces(m),
         "unreadable_lines": skipped,
     }
 
