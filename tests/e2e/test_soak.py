@@ -33,6 +33,8 @@ from sitl_harness.soak import (
 REPO = Path(__file__).resolve().parents[2]
 CI_MATRIX = REPO / "scenarios" / "soak" / "ci.toml"
 pytestmark = pytest.mark.sitl
+sys.path.insert(0, str(REPO / "tests" / "unit"))  # html_check, shared with the unit tests
+from html_check import check_html  # noqa: E402
 
 
 def _soak(*args: str, **kw) -> subprocess.Popen:
@@ -135,6 +137,9 @@ def test_ci_soak_20_missions_2_workers(tmp_path):
     assert "| cell | runs | pass |" in md and "no leak" in md
     for png in ("pass_rate.png", "cross_track_vs_duration.png", "recovery.png"):
         assert (out / "plots" / png).stat().st_size > 5000
+    tags = check_html(out / "report.html")  # valid, every link resolves
+    assert tags["svg"] == 8  # heatmap and box plots: 2 interfaces x 2 policies
+    assert 'href="plots/pass_rate.png"' in (out / "report.html").read_text()
     # Faulted runs carry the measured fault window and the metrics of the report.
     off = [r for r in res if r["fault"] == "off"]
     assert off and all(abs(r["metrics"]["fault_s"] - 5.0) < 0.5 for r in off)
@@ -314,6 +319,48 @@ def test_a_corrupt_line_in_the_middle_is_skipped_not_truncating(tmp_path):
     assert "1 unreadable line(s) skipped (line 3)" in stdout
 
 
+def test_passing_runs_shipped_back_on_the_embedded_cluster(tmp_path):
+    """--keep-passing client: each passing run's whole directory comes back to --out/passed,
+    named in its record; the HTML report stands beside report.md."""
+    matrix = tmp_path / "small.toml"
+    matrix.write_text(SMALL)
+    out = tmp_path / "out"
+    p = _soak(str(matrix), "--out", str(out), "--runs", "2", "--keep-passing", "client",
+              "--quiet")  # fmt: skip
+    _, stderr = p.communicate(timeout=300)
+    assert p.returncode == 0, stderr[-2000:]
+    res = _results(out)
+    assert sorted(r["run_id"] for r in res) == ["r000000", "r000001"]
+    for r in res:
+        assert r["status"] == "pass" and r["records"] == str(out / "passed" / r["run_id"])
+        for name in ("summary.json", "truth.csv", "events.jsonl", "telemetry.csv"):
+            assert (out / "passed" / r["run_id"] / name).stat().st_size > 0, name
+    assert not (out / "failures").exists() and not (out / "work").exists()
+    check_html(out / "report.html")
+    assert _processes_mentioning(str(out)) == []
+
+
+def test_a_second_replay_into_the_same_directory_is_refused_in_one_line(tmp_path, capsys):
+    """A replay holds its --out's run-directory lock while it flies: another replay there
+    (here: the lock held by this process, as a first replay holds it) gets one line, exit 2,
+    and writes nothing."""
+    from sitl_harness.records import RunDirLock
+
+    out = tmp_path / "replay"
+    out.mkdir()
+    lock = RunDirLock(out)
+    try:
+        rc = main([str(CI_MATRIX), "--replay", "r000003", "--out", str(out)])
+    finally:
+        lock.release()
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1, err
+    assert f"in use by another sitl-harness process (pid {os.getpid()})" in lines[0]
+    assert lines[0].startswith("sitl-harness soak: error: ") and "Traceback" not in err
+    assert [p.name for p in out.iterdir()] == [".sitl-harness.lock"]
+
+
 # -- bad inputs ----------------------------------------------------------------------------------
 
 
@@ -347,6 +394,8 @@ def _bad_matrix(tmp_path: Path, text: str) -> str:
         (["@ci", "--resume", "--out", "@tmp/none"], "nothing to resume"),
         (["@ci", "--out", "@tmp/full"], "exists and is not empty"),
         (["@ci", "--replay", "17"], "expected a run id"),
+        (["@ci", "--replay", "r000001", "--out", "@tmp/full"], "exists and is not empty"),
+        (["@ci", "--keep-passing", "cloud"], "invalid choice: 'cloud'"),
         (["@ci", "--sim-speed", "1000"], "sim speed must be in"),
     ],
 )  # fmt: skip
@@ -369,6 +418,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     assert len(lines) == 1 and lines[0].startswith("sitl-harness soak: error: "), err
     assert message in lines[0]
     assert "Traceback" not in err
+    assert [p.name for p in (tmp_path / "full").iterdir()] == ["x"]  # nothing written there
 
 
 # -- the pieces, without flying --------------------------------------------------------------

@@ -14,7 +14,15 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_soak import SMALL, _alive, _descendants, _results, _soak, _wait_for  # tests/e2e
+from test_soak import (  # tests/e2e
+    SMALL,
+    _alive,
+    _descendants,
+    _results,
+    _soak,
+    _wait_for,
+    check_html,
+)
 
 from sitl_harness.soak import load_matrix, plan
 
@@ -121,6 +129,14 @@ def test_failed_runs_come_back_with_their_records(tmp_path, cluster):
         assert rec_dir.parent == out / "failures"
         for name in ("summary.json", "truth.csv", "events.jsonl"):
             assert (rec_dir / name).stat().st_size > 0, name
+    # report.html: valid, every link resolves; each failure's row links its records and plots
+    # (written for it at the end) and carries its --replay line.
+    check_html(out / "report.html")
+    page = (out / "report.html").read_text()
+    for r in failed:
+        for name in ("summary.json", "cross_track.png", "track.png", "truth.csv"):
+            assert f'href="failures/{r["run_id"]}/{name}"' in page, name
+        assert f"--seed 0 --replay {r['run_id']}</code>" in page
 
 
 @pytest.mark.parametrize(

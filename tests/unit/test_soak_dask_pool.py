@@ -1,15 +1,26 @@
-"""The Dask path's pure pieces: the --scheduler address, and a run directory shipped back
-with its result (packed on the worker, unpacked into the client's --out, confined to it)."""
+"""The Dask path's pure pieces: the --scheduler address, a run directory shipped back with its
+result (packed on the worker, unpacked into the client's --out, confined to it), and what the
+task does with a run's files by --keep-passing."""
 
 from __future__ import annotations
 
 import io
+import socket
 import tarfile
+import tempfile
+from pathlib import Path
 
 import pytest
 
 from sitl_harness.soak import SoakError
-from sitl_harness.soak.dask_pool import pack, parse_address, unpack
+from sitl_harness.soak.dask_pool import (
+    ARTIFACTS,
+    KEEP_PASSING,
+    KEPT_ROOT,
+    pack,
+    parse_address,
+    unpack,
+)
 
 
 @pytest.mark.parametrize(
@@ -49,3 +60,57 @@ def test_a_member_outside_the_destination_is_refused(tmp_path):
     with pytest.raises(tarfile.TarError):
         unpack(buf.getvalue(), tmp_path / "dest")
     assert not (tmp_path / "escaped.txt").exists()
+
+
+# -- what fly_remote does with a run's files (--keep-passing), the flight stood in for ---------
+
+
+def _fly_remote(monkeypatch, tmp_path, status: str, keep: str) -> dict:
+    """``fly_remote`` with its one flight replaced by one that writes a run directory."""
+    from sitl_harness.soak import dask_pool
+
+    def flight(sup, payload, timeout_s):
+        run = Path(payload["run_dir"])
+        (run / "summary.json").write_text('{"outcome": "completed"}\n')
+        assert Path(payload["scenario_path"]).read_bytes() == b"[scenario]\n"
+        return {"status": status, "reasons": [], "fake_port": None}
+
+    monkeypatch.setattr(dask_pool, "fly_attempt", flight)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir(exist_ok=True)
+    work = tmp_path / "work"
+    work.mkdir(exist_ok=True)
+    payload = {"run_id": "r000009"}
+    rec = dask_pool.fly_remote(payload, b"[scenario]\n", 30.0, 0, str(work), keep, "c-1234")
+    assert list(work.iterdir()) == []  # nothing of the flight is left where it flew
+    return rec
+
+
+@pytest.mark.parametrize("keep", KEEP_PASSING)
+def test_a_failed_run_ships_back_whatever_keep_passing_says(monkeypatch, tmp_path, keep):
+    rec = _fly_remote(monkeypatch, tmp_path, "fail", keep)
+    unpack(rec[ARTIFACTS], tmp_path / "back")
+    assert (tmp_path / "back" / "summary.json").is_file() and "records" not in rec
+
+
+def test_a_passing_run_is_deleted_by_default(monkeypatch, tmp_path):
+    rec = _fly_remote(monkeypatch, tmp_path, "pass", "none")
+    assert ARTIFACTS not in rec and "records" not in rec
+    assert not (tmp_path / "tmp" / KEPT_ROOT).exists()
+
+
+def test_a_passing_run_is_shipped_back_to_the_client(monkeypatch, tmp_path):
+    rec = _fly_remote(monkeypatch, tmp_path, "pass", "client")
+    unpack(rec[ARTIFACTS], tmp_path / "back")
+    assert (tmp_path / "back" / "summary.json").is_file()
+
+
+def test_a_passing_run_is_kept_on_its_worker(monkeypatch, tmp_path):
+    rec = _fly_remote(monkeypatch, tmp_path, "pass", "worker")
+    kept = tmp_path / "tmp" / KEPT_ROOT / "c-1234" / "r000009"
+    assert rec["records"] == str(kept) and rec["records_host"] == socket.gethostname()
+    assert (kept / "summary.json").is_file() and ARTIFACTS not in rec
+    # Flown again (a worker lost mid-mission): the newer flight's files replace the older.
+    (kept / "stale").write_text("x")
+    _fly_remote(monkeypatch, tmp_path, "pass", "worker")
+    assert sorted(p.name for p in kept.iterdir()) == ["summary.json"]

@@ -12,6 +12,7 @@ beside them.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
 import os
@@ -41,6 +42,13 @@ PROG = "sitl-harness soak"
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
+def kept_tag(out: Path) -> str:
+    """The folder of this campaign's passing runs kept on their workers (``--keep-passing
+    worker``): ``--out``'s name and a digest of its path, the same on a resume."""
+    digest = hashlib.sha1(str(out.resolve()).encode()).hexdigest()[:8]
+    return f"{out.resolve().name}-{digest}"
+
+
 class Interrupted(Exception):
     """SIGINT or SIGTERM during a soak."""
 
@@ -61,6 +69,7 @@ class SoakOptions:
     fmt: str = "text"
     subreaper: bool = True
     keep_all: bool = False  # keep every run's records where it was flown (--replay)
+    keep_passing: str = "none"  # a passing run's files: "none", "worker" or "client"
     work: Path | None = None  # where runs are flown (default OUT/work)
     scheduler: str | None = None  # a Dask scheduler (tcp://HOST:PORT): fly the runs there
 
@@ -210,8 +219,9 @@ class SoakRunner:
             with self._lock:
                 keep = failed and self.kept_failures < self.o.keep_failures
                 self.kept_failures += keep
-            if keep:
-                dest = self.out / "failures" / spec.run_id
+            shipped = not failed and self.o.keep_passing == "client"
+            if keep or shipped:
+                dest = self.out / ("failures" if failed else "passed") / spec.run_id
                 dest.parent.mkdir(exist_ok=True)
                 shutil.rmtree(dest, ignore_errors=True)
                 shutil.move(str(run_dir), dest)
@@ -225,6 +235,7 @@ class SoakRunner:
         from .dask_pool import ARTIFACTS, unpack
 
         toml: dict[str, bytes] = {}
+        tag = kept_tag(self.out)
 
         def task(spec: RunSpec) -> tuple[tuple[Any, ...], str]:
             name = spec.cell.scenario
@@ -232,7 +243,8 @@ class SoakRunner:
                 toml[name] = self.m.scenario_paths[name].read_bytes()
             p = payload(self.m, spec, Path("."))  # the worker gives it a directory of its own
             work = str(self.work)  # used where this host's directory exists (embedded)
-            args = (p, toml[name], self.m.run_timeout_s, self.m.starvation_retries, work)
+            args = (p, toml[name], self.m.run_timeout_s, self.m.starvation_retries, work,
+                    self.o.keep_passing, tag)  # fmt: skip
             return args, f"soak-{spec.run_id}-{uuid.uuid4().hex[:12]}"
 
         def past() -> bool:

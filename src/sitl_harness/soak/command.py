@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import argtypes
+from ..records import LOCK_FILE, RunDirBusy, RunDirLock
 from .campaign import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -25,7 +26,7 @@ from .campaign import (
     SoakOptions,
     SoakRunner,
 )
-from .dask_pool import ENV_ADDRESS, parse_address
+from .dask_pool import ENV_ADDRESS, KEEP_PASSING, parse_address
 from .matrix import Matrix, SoakError, load_matrix
 from .plan import run_index, run_spec
 from .store import json_default
@@ -106,6 +107,14 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="keep the records of the first N failed runs (default 20)",
     )
     p.add_argument(
+        "--keep-passing",
+        choices=KEEP_PASSING,
+        default="none",
+        help="a passing run's files: none (deleted on its worker, the default), worker (kept "
+        "on its worker host, $TMPDIR/sitl-soak-kept/..., named in its record), client "
+        "(shipped back into DIR/passed/RUN_ID)",
+    )
+    p.add_argument(
         "--format",
         choices=("text", "markdown", "json"),
         default="text",
@@ -170,6 +179,7 @@ def _run(args: argparse.Namespace) -> int:
         workers=args.workers or m.workers,
         resume=args.resume,
         keep_failures=args.keep_failures,
+        keep_passing=args.keep_passing,
         quiet=args.quiet,
         fmt=args.format,
     )
@@ -183,16 +193,33 @@ def _replay(m: Matrix, args: argparse.Namespace) -> int:
         raise SoakError(f"--replay: {e}") from None
     spec = run_spec(m, k, args.seed)
     out = args.out or Path("runs/soak") / f"{m.name}-replay-{spec.run_id}"
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and not out.is_dir():
+        raise SoakError(f"{out}: exists and is not a directory")
+    if _has_files(out) and not (out / LOCK_FILE).exists():  # no lock file made in it
         raise SoakError(f"{out}: exists and is not empty; use another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    opts = SoakOptions(matrix=m, out=out, seed=args.seed, runs=0, keep_all=True, work=out)
-    rec = SoakRunner(opts).fly(spec)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        lock = RunDirLock(out)  # held while it flies: a second replay here is refused
+    except RunDirBusy as e:
+        raise SoakError(f"{out}: {e.strerror}; wait for it to end or use another --out") from None
+    except OSError as e:
+        raise SoakError(f"{out}: cannot be written ({e.strerror or e})") from None
+    try:
+        if _has_files(out):  # a replay that ended, or another between our check and lock
+            raise SoakError(f"{out}: exists and is not empty; use another --out")
+        opts = SoakOptions(matrix=m, out=out, seed=args.seed, runs=0, keep_all=True, work=out)
+        rec = SoakRunner(opts).fly(spec)
+    finally:
+        lock.release()
     print(json.dumps(rec, indent=2, default=json_default))
     print(f"{spec.run_id} (seed {spec.seed}, {spec.cell.key}): {rec.get('status')}"
           f"{': ' + '; '.join(rec.get('reasons') or []) if rec.get('reasons') else ''}",
           file=sys.stderr)  # fmt: skip
     return EXIT_OK if rec.get("status") == "pass" else EXIT_FAILED
+
+
+def _has_files(out: Path) -> bool:
+    return out.is_dir() and any(p.name != LOCK_FILE for p in out.iterdir())
 
 
 class _Parser(argparse.ArgumentParser):

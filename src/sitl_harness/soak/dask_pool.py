@@ -8,9 +8,11 @@ supervisor's worker process with its own fake autopilot, wall timeout, leak chec
 mission process dies with the Dask worker (its death signal). The scenario file travels in
 the task (workers need ``sitl-harness`` installed, not the client's files). A failed, hung or
 crashed run's whole run directory comes back with its result (a ``tar.gz`` in memory) and is
-unpacked into the client's ``--out/failures/RUN_ID``; a passing run's files are deleted on the
-worker. Start workers with one thread each (``dask worker --nthreads 1``): one mission per
-worker at a time.
+unpacked into the client's ``--out/failures/RUN_ID``. A passing run's files go by
+``--keep-passing``: ``none`` (the default) deletes them on the worker, ``worker`` keeps them
+there (``kept_dir``: ``$TMPDIR/sitl-soak-kept/TAG/RUN_ID`` on the worker host, named in its
+record), ``client`` ships them back like a failure's, into ``--out/passed/RUN_ID``. Start
+workers with one thread each (``dask worker --nthreads 1``): one mission per worker at a time.
 """
 
 from __future__ import annotations
@@ -35,6 +37,15 @@ from .supervisor import Supervisor, fly_attempt, fly_retrying_starved
 ENV_ADDRESS = "DASK_SCHEDULER_ADDRESS"
 CONNECT_TIMEOUT_S = 10.0
 ARTIFACTS = "artifacts_tgz"  # the key of a run directory shipped back with its result
+KEEP_PASSING = ("none", "worker", "client")
+"""Where a passing run's files go: deleted on the worker, kept there, or shipped back."""
+KEPT_ROOT = "sitl-soak-kept"
+
+
+def kept_dir(tag: str, run_id: str) -> Path:
+    """Where ``--keep-passing worker`` keeps a passing run on its worker host: under the
+    host's temporary directory, one folder per campaign (``tag``)."""
+    return Path(tempfile.gettempdir()) / KEPT_ROOT / tag / run_id
 
 
 def parse_address(text: str) -> str:
@@ -66,10 +77,13 @@ def fly_remote(
     timeout_s: float,
     retries: int,
     work_dir: str | None = None,
+    keep_passing: str = "none",
+    tag: str = "soak",
 ) -> dict[str, Any]:
     """The Dask task: fly one run on this worker (see the module); its record, with the
-    worker's host, pid and address, and the run directory if it did not pass. Runs fly in
-    ``work_dir`` if this host has it (the embedded cluster), else in the temp directory."""
+    worker's host, pid and address, and the run directory if it did not pass (or if it passed
+    and ``keep_passing`` is "client"; "worker": kept at ``kept_dir(tag, RUN_ID)``). Runs fly
+    in ``work_dir`` if this host has it (the embedded cluster), else in the temp directory."""
     sup = Supervisor()
     base = work_dir if work_dir and os.path.isdir(work_dir) else None
 
@@ -80,8 +94,14 @@ def fly_remote(
             scenario.write_bytes(scenario_toml)
             p = {**payload, "run_dir": str(run_dir), "scenario_path": str(scenario)}
             rec = fly_attempt(sup, p, timeout_s)
-            if rec.get("status") != "pass":
+            if rec.get("status") != "pass" or keep_passing == "client":
                 rec[ARTIFACTS] = pack(run_dir)
+            elif keep_passing == "worker":
+                dest = kept_dir(tag, payload["run_id"])
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.rmtree(dest, ignore_errors=True)  # an earlier flight of the same run
+                shutil.move(str(run_dir), dest)
+                rec["records"], rec["records_host"] = str(dest), socket.gethostname()
             return rec
         finally:
             shutil.rmtree(run_dir, ignore_errors=True)
