@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import subprocess
 import sys
 import tempfile
@@ -147,34 +146,15 @@ def _external(args: argparse.Namespace, out: Path, tmp: Path) -> None:
 
 
 def _report_bench(n: int, matrix: Path, tmp: Path) -> None:
-    from sitl_harness.soak import build_report, load_matrix, plan, render_report, write_plots
+    """The campaign report over ``n`` synthetic results (bench_soak_report.py)."""
+    sys.path.insert(0, str(REPO / "bench"))
+    from bench_soak_report import time_report, write_synthetic
 
-    m = load_matrix(matrix)
     out = tmp / "synthetic"
     out.mkdir()
-    rng = random.Random(1)
-    t0 = time.monotonic()
-    with open(out / "results.jsonl", "w") as f:
-        for spec in plan(m, 0, n):
-            ok = rng.random() > 0.05
-            rec = {"run_id": spec.run_id, "k": spec.k, "seed": spec.seed, **spec.cell.to_dict(),
-                   "status": "pass" if ok else "fail",
-                   "reasons": [] if ok else ["cross-track 3.1 m during the fault > bound 2.2 m"],
-                   "failsafes": [], "outcome": "completed",
-                   "metrics": {"xt_fault_max_m": rng.random() * 3, "xt_after_max_m": rng.random(),
-                               "recover_s": rng.random() * 4, "final_error_m": rng.random() / 5},
-                   "worker_wall_s": 4.0, "cpu_s": 2.0, "worker_maxrss_kb": 90000}  # fmt: skip
-            f.write(json.dumps(rec) + "\n")
-    t1 = time.monotonic()
-    rep = build_report(out, m, 0)
-    t2 = time.monotonic()
-    render_report(rep, "markdown")
-    t3 = time.monotonic()
-    write_plots(rep, out / "plots")
-    t4 = time.monotonic()
-    print(f"\n== campaign report over {n} synthetic results ({len(m.cells)} cells): written in "
-          f"{t1 - t0:.1f} s; build_report {t2 - t1:.2f} s, render (markdown) {t3 - t2:.2f} s, "
-          f"plots {t4 - t3:.2f} s")  # fmt: skip
+    write_synthetic(out, matrix, n, 0.05)
+    print(f"\n== campaign report over {n} synthetic results:")
+    print(time_report(out, matrix, plots=True))
 
 
 def main() -> int:

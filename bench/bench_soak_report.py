@@ -1,6 +1,7 @@
 """The campaign report at scale: N synthetic results (default 100,000) of a matrix written to
 ``results.jsonl``, then ``report.md`` and ``report.html`` built from it, each step timed, with
-the process's peak RSS before and after the report.
+the process's peak RSS before and after the report (wall and CPU seconds: the CPU figure
+holds on a loaded machine).
 
     .venv/bin/python bench/bench_soak_report.py [--results 100000]
         [--matrix scenarios/soak/full.toml] [--fail 0.05] [--plots] [--keep DIR] [--profile]
@@ -56,6 +57,46 @@ def write_synthetic(out: Path, matrix: Path, n: int, fail: float, seed: int = 1)
             f.write(json.dumps(rec) + "\n")
 
 
+def time_report(out: Path, matrix: Path, plots: bool = False, profile: bool = False) -> str:
+    """Build report.md and report.html (and ``plots``: the PNGs) from ``out/results.jsonl``;
+    what it took, as lines to print."""
+    from sitl_harness.soak import build_report, load_matrix, render_report, write_plots
+    from sitl_harness.soak.report_html import write_html
+
+    m = load_matrix(matrix)
+    rss0 = _peak_mb()
+    prof = cProfile.Profile() if profile else None
+    if prof:
+        prof.enable()
+    t1, c1 = time.perf_counter(), time.process_time()
+    rep = build_report(out, m, 0)
+    t2 = time.perf_counter()
+    (out / "report.md").write_text(render_report(rep, "markdown"))
+    t3 = time.perf_counter()
+    html = write_html(rep, out)
+    t4, c4 = time.perf_counter(), time.process_time()
+    if prof:
+        prof.disable()
+    rss1 = _peak_mb()
+    t5 = t4
+    if plots:
+        write_plots(rep, out / "plots")
+        t5 = time.perf_counter()
+    size = (out / "results.jsonl").stat().st_size / 1e6
+    text = (
+        f"{rep['totals']['runs']} results of {m.name} ({len(m.cells)} cells, "
+        f"{rep['totals']['failed_runs']} failures; results.jsonl {size:.1f} MB)\n"
+        f"report.md + report.html in {t4 - t1:.2f} s ({c4 - c1:.2f} s CPU): "
+        f"build_report {t2 - t1:.2f} s, report.md {t3 - t2:.2f} s, report.html {t4 - t3:.2f} s "
+        f"({html.stat().st_size / 1e6:.2f} MB)\n"
+        f"peak RSS {rss0:.0f} MB before the report, {rss1:.0f} MB after it"
+        + (f"; plots (write_plots) {t5 - t4:.2f} s, peak RSS {_peak_mb():.0f} MB" if plots else "")
+    )
+    if prof:
+        pstats.Stats(prof).sort_stats("cumulative").print_stats(18)
+    return text
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--results", type=int, default=100_000)
@@ -65,46 +106,13 @@ def main() -> int:
     ap.add_argument("--keep", type=Path, help="write into this directory (kept)")
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
-
-    from sitl_harness.soak import build_report, load_matrix, render_report, write_plots
-    from sitl_harness.soak.report_html import write_html
-
-    m = load_matrix(args.matrix)
     with tempfile.TemporaryDirectory(prefix="bench-soak-report-") as tmp:
         out = args.keep or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         write_synthetic(out, args.matrix, args.results, args.fail)
-        t1 = time.perf_counter()
-        rss0 = _peak_mb()
-        prof = cProfile.Profile() if args.profile else None
-        if prof:
-            prof.enable()
-        rep = build_report(out, m, 0)
-        t2 = time.perf_counter()
-        (out / "report.md").write_text(render_report(rep, "markdown"))
-        t3 = time.perf_counter()
-        html = write_html(rep, out)
-        t4 = time.perf_counter()
-        if prof:
-            prof.disable()
-        t5 = t4
-        if args.plots:
-            write_plots(rep, out / "plots")
-            t5 = time.perf_counter()
-        size = (out / "results.jsonl").stat().st_size / 1e6
-        print(
-            f"{args.results} synthetic results of {m.name} ({len(m.cells)} cells, "
-            f"{rep['totals']['failed_runs']} failures; results.jsonl {size:.1f} MB) written in "
-            f"{t1 - t0:.1f} s\n"
-            f"report.md + report.html in {t4 - t1:.2f} s: build_report {t2 - t1:.2f} s, "
-            f"report.md {t3 - t2:.2f} s, report.html {t4 - t3:.2f} s "
-            f"({html.stat().st_size / 1e6:.2f} MB)"
-            + (f"; plots {t5 - t4:.2f} s" if args.plots else "")
-            + f"\npeak RSS {rss0:.0f} MB before the report, {_peak_mb():.0f} MB after"
-        )
-        if prof:
-            pstats.Stats(prof).sort_stats("cumulative").print_stats(18)
+        print(f"{args.results} synthetic results written in {time.perf_counter() - t0:.1f} s")
+        print(time_report(out, args.matrix, args.plots, args.profile))
     return 0
 
 

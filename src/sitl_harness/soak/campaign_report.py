@@ -30,11 +30,15 @@ _DIST = ("xt_fault_max_m", "xt_after_max_m", "xt_track_max_m", "recover_s", "fin
 _QS = (0, 25, 50, 75, 95, 100)
 
 
-def _dist(values: list[float | None]) -> dict[str, float | None]:
-    """n, min, p25, p50, p75, p95, max of the finite values (one numpy pass)."""
+def _dist(values: Any) -> dict[str, float | None]:
+    """n, min, p25, p50, p75, p95, max of the finite values (a list, None for none, or an
+    array; one numpy pass)."""
     import numpy as np
 
-    v = np.array([math.nan if x is None else x for x in values], dtype=float)
+    if isinstance(values, np.ndarray):
+        v = values.astype(float)
+    else:
+        v = np.array([math.nan if x is None else x for x in values], dtype=float)
     v = v[np.isfinite(v)]
     if not v.size:
         return {"n": 0, "min": None, "p25": None, "p50": None, "p75": None, "p95": None,
@@ -45,6 +49,17 @@ def _dist(values: list[float | None]) -> dict[str, float | None]:
 
 
 _AXES = ("scenario", "onset", "duration_s", "wind", "policy")  # of a cell, as in its records
+_FAILURE_KEYS = ("run_id", "seed", "cell", "cell_key", "status", "reasons", "outcome", "records",
+                 "records_host", "worker_host")  # fmt: skip
+
+
+def _ordered_faults(cells: dict[int, dict[str, Any]]) -> list[str]:
+    """Fault kinds in the order the results first name them (cells are in that order)."""
+    return list(dict.fromkeys(c["fault"] for c in cells.values()))
+
+
+def _none_for_nan(a: Any) -> list[float | None]:
+    return [None if x != x else x for x in a.tolist()]
 
 
 def interfaces(m: Matrix) -> dict[str, str]:
@@ -67,7 +82,11 @@ def build_report(
     res_start: dict[str, int] | None = None,
     res_end: dict[str, int] | None = None,
 ) -> dict[str, Any]:
-    """Aggregate ``out/results.jsonl`` per cell (streaming: a few floats per run)."""
+    """Aggregate ``out/results.jsonl`` per cell (streaming: a few floats per run, in flat
+    columns grouped per cell and per fault kind with numpy at the end)."""
+    import numpy as np
+
+    nan = math.nan
     cells: dict[int, dict[str, Any]] = {}
     failures: list[dict[str, Any]] = []
     totals = {
@@ -78,47 +97,32 @@ def build_report(
     walls: list[float] = []
     cpu: list[float] = []
     rss: list[float] = []
-    by_kind: dict[str, dict[str, list[float]]] = {}
+    # One entry per run, in file order: its cell, pass or not, duration, and each metric
+    # (nan for none).
+    cell_of: list[int] = []
+    ok_of: list[bool] = []
+    dur_of: list[float] = []
+    cols: dict[str, list[float]] = {k: [] for k in _DIST}
+    col_items = [(k, v.append) for k, v in cols.items()]
     skipped: list[int] = []
     path = out / RESULTS_NAME
     for r in read_records(path, skipped) if path.exists() else ():
-        c = cells.setdefault(
-            r["cell"],
-            {"key": r["cell_key"], "fault": r["fault"], "runs": 0, "passed": 0,
-             "crashes": 0, "hangs": 0, "failsafes": {}, "bound_m": None,
-             **{k: r.get(k) for k in _AXES}, **{k: [] for k in _DIST}},
-        )  # fmt: skip
-        c["runs"] += 1
-        totals["runs"] += 1
+        ci = r["cell"]
+        c = cells.get(ci)
+        if c is None:
+            c = cells[ci] = {
+                "key": r["cell_key"], "fault": r["fault"], "crashes": 0, "hangs": 0,
+                "failsafes": {}, "bound_m": None, **{k: r.get(k) for k in _AXES},
+            }  # fmt: skip
+        cell_of.append(ci)
         st = r.get("status")
-        if st == "pass":
-            c["passed"] += 1
-            totals["passed"] += 1
-        else:
-            totals["failed_runs"] += 1
-            failures.append(
-                {
-                    k: r.get(k)
-                    for k in (
-                        "run_id",
-                        "seed",
-                        "cell",
-                        "cell_key",
-                        "status",
-                        "reasons",
-                        "outcome",
-                        "records",
-                        "records_host",
-                        "worker_host",
-                    )
-                }
-            )
-        if st == "crash":
-            c["crashes"] += 1
-            totals["crashes"] += 1
-        if st == "hang":
-            c["hangs"] += 1
-            totals["hangs"] += 1
+        ok_of.append(st == "pass")
+        if st != "pass":
+            failures.append({k: r.get(k) for k in _FAILURE_KEYS})
+            if st == "crash":
+                c["crashes"] += 1
+            elif st == "hang":
+                c["hangs"] += 1
         if r.get("leaks"):
             totals["leaks"] += 1
         if r.get("starvation_retries"):
@@ -127,30 +131,60 @@ def build_report(
             c["failsafes"][fs] = c["failsafes"].get(fs, 0) + 1
             failsafes[fs] = failsafes.get(fs, 0) + 1
         met = r.get("metrics", {}) or {}
-        for k in _DIST:
-            c[k].append(met.get(k))
+        for k, add in col_items:
+            x = met.get(k)
+            add(nan if x is None else x)
         if c["bound_m"] is None:
             c["bound_m"] = met.get("bound_m")
-        kind = by_kind.setdefault(r["fault"], {"duration": [], "xt": [], "rec": [], "ok": []})
-        kind["duration"].append(r.get("duration_s") or 0.0)
-        kind["xt"].append(met.get("xt_fault_max_m") or met.get("xt_track_max_m"))
-        kind["rec"].append(met.get("recover_s"))
-        kind["ok"].append(1.0 if st == "pass" else 0.0)
+        dur_of.append(r.get("duration_s") or 0.0)
         if r.get("worker_wall_s"):
             walls.append(r["worker_wall_s"])
         if r.get("cpu_s"):
             cpu.append(r["cpu_s"])
         if r.get("worker_maxrss_kb"):
             rss.append(r["worker_maxrss_kb"] + (r.get("fake_maxrss_kb") or 0))
+    cell_a = np.array(cell_of, dtype=np.int64)
+    ok_a = np.array(ok_of, dtype=bool)
+    dur_a = np.array(dur_of, dtype=float)
+    del col_items, cell_of, ok_of, dur_of
+    col_a = {k: np.array(cols.pop(k), dtype=float) for k in _DIST}  # each list freed in turn
+    n = int(cell_a.size)
+    totals["runs"], totals["passed"] = n, int(ok_a.sum())
+    totals["failed_runs"] = n - totals["passed"]
+    totals["crashes"] = sum(c["crashes"] for c in cells.values())
+    totals["hangs"] = sum(c["hangs"] for c in cells.values())
+    order = np.argsort(cell_a, kind="stable")  # runs grouped by cell, file order within
+    ids, first, counts = np.unique(cell_a[order], return_index=True, return_counts=True)
+    passed = np.add.reduceat(ok_a[order], first) if n else np.zeros(0, dtype=int)
+    sorted_cols = {k: v[order] for k, v in col_a.items()}
     rows = []
-    for idx in sorted(cells):
+    for i, idx in enumerate(ids.tolist()):
         c = cells[idx]
+        runs, ok, sl = int(counts[i]), int(passed[i]), slice(first[i], first[i] + counts[i])
         rows.append({
-            "cell": idx, "key": c["key"], "fault": c["fault"], "runs": c["runs"],
-            "passed": c["passed"], "pass_rate": c["passed"] / c["runs"], "crashes": c["crashes"],
-            "hangs": c["hangs"], "failsafes": c["failsafes"], "bound_m": c["bound_m"],
-            **{k: c[k] for k in _AXES}, **{k: _dist(c[k]) for k in _DIST},
+            "cell": idx, "key": c["key"], "fault": c["fault"], "runs": runs, "passed": ok,
+            "pass_rate": ok / runs, "crashes": c["crashes"], "hangs": c["hangs"],
+            "failsafes": c["failsafes"], "bound_m": c["bound_m"], **{k: c[k] for k in _AXES},
+            **{k: _dist(v[sl]) for k, v in sorted_cols.items()},
         })  # fmt: skip
+    # Per fault kind (the plots), in file order within each.
+    kinds = _ordered_faults(cells)
+    code = {f: j for j, f in enumerate(kinds)}
+    cell_code = np.zeros(max(cells, default=-1) + 1, dtype=np.int64)
+    for idx, c in cells.items():
+        cell_code[idx] = code[c["fault"]]
+    kind_a = cell_code[cell_a] if n else cell_a
+    xt = col_a["xt_fault_max_m"]
+    xt = np.where(np.isfinite(xt) & (xt != 0), xt, col_a["xt_track_max_m"])  # a or b
+    by_kind: dict[str, dict[str, list[float | None]]] = {}
+    for f in kinds:
+        mask = kind_a == code[f]
+        by_kind[f] = {
+            "duration": dur_a[mask].tolist(),
+            "xt": _none_for_nan(xt[mask]),
+            "rec": _none_for_nan(col_a["recover_s"][mask]),
+            "ok": ok_a[mask].astype(float).tolist(),
+        }
     resources: dict[str, Any] = {}
     rpath = out / RESOURCES_NAME
     if rpath.exists():

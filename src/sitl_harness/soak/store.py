@@ -115,7 +115,7 @@ def read_records(path: Path, skipped: list[int] | None = None) -> Iterator[dict[
             if not line.strip():
                 continue
             try:
-                rec = json.loads(line)
+                rec = json.loads(line.decode())  # str: json skips guessing the encoding
             except (ValueError, RecursionError):  # torn, corrupt, not UTF-8
                 rec = None
             if not isinstance(rec, dict) or not isinstance(rec.get("run_id"), str):
