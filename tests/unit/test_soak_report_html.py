@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
 from pathlib import Path
 
+import pytest
 from html_check import check_html
 
 from sitl_harness.soak import build_report, load_matrix, plan
@@ -100,3 +102,25 @@ def test_report_html_links_the_plots_beside_it(tmp_path):
     assert 'href="plots/recovery.png"' in text and 'href="report.md"' in text
     assert "pass_rate.png" not in text  # not written here: not linked
     check_html(tmp_path / "report.html")
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed")
+def test_report_html_renders_in_a_headless_browser(tmp_path):
+    """The page drawn by a real browser, offline: a screenshot that is not blank."""
+    from matplotlib.image import imread
+
+    _campaign(tmp_path, 328)
+    write_html(build_report(tmp_path, load_matrix(FULL), 4), tmp_path)
+    shot = tmp_path / "shot.png"
+    subprocess.run(
+        [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+         f"--screenshot={shot}", "--window-size=1400,1800",
+         (tmp_path / "report.html").as_uri()],
+        check=True, capture_output=True, timeout=120,
+    )  # fmt: skip
+    img = imread(shot)[..., :3]
+    assert img.std() > 0.05  # drawn: not one colour
+    assert (img.min(axis=2) < 0.6).mean() > 0.02  # and more than a few dark pixels

@@ -2,7 +2,8 @@
 parallel, resumable, with a report of what held and what broke (``docs/gps-faults.md``).
 
 ``sitl-harness soak MATRIX_FILE [--runs N | --duration 2h] [--workers W] [--seed S] [--out DIR]
-[--resume]`` (also ``python -m sitl_harness.soak``). One job a module:
+[--resume] [--keep-passing none|worker|client]`` (also ``python -m sitl_harness.soak``). One
+job a module:
 
 * ``matrix``: the matrix file and its schema (scenario x fault kind x onset x duration x wind
   x GPS-loss policy cells, ``[soak]`` settings, ``Criteria``);
@@ -13,7 +14,10 @@ parallel, resumable, with a report of what held and what broke (``docs/gps-fault
   processes or ports = *leak*), on ``fake_autopilot.proc``;
 * ``store``: ``results.jsonl`` (appended, fsynced; torn lines skipped, each run id once),
   ``soak.json``, the exclusive ``--out`` lock (held by the workers too);
-* ``campaign``: the soak loop, progress and resources; ``campaign_report``: its report;
+* ``dask_pool``: the cluster (embedded or ``--scheduler``), the task ``fly_remote`` and the
+  run directories it ships back;
+* ``campaign``: the soak loop, progress and resources; ``campaign_report``: its report
+  (text, markdown, JSON, PNGs); ``report_html``: the same as one self-contained page;
 * ``command``: the command line (``add_soak_parser`` for ``sitl-harness``, ``main``).
 """
 

@@ -1,7 +1,8 @@
 """The campaign report of a soak (not the Table I report of ``sitl_harness.report``): pass
 rate per matrix cell, distributions of cross-track during and after the fault, recovery time,
 failsafes, crash/hang/leak counts, the soak process's resources, and every failure with the
-command that flies it again alone; as text, markdown or JSON, plus a few PNG plots.
+command that flies it again alone; as text, markdown or JSON, plus a few PNG plots
+(``report_html`` draws the same report as one page).
 
 Built by streaming ``results.jsonl`` (a few floats per run are kept, never the records).
 """

@@ -53,10 +53,12 @@ def _g(x: float) -> str:
 
 
 def _color(rate: float | None) -> str:
-    """Red (0 %) -> yellow (50 %) -> green (100 %); grey without runs."""
+    """Red (50 % and below) -> yellow (90 %) -> green (100 %): in a soak every run short of
+    100 % is news, so the scale spends its colours there; grey without runs."""
     if rate is None:
         return "#eeeeee"
-    stops = ((0.0, (215, 48, 39)), (0.5, (254, 224, 139)), (1.0, (26, 152, 80)))
+    rate = max(rate, 0.5)
+    stops = ((0.5, (215, 48, 39)), (0.9, (254, 224, 139)), (1.0, (26, 152, 80)))
     for (a, ca), (b, cb) in itertools.pairwise(stops):
         if rate <= b:
             f = (rate - a) / (b - a)
@@ -313,8 +315,8 @@ def render_html(rep: dict[str, Any], out: Path) -> str:
     parts.append(
         '<p class="legend">Rows: fault kind; columns: onset and duration'
         f"{' and wind (north,east m/s)' if len(winds) > 1 else ''}; one panel per scenario "
-        "(its offboard interface) and GPS-loss policy. Colour: red 0 %, yellow 50 %, green "
-        "100 %; n = runs; hover a square for its cell.</p>"
+        "(its offboard interface) and GPS-loss policy. Colour: red 50 % and below, yellow "
+        "90 %, green 100 %; n = runs; hover a square for its cell.</p>"
     )
     parts.append('<div class="panels">')
     for key in sorted(panels, key=lambda k: (k[0], k[1])):
