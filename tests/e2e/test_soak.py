@@ -11,6 +11,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -132,6 +133,13 @@ def test_ci_soak_20_missions_2_workers(tmp_path):
     assert _processes_mentioning(str(out)) == []
     # Progress went to stderr as runs finished; the report to stdout and report.md; plots.
     assert "[soak] 20/20 done" in stderr
+    # The progress line: done/total, pass rate, missions/h, ETA, and the workers connected.
+    last = [x for x in stderr.splitlines() if x.startswith("[soak] 20/20 done")][-1]
+    assert re.fullmatch(
+        r"\[soak\] 20/20 done, pass 100% \(20\), crash 0, hang 0, \d+ running, 2 workers, "
+        r"\d+/h, ETA 0m00s",
+        last,
+    ), last
     assert "Soak ci: 20/20 passed" in stdout
     md = (out / "report.md").read_text()
     assert "| cell | runs | pass |" in md and "no leak" in md
