@@ -30,6 +30,7 @@ from .geodesy import GeoOrigin
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
 from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_grant, marker
 from .mavlink import mav
+from .mission_transfer import MissionTransfer
 from .params import INT32, ParamError, ParamTable
 from .sensors import GpsFault, GpsFaultKind, TimelineEntry, parse_timeline
 from .simulation import Simulation, quat_to_euler
@@ -125,6 +126,8 @@ class FakeAutopilot:
         self.params.set("MPC_THR_HOVER", round(self.sim.vehicle.hover_thrust_fraction, 3))
         self.commander = Commander(self.params, self.sim, self._status, self._mode_changed)
         self.telemetry = Telemetry(self)
+        c = self.commander
+        self.missions = MissionTransfer(c.mission_loaded, c.navigator.set_current, self._status)
         self.clock = SimClock(speed=config.sim_speed, dt=self.sim.dt)
         self.epoch0 = time.time()
         # The timeline is validated before any file is opened (sensors.FaultError).
@@ -150,7 +153,7 @@ class FakeAutopilot:
         self._truth_w: Any = None
         self._next_truth = 0.0
         self._last_truth_t = -1.0
-        self._last_gcs_wall = None
+        self._last_gcs_wall: float | None = None
         self._home_count = 0
         self._lockstep = Lockstep() if config.lockstep else None
         self.ready = threading.Event()
@@ -291,6 +294,7 @@ class FakeAutopilot:
         wall = time.monotonic()
         self._queue_state_changes()
         self._outbox.extend(self.telemetry.due(t, wall))
+        self._mission_messages(t)
         self._queue_rebroadcasts(wall if self._lockstep else t)
         if self._truth_w and t + 1e-9 >= self._next_truth:
             self._next_truth = t + 1.0 / self.config.truth_rate_hz
@@ -450,9 +454,21 @@ class FakeAutopilot:
         target = getattr(msg, "target_system", 0)
         if target not in (0, 1):
             return
+        if self.missions.handle(msg, self.sim.t):
+            self._mission_messages(self.sim.t)
+            return
         handler = self._handlers.get(mid)
         if handler:
             handler(self, msg)
+
+    def _mission_messages(self, t: float) -> None:
+        """The mission protocol's timers and progress at sim ``t``, and what they send."""
+        c = self.commander
+        self.missions.tick(t)
+        c.navigator.tick(t, c.mission_state())
+        for out in (self.missions.out, c.navigator.out):
+            self._outbox.extend(out)
+            out.clear()
 
     def _ack(self, msg: Any, result: int, progress: int = 0) -> None:
         self._outbox.append(
@@ -635,7 +651,8 @@ class FakeAutopilot:
             "velocity" if not all(math.isnan(v) for v in vel) else
             "acceleration"
         )  # fmt: skip
-        sp = TrajectorySetpoint(pos, vel, acc, yaw, yaw_rate)
+        # pos, vel, acc are built per axis: 3-tuples that mypy sees as tuple[float, ...]
+        sp = TrajectorySetpoint(pos, vel, acc, yaw, yaw_rate)  # type: ignore[arg-type]
         ob = OffboardSetpoint(sp, kind, self.sim.t)
         if frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED, mav.MAV_FRAME_BODY_FRD):
             ob.body_velocity = (
@@ -667,7 +684,8 @@ class FakeAutopilot:
         pos = (NAN, NAN, NAN) if m & 7 == 7 else (n, e, d)
         vel = tuple(NAN if m & b else v for b, v in ((8, msg.vx), (16, msg.vy), (32, msg.vz)))
         yaw = NAN if m & 1024 else msg.yaw
-        sp = TrajectorySetpoint(pos, vel, (NAN, NAN, NAN), yaw, NAN if m & 2048 else msg.yaw_rate)
+        # vel is built per axis: a 3-tuple that mypy sees as tuple[float, ...]
+        sp = TrajectorySetpoint(pos, vel, (NAN, NAN, NAN), yaw, NAN if m & 2048 else msg.yaw_rate)  # type: ignore[arg-type]
         c.set_offboard(OffboardSetpoint(sp, "position", self.sim.t))
 
     def _on_attitude_target(self, msg: Any) -> None:

@@ -155,13 +155,13 @@ def build_report(
     totals["crashes"] = sum(c["crashes"] for c in cells.values())
     totals["hangs"] = sum(c["hangs"] for c in cells.values())
     order = np.argsort(cell_a, kind="stable")  # runs grouped by cell, file order within
-    ids, first, counts = np.unique(cell_a[order], return_index=True, return_counts=True)
-    passed = np.add.reduceat(ok_a[order], first) if n else np.zeros(0, dtype=int)
+    ids, begin, counts = np.unique(cell_a[order], return_index=True, return_counts=True)
+    passed = np.add.reduceat(ok_a[order], begin) if n else np.zeros(0, dtype=int)
     sorted_cols = {k: v[order] for k, v in col_a.items()}
     rows = []
     for i, idx in enumerate(ids.tolist()):
         c = cells[idx]
-        runs, ok, sl = int(counts[i]), int(passed[i]), slice(first[i], first[i] + counts[i])
+        runs, ok, sl = int(counts[i]), int(passed[i]), slice(begin[i], begin[i] + counts[i])
         rows.append({
             "cell": idx, "key": c["key"], "fault": c["fault"], "runs": runs, "passed": ok,
             "pass_rate": ok / runs, "crashes": c["crashes"], "hangs": c["hangs"],
@@ -381,7 +381,8 @@ def write_plots(rep: dict[str, Any], outdir: Path) -> list[Path]:
     for kind, d in sorted(kinds.items()):
         pts = [(x, y) for x, y in zip(d["duration"], d["xt"], strict=True) if y is not None]
         if pts:
-            ax.scatter(*zip(*pts, strict=True), s=12, label=kind, alpha=0.7)
+            xs, ys = zip(*pts, strict=True)
+            ax.scatter(xs, ys, s=12, label=kind, alpha=0.7)
     ax.set_xlabel("fault duration, s")
     ax.set_ylabel("max cross-track during the fault, m")
     ax.set_title("Cross-track during the fault (ground truth)")

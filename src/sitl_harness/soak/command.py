@@ -13,7 +13,7 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from .. import argtypes
 from ..records import LOCK_FILE, RunDirBusy, RunDirLock
@@ -64,13 +64,7 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="W",
         help="missions in parallel (default: the matrix's [soak] workers)",
     )
-    p.add_argument(
-        "--seed",
-        type=argtypes.seed,
-        default=0,
-        metavar="S",
-        help="base seed: run k flies seed S + k // cells (default 0)",
-    )
+    argtypes.add_seed(p, "S", "base seed: run k flies seed S + k // cells (default 0)", default=0)
     p.add_argument(
         "--out",
         type=Path,
@@ -82,12 +76,7 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         action="store_true",
         help="continue the soak in --out DIR: skip finished runs, fly the rest",
     )
-    p.add_argument(
-        "--sim-speed",
-        type=argtypes.sim_speed,
-        metavar="X",
-        help="sim speed factor (default: the matrix's)",
-    )
+    argtypes.add_sim_speed(p, "X", "sim speed factor (default: the matrix's)")
     p.add_argument(
         "--run-timeout",
         type=float,
@@ -114,12 +103,7 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         "on its worker host, $TMPDIR/sitl-soak-kept/..., named in its record), client "
         "(shipped back into DIR/passed/RUN_ID)",
     )
-    p.add_argument(
-        "--format",
-        choices=("text", "markdown", "json"),
-        default="text",
-        help="report format on stdout (report.md is always written)",
-    )
+    argtypes.add_format(p, "report format on stdout (report.md is always written)")
     p.add_argument(
         "--scheduler",
         metavar="tcp://HOST:PORT",
@@ -223,7 +207,7 @@ def _has_files(out: Path) -> bool:
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         raise SoakError(f"{message} (see '{self.prog} --help')")
 
 
