@@ -2,14 +2,32 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import time
+from collections.abc import Iterator
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mav
 
 NAN = float("nan")
+
+
+@contextlib.contextmanager
+def connected(options, cls: type | None = None, first_heartbeat_s: float = 3.0) -> Iterator:
+    """A fake autopilot launched with ``options`` and a ``cls`` GCS (default ``Gcs``) that has
+    said hello and heard its first HEARTBEAT."""
+    from fake_autopilot.launcher import launch
+
+    with launch(options) as ap:
+        g = (cls or Gcs)(ap.port)
+        g.heartbeat()
+        g.recv(first_heartbeat_s, "HEARTBEAT")
+        try:
+            yield g
+        finally:
+            g.close()
 
 
 class Gcs:

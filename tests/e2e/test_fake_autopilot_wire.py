@@ -8,21 +8,17 @@ import struct
 import time
 
 import pytest
-from pymavlink_gcs import NAN, Gcs, mav
+from pymavlink_gcs import NAN, connected, mav
 
-from fake_autopilot.launcher import LaunchOptions, launch
+from fake_autopilot.launcher import LaunchOptions
 
 SPEED = 10.0
 
 
 @pytest.fixture
 def gcs():
-    with launch(LaunchOptions(sim_speed=SPEED, seed=3)) as ap:
-        g = Gcs(ap.port)
-        g.heartbeat()
-        g.recv(3.0, "HEARTBEAT")
+    with connected(LaunchOptions(sim_speed=SPEED, seed=3)) as g:
         yield g
-        g.close()
 
 
 def test_heartbeat_identity(gcs):

@@ -10,9 +10,9 @@ import math
 import time
 
 import pytest
-from pymavlink_gcs import NAN, Gcs, mav
+from pymavlink_gcs import NAN, Gcs, connected, mav
 
-from fake_autopilot.launcher import LaunchOptions, launch
+from fake_autopilot.launcher import LaunchOptions
 
 pytestmark = pytest.mark.sitl
 HOME = (47.397742, 8.545594, 488.0)
@@ -53,12 +53,8 @@ class LockstepGcs(Gcs):
 
 @pytest.fixture
 def gcs():
-    with launch(LaunchOptions(lockstep=True, seed=5)) as ap:
-        g = LockstepGcs(ap.port)
-        g.heartbeat()
-        g.recv(5.0, "HEARTBEAT")
+    with connected(LaunchOptions(lockstep=True, seed=5), LockstepGcs, 5.0) as g:
         yield g
-        g.close()
 
 
 def _of(msgs: list, kind: str, pred=lambda m: True) -> list:
