@@ -170,6 +170,11 @@ def alive(pid: int) -> bool:
     return bool(f and f[0] != "Z")
 
 
+def cmdline(pid: int | str) -> str:
+    """The command line of ``pid`` (arguments joined by spaces; "" if it is gone)."""
+    return _cmdline(pid)
+
+
 def descendants(root: int) -> list[int]:
     """Live (not zombie) descendants of ``root``."""
     parent: dict[int, int] = {}

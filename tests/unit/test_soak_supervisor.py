@@ -124,3 +124,22 @@ def test_a_port_held_by_another_running_worker_is_not_a_leak(tmp_path):
     finally:
         sup.kill_all()
         other.join(30)
+
+
+def test_waiting_for_descendants_skips_pythons_resource_tracker_not_a_real_child():
+    """Dask's cluster starts multiprocessing's resource tracker, which lives as long as this
+    process: waiting for it cost every campaign its whole 5 s timeout."""
+    import subprocess
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
+    sup = Supervisor()
+    t0 = time.monotonic()
+    assert sup.wait_descendants_gone(timeout_s=3.0) == []
+    assert time.monotonic() - t0 < 1.0
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        assert sup.wait_descendants_gone(timeout_s=0.3) == [child.pid]
+    finally:
+        child.kill()
+        child.wait()

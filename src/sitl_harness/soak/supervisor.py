@@ -28,6 +28,9 @@ RESULT_PREFIX = "SOAK-RESULT "
 """The worker's one line of result on stdout: this prefix, then JSON."""
 
 
+PYTHON_HELPERS = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
+
+
 def proc_status() -> dict[str, int]:
     """This process's RSS and peak RSS (kB), threads, open fds and sockets (Linux /proc)."""
     out = {"rss_kb": 0, "hwm_kb": 0, "threads": 0, "fds": 0, "sockets": 0}
@@ -167,11 +170,17 @@ class Supervisor:
 
     def wait_descendants_gone(self, timeout_s: float = 5.0) -> list[int]:
         """Wait (wall) until this process has no live descendant (processes that die on
-        their own, e.g. by a death signal), reaping them; the pids still alive after that."""
+        their own, e.g. by a death signal), reaping them; the pids still alive after that.
+        Python's own helper processes (multiprocessing's resource tracker, which Dask's
+        cluster starts and which lives as long as this process) are not waited for."""
         end = time.monotonic() + timeout_s
         while True:
             self.reap_orphans()
-            left = proc.descendants(os.getpid())
+            left = [
+                pid
+                for pid in proc.descendants(os.getpid())
+                if not any(h in proc.cmdline(pid) for h in PYTHON_HELPERS)
+            ]
             if not left or time.monotonic() > end:
                 return left
             time.sleep(0.05)
