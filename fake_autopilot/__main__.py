@@ -13,7 +13,7 @@ from pathlib import Path
 
 from . import simspeed
 from .autopilot import PX4_SITL_HOME, AutopilotConfig, FakeAutopilot
-from .link import LinkError, parse_signing_key
+from .link import Endpoint, LinkError, parse_signing_key
 from .params import ParamError
 from .sensors import FaultError
 
@@ -103,6 +103,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="sim time advances only as a client grants it (LOCKSTEP grants, docs/lockstep.md); "
         "the client paces the simulation, so --speed does not apply",
     )
+    p.add_argument(
+        "--gcs",
+        metavar="URL",
+        help="a second MAVLink link for a ground station, beside --connect (as PX4 SITL's "
+        "14550 beside 14540), e.g. udpout:127.0.0.1:14550 for QGroundControl: same vehicle, "
+        "its own telemetry rates, answers on the link a request came from; it never grants "
+        "or holds lockstep time. Default: off",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of every random source")
     p.add_argument("--params", type=Path, metavar="FILE", help="parameter file (NAME VALUE lines)")
     p.add_argument(
@@ -176,6 +184,11 @@ def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
             raise UsageError(f"--faults {args.faults}: not a JSON file: {e}") from None
         if not isinstance(faults, list):
             raise UsageError(f"--faults {args.faults}: expected a JSON list")
+    if args.gcs is not None:
+        try:
+            Endpoint.parse(args.gcs, args.allow_remote)
+        except LinkError as e:
+            raise UsageError(f"--gcs: {e}") from None
     return AutopilotConfig(
         connect=args.connect,
         home=args.home,
@@ -190,6 +203,7 @@ def config_from_args(args: argparse.Namespace) -> AutopilotConfig:
         signing_key=_signing_key(args),
         exit_after_gcs_loss_s=args.exit_after_gcs_loss,
         faults=faults,
+        gcs=args.gcs,
     )
 
 

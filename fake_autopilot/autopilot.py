@@ -22,12 +22,13 @@ from pathlib import Path
 from typing import Any, ClassVar, TextIO
 
 from . import commander as cmdr
-from . import modes
+from . import modes, orbit, px4_messages
 from .clock import SimClock
 from .commander import Commander, OffboardSetpoint
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .geodesy import GeoOrigin
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
+from .links import GcsLink
 from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_grant, marker
 from .mavlink import mav
 from .params import INT32, ParamError, ParamTable
@@ -105,6 +106,7 @@ class AutopilotConfig:
     lockstep: bool = False
     # Sim-time fault timeline: [{kind, at_s, duration_s, knobs...}] (sensors.parse_timeline)
     faults: list[dict[str, Any]] = field(default_factory=list)
+    gcs: str | None = None  # a second link for a ground station (links.py), e.g. udpout:...:14550
 
 
 class FakeAutopilot:
@@ -141,6 +143,9 @@ class FakeAutopilot:
             self.endpoint, 1, 1, random.Random(config.seed + 1), None, tlog, config.signing_key
         )
         self.link.faults = self._link_faults()
+        self.gcs = GcsLink(self, Endpoint.parse(config.gcs, config.allow_remote), config.seed,
+                           config.signing_key) if config.gcs else None  # fmt: skip
+        self._read_socks = [self.link.sock] + ([self.gcs.sock] if self.gcs else [])
         self.params.on_change(self._param_changed)
         self._stop = threading.Event()
         self._hb_now = False
@@ -186,9 +191,11 @@ class FakeAutopilot:
             while not self._stop.is_set():
                 wait = clock.wall_until_next_step()
                 if wait > 0:
-                    select.select([link.sock], [], [], min(wait, 0.05))
+                    select.select(self._read_socks, [], [], min(wait, 0.05))
                 for msg in link.receive(sim.t):
                     self._handle(msg)
+                if self.gcs:
+                    self.gcs.poll()
                 steps = min(clock.due_steps(), 50)
                 for _ in range(steps):
                     self._step()
@@ -212,12 +219,14 @@ class FakeAutopilot:
         try:
             while not self._stop.is_set():
                 if not link.pending:
-                    select.select([link.sock], [], [], LOCKSTEP_IDLE_WALL_S)
+                    select.select(self._read_socks, [], [], LOCKSTEP_IDLE_WALL_S)
                 for msg in link.receive(self.sim.t, bypass=is_grant):
                     if is_grant(msg):
                         self._grant(ls, msg)
                     elif ls.admit(msg):
                         self._handle(msg)
+                if self.gcs:
+                    self.gcs.poll()
                 self._between_grants()
                 if self._gcs_gone():
                     break
@@ -249,6 +258,8 @@ class FakeAutopilot:
         self._queue_rebroadcasts(wall)
         self._send_outbox(self.sim.t)
         self.link.flush()
+        if self.gcs:
+            self.gcs.between_grants(wall)
 
     def _queue_state_changes(self) -> None:
         """Heartbeat and EXTENDED_SYS_STATE at once on a mode/arming change, HOME_POSITION at
@@ -273,6 +284,8 @@ class FakeAutopilot:
                 self._truth_f.close()
             self._truth_f = None
         self.link.close()
+        if self.gcs:
+            self.gcs.close()
 
     # -- one step ------------------------------------------------------------------------------
     def _step(self, flush: bool = True) -> None:
@@ -297,6 +310,8 @@ class FakeAutopilot:
             self._last_truth_t = t
             self._guard_truth(self._write_truth)
         self._send_outbox(t)
+        if self.gcs:
+            self.gcs.step(t, wall)
         if flush:
             self.link.flush()
 
@@ -358,7 +373,10 @@ class FakeAutopilot:
     # -- callbacks from the commander ----------------------------------------------------------
     def _status(self, severity: int, text: str) -> None:
         self.commander.events.append((self.sim.t, text))
-        self._outbox.append(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+        msg = mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+        self._outbox.append(msg)
+        if self.gcs:
+            self.gcs.broadcast(msg)
 
     def _mode_changed(self) -> None:
         self._hb_now = True
@@ -396,7 +414,9 @@ class FakeAutopilot:
     def _queue_rebroadcasts(self, now: float) -> None:
         """Changed parameters due for re-broadcast by ``now`` (wall s in lockstep, else sim s)."""
         while self._rebroadcast and self._rebroadcast[0][0] <= now:
-            self._outbox.append(self._param_value(self._rebroadcast.pop(0)[1]))
+            self._outbox.append(msg := self._param_value(self._rebroadcast.pop(0)[1]))
+            if self.gcs:
+                self.gcs.broadcast(msg)
 
     # -- fault timeline (sim time) -------------------------------------------------------------
     def _run_timeline(self) -> None:
@@ -496,6 +516,8 @@ class FakeAutopilot:
             return c.set_mode(int(p[1]), int(p[2]) if _finite(p[2]) else 0)
         if cmd == CMD_DO_REPOSITION:
             return self._reposition(p, is_int)
+        if cmd == orbit.CMD_DO_ORBIT:
+            return orbit.command(self, p, is_int)
         if cmd == CMD_DO_CHANGE_SPEED:
             return c.change_speed(p[1])
         if cmd == CMD_DO_SET_HOME:
@@ -531,6 +553,8 @@ class FakeAutopilot:
     def _reposition(self, p: list[float], is_int: bool) -> int:
         c = self.commander
         est = self.sim.est
+        if not px4_messages.reposition_changes_mode(p[1]):
+            return cmdr.UNSUPPORTED  # PX4: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, nothing else
         lat, lon = self._latlon(p, is_int)
         if not (_finite(lat) and _finite(lon)) or (is_int and p[4] == 0 and p[5] == 0):
             n, e = c.carrot.n, c.carrot.e
@@ -772,4 +796,5 @@ class FakeAutopilot:
         mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
         mav.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
         mav.MAVLINK_MSG_ID_PING: _on_ping,
+        mav.MAVLINK_MSG_ID_SET_MODE: px4_messages.on_set_mode,
     }

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from . import modes
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
@@ -105,6 +106,8 @@ class Commander:
     target_yaw: float = NAN
     carrot: Carrot = field(default_factory=Carrot)
     blind: bool = False  # descending without a position estimate
+    orbit: Any = None  # orbit.OrbitTask flown in modes.ORBIT (DO_ORBIT)
+    _hold_from_ground: bool = False  # a reposition while armed on the ground: climb first
     _armed_at: float = 0.0
     _ground_since: float | None = None
     _air_since: float | None = None
@@ -130,6 +133,7 @@ class Commander:
             self._log(f"mode {modes.name(self.mode)} -> {modes.name(mode)}")
             self.mode = mode
             self.blind = False
+            self._hold_from_ground = False
             self._enter(mode)
             self.mode_changed()
 
@@ -205,6 +209,7 @@ class Commander:
             return TEMP_REJECTED
         self.armed = False
         self.in_air = False
+        self._hold_from_ground = False
         self.landed_state = ON_GROUND
         self.status(INFO, f"Disarmed by {reason}")
         if self.mode in (modes.LAND, modes.TAKEOFF, modes.RTL):
@@ -262,13 +267,24 @@ class Commander:
         return ACCEPTED
 
     def reposition(self, n: float, e: float, d: float, yaw: float) -> int:
-        if not self.armed or not self.in_air:
+        """DO_REPOSITION as PX4: Hold at (n, e, d) while armed, from any mode (also out of
+        Takeoff and Land); armed on the ground it climbs to the target first."""
+        if not self.armed:
             return TEMP_REJECTED
         if not self.local_position_ok():
             return TEMP_REJECTED
         self._set_mode(modes.HOLD)
         self.target = (n, e, d)
         self.target_yaw = yaw if _finite(yaw) else self.sim.yaw_est
+        self._hold_from_ground = not self.in_air
+        return ACCEPTED
+
+    def start_orbit(self, task: Any) -> int:
+        """Fly ``task`` (an ``orbit.OrbitTask``) in Orbit (PX4's POSCTL.ORBIT)."""
+        est = self.sim.est
+        task.start(est.pn, est.pe, est.pd, est.vn, est.ve, est.vd)
+        self.orbit = task
+        self._set_mode(modes.ORBIT)
         return ACCEPTED
 
     def change_speed(self, speed: float) -> int:
@@ -290,7 +306,8 @@ class Commander:
         self._failsafes()
         if not self.armed:
             return None
-        if not self.in_air and self.mode not in (modes.TAKEOFF, modes.OFFBOARD):
+        grounded = not self.in_air and self.mode not in (modes.TAKEOFF, modes.OFFBOARD)
+        if grounded and not self._hold_from_ground:
             return "idle"
         return self._setpoint(dt)
 
@@ -319,6 +336,14 @@ class Commander:
                 self._set_mode(modes.HOLD)
                 self.target = (tn, te, td)
             return c.setpoint(yaw)
+        if self._hold_from_ground:  # a reposition from the ground: climb, then go
+            if self.in_air:
+                self._hold_from_ground = False
+            else:
+                c.step(dt, c.n, c.e, self.target[2], 1.0, p["MPC_TKO_SPEED"], dn)
+                return c.setpoint(yaw)
+        if self.mode == modes.ORBIT and self.orbit is not None:
+            return self.orbit.setpoint(dt, est, self._cruise(), up, dn)
         if self.mode in (modes.HOLD, modes.POSCTL):
             if self.target is None:
                 # Brake to a stop and hold there.
@@ -446,7 +471,7 @@ class Commander:
         # is back, then land on it), 2 descend (level, to the ground, whatever happens).
         pos_ok = self.local_position_ok()
         needs_pos = (
-            self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF)
+            self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF, modes.ORBIT)
             or (
                 self.mode == modes.OFFBOARD
                 and self.offboard is not None

@@ -42,6 +42,7 @@ class LaunchOptions:
     faults: list[dict[str, Any]] = field(default_factory=list)
     exit_after_gcs_loss_s: float = 10.0
     log_level: str = "warning"
+    gcs: str | None = None  # a second link for a ground station (fake-autopilot --gcs URL)
 
 
 @dataclass
@@ -105,6 +106,8 @@ def command_line(opts: LaunchOptions, faults_path: Path | None) -> list[str]:
         cmd += ["--tlog", str(opts.tlog)]
     if faults_path:
         cmd += ["--faults", str(faults_path)]
+    if opts.gcs:
+        cmd += ["--gcs", opts.gcs]
     return cmd
 
 

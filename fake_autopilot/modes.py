@@ -26,7 +26,14 @@ class Sub(IntEnum):
     LAND = 6
 
 
-Mode = tuple[Main, Sub]
+class PosctlSub(IntEnum):
+    """POSCTL sub-modes (PX4_CUSTOM_SUB_MODE_POSCTL_*): bits 24-31 with main mode POSCTL."""
+
+    NONE = 0
+    ORBIT = 1
+
+
+Mode = tuple[Main, int]  # (main, sub): Sub with AUTO, PosctlSub with POSCTL, else 0
 HOLD: Mode = (Main.AUTO, Sub.LOITER)
 TAKEOFF: Mode = (Main.AUTO, Sub.TAKEOFF)
 LAND: Mode = (Main.AUTO, Sub.LAND)
@@ -35,6 +42,7 @@ MISSION: Mode = (Main.AUTO, Sub.MISSION)
 OFFBOARD: Mode = (Main.OFFBOARD, Sub.NONE)
 POSCTL: Mode = (Main.POSCTL, Sub.NONE)
 ALTCTL: Mode = (Main.ALTCTL, Sub.NONE)
+ORBIT: Mode = (Main.POSCTL, PosctlSub.ORBIT)  # DO_ORBIT: custom_mode 0x01030000, as PX4
 
 NAMES = {
     HOLD: "Hold",
@@ -45,13 +53,14 @@ NAMES = {
     OFFBOARD: "Offboard",
     POSCTL: "Position",
     ALTCTL: "Altitude",
+    ORBIT: "Orbit",
 }
 
 
 def custom_mode(mode: Mode) -> int:
     main, sub = mode
-    return (int(main) << 16) | ((int(sub) if main == Main.AUTO else 0) << 24)
+    return (int(main) << 16) | ((int(sub) if main in (Main.AUTO, Main.POSCTL) else 0) << 24)
 
 
 def name(mode: Mode) -> str:
-    return NAMES.get(mode, f"{mode[0].name}.{mode[1].name}")
+    return NAMES.get(mode, f"{mode[0].name}.{getattr(mode[1], 'name', mode[1])}")

@@ -87,6 +87,9 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _f("SIM_LINK_OUT_AT", -1.0, -1.0, 1e6, "Link outage start, sim s (<0 none)"),
     _f("SIM_LINK_OUT_S", 0.0, 0.0, 3600.0, "Link outage duration, s (from SIM_LINK_OUT_AT)"),
     _i("COM_POS_FS_DELAY", 1, 0, 100, "Position-loss failsafe delay after invalid, s"),
+    # Orbit (DO_ORBIT, PX4 FlightTaskOrbit)
+    _f("MC_ORBIT_RAD_MAX", 1000.0, 1.0, 10000.0, "Maximum orbit radius, m"),
+    _i("MC_ORBIT_YAW_MOD", 0, 0, 4, "Orbit yaw: 0 to centre, 1 initial, 2 free, 3 tangent, 4 RC"),
 )
 
 

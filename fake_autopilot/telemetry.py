@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from . import modes
+from . import imu, modes
 from .mavlink import mav
 
 if TYPE_CHECKING:
@@ -39,6 +39,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_VFR_HUD: 2.0,
     mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: 0.0,
     mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 0.0,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU: 0.0,
 }
 HEARTBEAT_HZ = 2.0
 HEARTBEAT_MIN_WALL_HZ = 2.0  # keeps MAVSDK's 3 s wall-clock heartbeat timeout happy at low speed
@@ -57,6 +58,7 @@ class Telemetry:
 
     def __init__(self, ap: FakeAutopilot) -> None:
         self.ap = ap
+        self._imu = imu.ImuPublisher()
         self.interval: dict[int, float] = {
             k: (1.0 / v if v > 0 else 0.0) for k, v in DEFAULT_RATES_HZ.items()
         }
@@ -80,6 +82,7 @@ class Telemetry:
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
             mav.MAVLINK_MSG_ID_FLIGHT_INFORMATION: self.flight_information,
             mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
+            mav.MAVLINK_MSG_ID_HIGHRES_IMU: lambda: self._imu.build(self.ap),
         }
         self._next_heartbeat = 0.0
         self.last_heartbeat_wall = 0.0
