@@ -1,0 +1,177 @@
+"""A second MAVLink link (``fake-autopilot --gcs URL``): a pymavlink ground station on it sees the
+vehicle MAVSDK flies on the API link, its commands are answered on its own link only, and in
+lockstep it neither advances nor holds time (a flight's truth is the same byte for byte)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink_gcs import NAN, mav
+
+from fake_autopilot.launcher import LaunchOptions, launch
+from sitl_harness.drone import Drone
+
+pytestmark = pytest.mark.sitl
+
+GCS_SYSID = 246  # MAVSDK is 245
+TAKEOFF_MODE = 0x02040000
+M_PER_DEG_LAT = 111_320.0
+
+
+class ThreadGcs:
+    """A ground station listening on a port of its own (the fake sends to it: ``udpout``),
+    receiving on a thread, answering to wherever the vehicle's datagrams come from."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.mav = mav.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=190)
+        self.mav.robust_parsing = True
+        self.msgs: list = []
+        self.peer = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"udpout:127.0.0.1:{self.port}"
+
+    def start(self) -> ThreadGcs:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+                self.peer = addr
+                self.msgs.extend(self.mav.parse_buffer(data) or [])
+            except TimeoutError:
+                pass
+            if self.peer and time.monotonic() >= next_hb:
+                next_hb = time.monotonic() + 1.0
+                self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.peer)
+
+    def command(self, cmd: int, *params: float) -> None:
+        p = [*params, *([NAN] * (7 - len(params)))]
+        self.send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+
+    def of(self, kind: str) -> list:
+        return [m for m in list(self.msgs) if m.get_type() == kind]
+
+    async def wait_for(self, what: str, pred, wall_s: float = 5.0) -> None:
+        end = time.monotonic() + wall_s
+        while not pred():
+            if time.monotonic() > end:
+                raise AssertionError(f"GCS: no {what} within {wall_s} s (wall)")
+            await asyncio.sleep(0.01)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+
+async def _collect(drone: Drone, name: str, into: list) -> None:
+    async for m in drone.direct.subscribe_message(name):
+        into.append(m)
+
+
+async def test_gcs_link_sees_the_flight_and_is_answered_alone(tmp_path):
+    gcs = ThreadGcs().start()
+    ap = launch(LaunchOptions(lockstep=True, gcs=gcs.url))
+    drone = Drone(math.inf, lockstep=True)
+    api_acks: list = []
+    api_imu: list = []
+    try:
+        await drone.connect(ap.mavsdk_url)
+        tasks = [
+            asyncio.create_task(_collect(drone, "COMMAND_ACK", api_acks)),
+            asyncio.create_task(_collect(drone, "HIGHRES_IMU", api_imu)),
+        ]
+        await gcs.wait_for("heartbeat", lambda: gcs.of("HEARTBEAT"))
+        await drone.wait_until_ready()
+        await drone.arm()
+        await drone.takeoff(3.0)
+        # The GCS saw the flight: armed in Takeoff, and the climb.
+        beats = gcs.of("HEARTBEAT")
+        assert all(b.get_srcSystem() == 1 and b.get_srcComponent() == 1 for b in beats)
+        assert any(b.custom_mode == TAKEOFF_MODE and b.base_mode & 128 for b in beats)
+        assert max(p.relative_alt for p in gcs.of("GLOBAL_POSITION_INT")) > 2_700
+        assert any("Takeoff complete" in s.text for s in gcs.of("STATUSTEXT"))
+        # A command from the GCS: HIGHRES_IMU at 50 Hz. ACKed to the GCS, on its link only, and
+        # the stream it asks for is the GCS link's (PX4 keeps a schedule per link).
+        gcs.command(511, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 20_000)
+        await gcs.wait_for("ACK", lambda: [a for a in gcs.of("COMMAND_ACK") if a.command == 511])
+        await drone.clock.sleep(1.0)
+        for t in tasks:
+            t.cancel()
+    finally:
+        await drone.close()
+        ap.stop()
+        gcs.close()
+    (ack,) = [a for a in gcs.of("COMMAND_ACK") if a.command == 511]
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    assert (ack.target_system, ack.target_component) == (GCS_SYSID, 190)
+    assert {a.command for a in gcs.of("COMMAND_ACK")} == {511}, "API answers stay on the API"
+    assert api_acks and all('"command":511' not in a.fields_json for a in api_acks)
+    assert len(gcs.of("HIGHRES_IMU")) >= 45 and not api_imu
+
+
+async def _fly(tmp_path: Path, gcs: ThreadGcs | None) -> bytes:
+    """A short lockstep flight (take off, goto 8 m north, land); its truth.csv."""
+    truth = tmp_path / "truth.csv"
+    ap = launch(LaunchOptions(lockstep=True, seed=7, truth_log=truth, gcs=gcs and gcs.url))
+    drone = Drone(math.inf, lockstep=True)
+    try:
+        await drone.connect(ap.mavsdk_url)
+        if gcs is not None:  # a busy GCS: requests, a stream, and a LOCKSTEP grant of its own
+            await gcs.wait_for("heartbeat", lambda: gcs.of("HEARTBEAT"))
+            gcs.send(mav.MAVLink_param_request_list_message(1, 1))
+            gcs.command(511, mav.MAVLINK_MSG_ID_ATTITUDE, 10_000)
+            gcs.command(512, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            gcs.send(mav.MAVLink_named_value_int_message(10**9, b"LOCKSTEP", 99))
+        await drone.wait_until_ready()
+        await drone.arm()
+        await drone.takeoff(3.0)
+        t = drone.tel
+        lat = t.home_lat + 8.0 / M_PER_DEG_LAT
+        await drone.goto(lat, t.home_lon, t.home_alt + 3.0, 0.0)
+        await drone.wait_until(
+            lambda: abs((t.lat - lat) * M_PER_DEG_LAT) < 0.3, 20.0, "at the goto target"
+        )
+        await drone.land()
+        await drone.wait_until_disarmed()
+    finally:
+        await drone.close()
+        ap.stop()
+    return truth.read_bytes()
+
+
+async def test_lockstep_truth_is_the_same_with_and_without_the_gcs(tmp_path):
+    for name in ("alone", "gcs"):
+        (tmp_path / name).mkdir()
+    alone = await _fly(tmp_path / "alone", None)
+    gcs = ThreadGcs().start()
+    try:
+        watched = await _fly(tmp_path / "gcs", gcs)
+    finally:
+        gcs.close()
+    assert len(alone.splitlines()) > 500
+    assert watched == alone, "the GCS link changed the flight"
+    assert gcs.of("PARAM_VALUE") and gcs.of("AUTOPILOT_VERSION"), "the GCS was answered"
+    assert not [m for m in gcs.of("NAMED_VALUE_INT") if m.value == 99], "its grant was ignored"
+    stamps = [m.time_boot_ms for m in gcs.of("ATTITUDE")]
+    assert stamps and max(stamps) < 120_000, "time never jumped to the GCS's grant"
