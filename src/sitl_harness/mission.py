@@ -45,6 +45,8 @@ class FlightOptions:
     hooks: Callable[[Scenario, Drone, RunRecorder], MissionHooks] | None = None
     # Where the bundled fake writes truth.csv and flight.tlog; None = the run directory.
     fake_logs_dir: Path | None = None
+    # The bundled fake's second MAVLink link for a ground station (fake-autopilot --gcs URL).
+    gcs_url: str | None = None
 
 
 @dataclass
@@ -95,6 +97,7 @@ def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> 
         truth_log=recorder.truth_path,
         tlog=recorder.tlog_path,
         faults=timeline,
+        gcs=opts.gcs_url,
     )
 
 

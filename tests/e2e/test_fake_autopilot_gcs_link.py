@@ -7,6 +7,8 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -175,3 +177,56 @@ async def test_lockstep_truth_is_the_same_with_and_without_the_gcs(tmp_path):
     assert not [m for m in gcs.of("NAMED_VALUE_INT") if m.value == 99], "its grant was ignored"
     stamps = [m.time_boot_ms for m in gcs.of("ATTITUDE")]
     assert stamps and max(stamps) < 120_000, "time never jumped to the GCS's grant"
+
+
+CLI = [sys.executable, "-m", "sitl_harness.cli"]
+A1 = "10.250546006300228,105.96175657854099"  # Table I's A1
+A2 = "10.2503975401149,105.961759260749"  # Table I test 3's A2
+
+
+async def test_cli_fly_with_a_gcs_watching(tmp_path):
+    """``sitl-harness fly --gcs URL``: the harness flies, a GCS on the URL watches it live."""
+    gcs = ThreadGcs().start()
+    try:
+        proc = await asyncio.create_subprocess_exec(
+            *CLI, "fly", "--from", A1, "--to", A2, "--gcs", gcs.url, "--out",
+            str(tmp_path / "run"), "--quiet", "--no-plots",
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        )  # fmt: skip
+        _out, err = await asyncio.wait_for(proc.communicate(), 120.0)
+    finally:
+        gcs.close()
+    assert proc.returncode == 0, err.decode()[-2000:]
+    beats = gcs.of("HEARTBEAT")
+    assert any(b.base_mode & 128 for b in beats) and any(b.custom_mode == 0x00060000 for b in beats)
+    lats = [p.lat * 1e-7 for p in gcs.of("GLOBAL_POSITION_INT")]
+    assert lats and min(lats) < 10.2504 < max(lats), "the GCS saw the track from A1 to A2"
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--gcs", "tcp:1.2.3.4"], "--gcs: bad connection 'tcp:1.2.3.4'"),
+        (["--gcs", "udpout:8.8.8.8:14550"], "--gcs: connection 'udpout:8.8.8.8:14550' is not on"),
+        (
+            ["--gcs", "udpout:127.0.0.1:14550", "--connect", "udpin://0.0.0.0:14540"],
+            "--gcs only applies to the bundled fake autopilot",
+        ),
+    ],
+)
+def test_cli_gcs_bad_input(tmp_path, extra, message):
+    proc = subprocess.run([*CLI, "fly", "--from", A1, "--to", A2, *extra], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and message in proc.stderr, proc.stderr
+    assert not list(tmp_path.iterdir()), "nothing started"
+
+
+def test_fake_autopilot_gcs_bad_input():
+    proc = subprocess.run([sys.executable, "-m", "fake_autopilot", "--gcs", "udpin:127.0.0.1:x"],
+                          capture_output=True, text=True, timeout=30)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr == (
+        "fake-autopilot: error: --gcs: bad connection 'udpin:127.0.0.1:x': port 'x' is not a "
+        "number\n"
+    )

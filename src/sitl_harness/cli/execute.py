@@ -37,6 +37,7 @@ class Plan:
     plots: bool
     argv: list[str]
     ui: Ui
+    gcs: str | None = None  # the bundled fake's second link (fake-autopilot --gcs)
 
 
 @dataclass
@@ -88,7 +89,7 @@ async def _fly_one(pr: PlannedRun, plan: Plan, mlog: MavsdkLog) -> RunResult:
     ui.name = sc.name
     opts = FlightOptions(
         sim_speed=plan.sim_speed, seed=plan.seed, connect_url=url, run_dir=run_dir,
-        progress=ui.progress,
+        progress=ui.progress, gcs_url=plan.gcs,
     )  # fmt: skip
     interrupted = False
     try:

@@ -7,6 +7,8 @@ import argparse
 import json
 from typing import Any
 
+from fake_autopilot.link import Endpoint, LinkError
+
 from ..faults import plan_faults
 from ..feasibility import check_battery_range
 from ..geo import GeoPoint, TrackFrame
@@ -56,13 +58,19 @@ def common_plan(args: argparse.Namespace, scenarios: list, names: list[str], arg
     connect = parse_connect_url(args.connect) if args.connect else None
     if connect:
         given = [f for f, v in (("--sim-speed", args.sim_speed), ("--seed", args.seed),
-                                ("--wind", args.wind)) if v is not None]  # fmt: skip
+                                ("--wind", args.wind), ("--gcs", args.gcs))
+                 if v is not None]  # fmt: skip
         if given:
             verb = "applies" if len(given) == 1 else "apply"
             raise UsageError(
                 f"{' and '.join(given)} only {verb} to the bundled fake autopilot, not to "
                 f"--connect {connect.url}"
             )
+    if args.gcs is not None:
+        try:
+            Endpoint.parse(args.gcs)
+        except LinkError as e:
+            raise UsageError(f"--gcs: {e}") from None
     for sc, label in zip(scenarios, names, strict=True):
         try:
             check_battery_range(sc, label)
@@ -79,6 +87,7 @@ def common_plan(args: argparse.Namespace, scenarios: list, names: list[str], arg
         seed=args.seed,
         connect=connect,
         relay=connect is not None and connect.udp and not args.no_relay,
+        gcs=args.gcs,
         plots=not args.no_plots,
         argv=argv,
         ui=ui,

@@ -123,6 +123,13 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
         "the climb timeout (timeouts.climb_s, 30 sim s by default)",
     )
     g.add_argument(
+        "--gcs",
+        metavar="URL",
+        help="give the bundled fake a second MAVLink link for a ground station, e.g. "
+        "udpout:127.0.0.1:14550 to watch the flight live in QGroundControl (use --sim-speed 1 "
+        "for real time); it never holds or advances lockstep time",
+    )
+    g.add_argument(
         "--no-relay",
         action="store_true",
         help="with a UDP --connect: let MAVSDK talk to the vehicle directly (no "
