@@ -29,7 +29,8 @@ F32_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
 F32_TINY = struct.unpack("<f", b"\x01\x00\x00\x00")[0]  # the smallest subnormal
 
 # Every MAV_CMD the fake answers (PX4's ids), plus ids it does not know.
-COMMANDS = (20, 21, 22, 176, 178, 179, 185, 192, 246, 400, 420, 511, 512, 520, 0, 31337, 65535)
+COMMANDS = (20, 21, 22, 34, 176, 178, 179, 185, 192, 246, 400, 420, 511, 512, 520, 0, 31337,
+            65535)  # fmt: skip
 HOSTILE = (
     NAN, INF, -INF, 0.0, -0.0, 1.0, -1.0, 0.5, 4.0, 6.0, 90.0, -90.0, 180.0, -180.0,
     F32_TINY, F32_MAX, -F32_MAX, 21196.0, 2.0**31, -(2.0**31),
@@ -60,7 +61,7 @@ def sweep() -> list:
         p[i] = v
         out.append(_command_long(cmd, p))
     for cmd, (lat, lon), alt, use_current in itertools.product(
-        (179, 192), POLES, (0.0, 1.0, F32_MAX, NAN), (0.0, 1.0)
+        (34, 179, 192), POLES, (0.0, 1.0, F32_MAX, NAN), (0.0, 1.0)
     ):
         out.append(_command_long(cmd, [use_current, 0.0, 0.0, 0.0, lat, lon, alt]))
         out.append(_command_int(cmd, [use_current, 0, 0, 0, 0, 0, alt], int(lat * 1e7), 0))
@@ -76,7 +77,7 @@ def _hostile(rng: random.Random) -> float:
 def random_message(rng: random.Random):
     """One message of a type the fake parses, every field drawn from the hostile pools."""
     h = lambda: _hostile(rng)  # noqa: E731
-    kind = rng.randrange(9)
+    kind = rng.randrange(10)
     tgt = rng.choice((0, 1, 1, 1, 255))
     comp = rng.choice((0, 1, 1, 190))
     if kind == 0:
@@ -114,6 +115,10 @@ def random_message(rng: random.Random):
     if kind == 7:
         return mav.MAVLink_ping_message(
             rng.choice((0, 2**64 - 1)), rng.choice((0, 2**32 - 1)), tgt, comp
+        )
+    if kind == 8:
+        return mav.MAVLink_set_mode_message(
+            tgt, rng.randrange(256), rng.choice((*INT32, 0x01030000, 0x04040000)) & 0xFFFFFFFF
         )
     return mav.MAVLink_heartbeat_message(
         rng.randrange(256), rng.randrange(256), rng.randrange(256), rng.choice(INT32) & 0xFFFFFFFF,
