@@ -27,6 +27,7 @@ from .clock import SimClock
 from .commander import Commander, OffboardSetpoint
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .geodesy import GeoOrigin
+from .geofence import Geofence
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
 from .links import GcsLink
 from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_grant, marker
@@ -126,6 +127,7 @@ class FakeAutopilot:
         self.sim = Simulation(self.origin, self.params, self.rng, dt=1.0 / config.physics_hz)
         self.params.set("MPC_THR_HOVER", round(self.sim.vehicle.hover_thrust_fraction, 3))
         self.commander = Commander(self.params, self.sim, self._status, self._mode_changed)
+        self.commander.geofence = Geofence()
         self.telemetry = Telemetry(self)
         self.clock = SimClock(speed=config.sim_speed, dt=self.sim.dt)
         self.epoch0 = time.time()
@@ -564,6 +566,9 @@ class FakeAutopilot:
             n, e, _ = self.origin.to_ned(lat, lon, self.origin.alt_m)
         alt = p[6]
         d = self.origin.alt_m - alt if _finite(alt) else est.pd
+        if not c.geofence.allows(c, n, e, d):  # PX4's navigator: not applied, Hold stays
+            self._status(cmdr.WARNING, "Reposition is outside geofence")
+            return c.set_mode(modes.Main.AUTO, modes.Sub.LOITER)
         if _finite(p[0]) and p[0] > 0:
             c.change_speed(p[0])
         return c.reposition(n, e, d, p[3])

@@ -107,6 +107,7 @@ class Commander:
     carrot: Carrot = field(default_factory=Carrot)
     blind: bool = False  # descending without a position estimate
     orbit: Any = None  # orbit.OrbitTask flown in modes.ORBIT (DO_ORBIT)
+    geofence: Any = None  # geofence.Geofence: checked every step (GF_ACTION)
     _hold_from_ground: bool = False  # a reposition while armed on the ground: climb first
     _armed_at: float = 0.0
     _ground_since: float | None = None
@@ -304,6 +305,8 @@ class Commander:
             self.set_home_here()  # PX4 sets home once the position estimate is valid
         self._land_detector()
         self._failsafes()
+        if self.geofence is not None:
+            self.geofence.check(self)
         if not self.armed:
             return None
         grounded = not self.in_air and self.mode not in (modes.TAKEOFF, modes.OFFBOARD)

@@ -90,6 +90,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     # Orbit (DO_ORBIT, PX4 FlightTaskOrbit)
     _f("MC_ORBIT_RAD_MAX", 1000.0, 1.0, 10000.0, "Maximum orbit radius, m"),
     _i("MC_ORBIT_YAW_MOD", 0, 0, 4, "Orbit yaw: 0 to centre, 1 initial, 2 free, 3 tangent, 4 RC"),
+    # Geofence (PX4 geofence_params.c; uploaded areas: geofence.Geofence.areas)
+    _i("GF_ACTION", 2, 0, 5, "Geofence breach: 0 none, 1 warn, 2 hold, 3 RTL, 4 terminate, 5 land"),
+    _f("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "Max horizontal distance from home, m (0 off)"),
+    _f("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "Max height above home, m (0 off)"),
 )
 
 

@@ -1,0 +1,131 @@
+"""Geofence: the breach check and its action, as PX4's geofence and failsafe
+(``navigator/geofence.cpp``, ``commander/failsafe``).
+
+Inside = within ``GF_MAX_HOR_DIST`` of home horizontally and below ``GF_MAX_VER_DIST`` above
+home (each 0 = off), inside every inclusion area and outside every exclusion area of
+``Geofence.areas``. A breach while armed in the air runs ``GF_ACTION`` once (until the vehicle is
+inside again): 0 none, 1 warn (a status text), 2 Hold, 3 Return, 4 flight termination, 5 Land.
+A goto (DO_REPOSITION) whose target is outside is not applied, as PX4's navigator.
+
+``areas`` is the hook for an uploaded fence plan (MISSION_ITEM_INT of mission type FENCE, the
+mission protocol's): put ``CircleArea`` and ``PolygonArea`` objects there (NED metres about the
+simulation's origin); the check reads them on every step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+from . import modes
+
+if TYPE_CHECKING:
+    from .commander import Commander
+
+# GF_ACTION (PX4 geofence_params.c)
+NONE, WARN, HOLD, RTL, TERMINATE, LAND = 0, 1, 2, 3, 4, 5
+
+
+class FenceArea(Protocol):
+    inclusion: bool
+
+    def contains(self, n: float, e: float) -> bool: ...
+
+
+@dataclass(frozen=True)
+class CircleArea:
+    """MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION (5003) / _EXCLUSION (5004)."""
+
+    n: float
+    e: float
+    radius_m: float
+    inclusion: bool = True
+
+    def contains(self, n: float, e: float) -> bool:
+        return math.hypot(n - self.n, e - self.e) <= self.radius_m
+
+
+@dataclass(frozen=True)
+class PolygonArea:
+    """MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION (5001) / _EXCLUSION (5002): (n, e) vertices."""
+
+    vertices: tuple[tuple[float, float], ...]
+    inclusion: bool = True
+
+    def contains(self, n: float, e: float) -> bool:
+        inside = False
+        pts = self.vertices
+        for (n1, e1), (n2, e2) in zip(pts, pts[1:] + pts[:1], strict=True):
+            if (e1 > e) != (e2 > e) and n < n1 + (e - e1) * (n2 - n1) / (e2 - e1):
+                inside = not inside
+        return inside
+
+
+@dataclass
+class Geofence:
+    """The parameter limits (read from the commander's parameters) plus uploaded areas."""
+
+    areas: list[FenceArea] = field(default_factory=list)
+    breached: bool = False
+
+    def violation(self, c: Commander, n: float, e: float, d: float) -> str | None:
+        """What (n, e, d) breaks (distance, altitude, inclusion or exclusion area), or None;
+        None too before home is set."""
+        if c.home_ned is None:
+            return None
+        p = c.params
+        hn, he, hd = c.home_ned
+        max_hor, max_ver = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
+        if max_hor > 0 and math.hypot(n - hn, e - he) > max_hor:
+            return "distance"
+        if max_ver > 0 and hd - d > max_ver:
+            return "altitude"
+        for a in self.areas:
+            if a.contains(n, e) != a.inclusion:
+                return "inclusion area" if a.inclusion else "exclusion area"
+        return None
+
+    def active(self, c: Commander) -> bool:
+        p = c.params
+        return bool(self.areas) or p["GF_MAX_HOR_DIST"] > 0 or p["GF_MAX_VER_DIST"] > 0
+
+    def allows(self, c: Commander, n: float, e: float, d: float) -> bool:
+        """Whether a goto to (n, e, d) may be applied."""
+        return not self.active(c) or self.violation(c, n, e, d) is None
+
+    def check(self, c: Commander) -> None:
+        """Once per control step: a new breach runs GF_ACTION; back inside re-arms it."""
+        if not c.armed or not c.in_air or not self.active(c):
+            self.breached = False
+            return
+        if not c.local_position_ok():
+            return  # no position, no fence (the position-loss failsafe is in charge)
+        est = c.sim.est
+        why = self.violation(c, est.pn, est.pe, est.pd)
+        if why is None:
+            self.breached = False
+            return
+        if self.breached:
+            return
+        self.breached = True
+        action = int(c.params["GF_ACTION"])
+        if action == NONE:
+            return
+        from .commander import CRITICAL, WARNING
+
+        words = {WARN: "", HOLD: ", holding", RTL: ", returning", TERMINATE: ", terminating",
+                 LAND: ", landing"}  # fmt: skip
+        severity = WARNING if action == WARN else CRITICAL
+        c.status(severity, f"Geofence breached ({why}){words.get(action, '')}")
+        if action == HOLD:  # brake and hold here (also out of a Hold flying to a target)
+            if c.mode == modes.HOLD:
+                c._enter(modes.HOLD)
+            else:
+                c._set_mode(modes.HOLD)
+        elif action == RTL:
+            c._set_mode(modes.RTL)
+        elif action == LAND:
+            c._set_mode(modes.LAND)
+        elif action == TERMINATE:
+            c.disarm(True, "flight termination (geofence)")
