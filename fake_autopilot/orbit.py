@@ -79,10 +79,7 @@ class OrbitTask:
     def start(self, n: float, e: float, d: float, vn: float, ve: float, vd: float) -> None:
         """Begin from the vehicle's estimated state."""
         self.carrot.reset(n, e, d, vn, ve, vd)
-        rn, re = n - self.center_n, e - self.center_e
-        rho = math.hypot(rn, re)
-        # the speed already flown along this circle's tangent (a re-command keeps it)
-        self.speed_now = (-rn * ve + re * vn) / rho * -1.0 if rho > 1e-3 else 0.0
+        self.speed_now = self._tangential(n, e, vn, ve)  # a re-command keeps the speed flown
         self.approaching = abs(math.hypot(n - self.center_n, e - self.center_e) - self.radius) > (
             APPROACH_DONE_M
         )
@@ -104,6 +101,7 @@ class OrbitTask:
             slow = math.hypot(est.vn, est.ve) < APPROACH_DONE_M_S
             if arrived and slow and abs(rho - self.radius) < APPROACH_DONE_M:
                 self.approaching = False
+                self.speed_now = self._tangential(n, e, est.vn, est.ve)
             return c.setpoint(self._yaw(un, ue))
         dv = SPEED_SLEW_M_S2 * dt
         self.speed_now += max(-dv, min(dv, self.velocity - self.speed_now))
@@ -120,6 +118,12 @@ class OrbitTask:
             self._yaw(un, ue),
             NAN,
         )
+
+    def _tangential(self, n: float, e: float, vn: float, ve: float) -> float:
+        """The velocity's component along this circle's clockwise tangent at (n, e)."""
+        rn, re = n - self.center_n, e - self.center_e
+        rho = math.hypot(rn, re)
+        return (rn * ve - re * vn) / rho if rho > 1e-3 else 0.0
 
     def _yaw(self, un: float, ue: float) -> float:
         yb = self.yaw_behaviour
