@@ -17,17 +17,20 @@ import random
 import select
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, ClassVar, TextIO
 
 from . import commander as cmdr
-from . import modes
+from . import modes, orbit, px4_messages
 from .clock import SimClock
 from .commander import Commander, OffboardSetpoint
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .geodesy import GeoOrigin
+from .geofence import Geofence
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
+from .links import GcsLink
 from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_grant, marker
 from .mavlink import mav
 from .mission_transfer import MissionTransfer
@@ -106,6 +109,7 @@ class AutopilotConfig:
     lockstep: bool = False
     # Sim-time fault timeline: [{kind, at_s, duration_s, knobs...}] (sensors.parse_timeline)
     faults: list[dict[str, Any]] = field(default_factory=list)
+    gcs: str | None = None  # a second link for a ground station (links.py), e.g. udpout:...:14550
 
 
 class FakeAutopilot:
@@ -125,6 +129,7 @@ class FakeAutopilot:
         self.sim = Simulation(self.origin, self.params, self.rng, dt=1.0 / config.physics_hz)
         self.params.set("MPC_THR_HOVER", round(self.sim.vehicle.hover_thrust_fraction, 3))
         self.commander = Commander(self.params, self.sim, self._status, self._mode_changed)
+        self.commander.geofence = Geofence()
         self.telemetry = Telemetry(self.sim, self.commander, self.epoch_s)
         c = self.commander
         self.missions = MissionTransfer(c.mission_loaded, c.navigator.set_current, self._status)
@@ -144,6 +149,9 @@ class FakeAutopilot:
             self.endpoint, 1, 1, random.Random(config.seed + 1), None, tlog, config.signing_key
         )
         self.link.faults = self._link_faults()
+        self.gcs = GcsLink(self, Endpoint.parse(config.gcs, config.allow_remote), config.seed,
+                           config.signing_key) if config.gcs else None  # fmt: skip
+        self._read_socks = [self.link.sock] + ([self.gcs.sock] if self.gcs else [])
         self.params.on_change(self._param_changed)
         self._stop = threading.Event()
         self._hb_now = False
@@ -189,15 +197,17 @@ class FakeAutopilot:
             while not self._stop.is_set():
                 wait = clock.wall_until_next_step()
                 if wait > 0:
-                    select.select([link.sock], [], [], min(wait, 0.05))
+                    select.select(self._read_socks, [], [], min(wait, 0.05))
                 for msg in link.receive(sim.t):
-                    self._handle(msg)
+                    self.handle(msg)
+                if self.gcs:
+                    self.gcs.poll()
                 steps = min(clock.due_steps(), 50)
                 for _ in range(steps):
                     self.step()
                     if steps > 5:
                         for msg in link.receive(sim.t):
-                            self._handle(msg)
+                            self.handle(msg)
                 if steps:
                     self._flush()
                 if self._gcs_gone():
@@ -215,12 +225,14 @@ class FakeAutopilot:
         try:
             while not self._stop.is_set():
                 if not link.pending:
-                    select.select([link.sock], [], [], LOCKSTEP_IDLE_WALL_S)
+                    select.select(self._read_socks, [], [], LOCKSTEP_IDLE_WALL_S)
                 for msg in link.receive(self.sim.t, bypass=is_grant):
                     if is_grant(msg):
                         self._grant(ls, msg)
                     elif ls.admit(msg):
-                        self._handle(msg)
+                        self.handle(msg)
+                if self.gcs:
+                    self.gcs.poll()
                 self._between_grants()
                 if self._gcs_gone():
                     break
@@ -235,7 +247,7 @@ class FakeAutopilot:
         while sim.t + 1e-9 < target:
             self.step(flush=False)
             for m in link.release_due(sim.t):  # messages a link latency held back
-                self._handle(m)
+                self.handle(m)
         ls.window += 1
         self._flush()
         link.send(marker(sim.t, msg.value), sim.t, faulted=False)
@@ -252,6 +264,8 @@ class FakeAutopilot:
         self._queue_rebroadcasts(wall)
         self._send_outbox(self.sim.t)
         self.link.flush()
+        if self.gcs:
+            self.gcs.between_grants(wall)
 
     def _queue_state_changes(self) -> None:
         """Heartbeat and EXTENDED_SYS_STATE at once on a mode/arming change, HOME_POSITION at
@@ -276,6 +290,8 @@ class FakeAutopilot:
                 self._truth_f.close()
             self._truth_f = None
         self.link.close()
+        if self.gcs:
+            self.gcs.close()
 
     # -- one step ------------------------------------------------------------------------------
     def step(self, flush: bool = True) -> None:
@@ -303,6 +319,8 @@ class FakeAutopilot:
             self._last_truth_t = t
             self._guard_truth(self._write_truth)
         self._send_outbox(t)
+        if self.gcs:
+            self.gcs.step(t, wall)
         if flush:
             self.link.flush()
 
@@ -364,7 +382,10 @@ class FakeAutopilot:
     # -- callbacks from the commander ----------------------------------------------------------
     def _status(self, severity: int, text: str) -> None:
         self.commander.events.append((self.sim.t, text))
-        self._outbox.append(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+        msg = mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+        self._outbox.append(msg)
+        if self.gcs:
+            self.gcs.broadcast(msg)
 
     def _mode_changed(self) -> None:
         self._hb_now = True
@@ -402,7 +423,9 @@ class FakeAutopilot:
     def _queue_rebroadcasts(self, now: float) -> None:
         """Changed parameters due for re-broadcast by ``now`` (wall s in lockstep, else sim s)."""
         while self._rebroadcast and self._rebroadcast[0][0] <= now:
-            self._outbox.append(self._param_value(self._rebroadcast.pop(0)[1]))
+            self._outbox.append(msg := self._param_value(self._rebroadcast.pop(0)[1]))
+            if self.gcs:
+                self.gcs.broadcast(msg)
 
     # -- fault timeline (sim time) -------------------------------------------------------------
     def _run_timeline(self) -> None:
@@ -442,7 +465,7 @@ class FakeAutopilot:
         self._apply_gps_fault(source)
 
     # -- message dispatch ----------------------------------------------------------------------
-    def _handle(self, msg: Any) -> None:
+    def handle(self, msg: Any) -> None:
         mid = msg.get_msgId()
         if mid < 0:
             return
@@ -468,9 +491,25 @@ class FakeAutopilot:
         c = self.commander
         self.missions.tick(t)
         c.navigator.tick(t, c.mission_state())
-        for out in (self.missions.out, c.navigator.out):
-            self._outbox.extend(out)
-            out.clear()
+        self._outbox.extend(self.missions.out)  # answers: to the link that asked
+        self.missions.out.clear()
+        for msg in c.navigator.out:  # progress (MISSION_CURRENT, ITEM_REACHED): to both links
+            self._outbox.append(msg)
+            if self.gcs:
+                self.gcs.broadcast(msg)
+        c.navigator.out.clear()
+
+    @contextlib.contextmanager
+    def answering_on(self, outbox: list[Any], telemetry: Telemetry) -> Iterator[list[Any]]:
+        """While a message from another link (``--gcs``) is handled: its answers, and the
+        telemetry it asks for, go to that link's ``outbox`` and ``telemetry``; yields the API
+        link's outbox (for what goes to both links)."""
+        saved = self._outbox, self.telemetry
+        self._outbox, self.telemetry = outbox, telemetry
+        try:
+            yield saved[0]
+        finally:
+            self._outbox, self.telemetry = saved
 
     def _ack(self, msg: Any, result: int, progress: int = 0) -> None:
         self._outbox.append(
@@ -514,6 +553,8 @@ class FakeAutopilot:
             return c.set_mode(int(p[1]), int(p[2]) if _finite(p[2]) else 0)
         if cmd == CMD_DO_REPOSITION:
             return self._reposition(p, is_int)
+        if cmd == orbit.CMD_DO_ORBIT:
+            return orbit.command(self.commander, p, is_int)
         if cmd == CMD_DO_CHANGE_SPEED:
             return c.change_speed(p[1])
         if cmd == CMD_DO_SET_HOME:
@@ -549,6 +590,8 @@ class FakeAutopilot:
     def _reposition(self, p: list[float], is_int: bool) -> int:
         c = self.commander
         est = self.sim.est
+        if not px4_messages.reposition_changes_mode(p[1]):
+            return cmdr.UNSUPPORTED  # PX4: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, nothing else
         lat, lon = self._latlon(p, is_int)
         if not (_finite(lat) and _finite(lon)) or (is_int and p[4] == 0 and p[5] == 0):
             n, e = c.carrot.n, c.carrot.e
@@ -558,6 +601,9 @@ class FakeAutopilot:
             n, e, _ = self.origin.to_ned(lat, lon, self.origin.alt_m)
         alt = p[6]
         d = self.origin.alt_m - alt if _finite(alt) else est.pd
+        if not c.geofence.allows(c, n, e, d):  # PX4's navigator: not applied, Hold stays
+            self._status(cmdr.WARNING, "Reposition is outside geofence")
+            return c.set_mode(modes.Main.AUTO, modes.Sub.LOITER)
         if _finite(p[0]) and p[0] > 0:
             c.change_speed(p[0])
         return c.reposition(n, e, d, p[3])
@@ -782,6 +828,9 @@ class FakeAutopilot:
                 )
             )
 
+    def _on_set_mode(self, msg: Any) -> None:
+        px4_messages.on_set_mode(self.commander, msg)
+
     _handlers: ClassVar[dict[int, Any]] = {
         mav.MAVLINK_MSG_ID_COMMAND_LONG: _on_command,
         mav.MAVLINK_MSG_ID_COMMAND_INT: _on_command,
@@ -792,4 +841,5 @@ class FakeAutopilot:
         mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
         mav.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
         mav.MAVLINK_MSG_ID_PING: _on_ping,
+        mav.MAVLINK_MSG_ID_SET_MODE: _on_set_mode,
     }

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 from . import modes
 from .battery import Battery
@@ -148,6 +148,9 @@ class Commander:
     target_yaw: float = NAN
     carrot: Carrot = field(default_factory=Carrot)
     blind: bool = False  # descending without a position estimate
+    orbit: Any = None  # orbit.OrbitTask flown in modes.ORBIT (DO_ORBIT)
+    geofence: Any = None  # geofence.Geofence: checked every step (GF_ACTION)
+    _hold_from_ground: bool = False  # a reposition while armed on the ground: climb first
     armed_at: float = 0.0
     _ground_since: float | None = None
     _air_since: float | None = None
@@ -177,6 +180,7 @@ class Commander:
             self._log(f"mode {modes.name(self.mode)} -> {modes.name(mode)}")
             self.mode = mode
             self.blind = False
+            self._hold_from_ground = False
             self._enter(mode)
             self.mode_changed()
 
@@ -258,6 +262,7 @@ class Commander:
             return TEMP_REJECTED
         self.armed = False
         self.in_air = False
+        self._hold_from_ground = False
         self.landed_state = ON_GROUND
         self.status(INFO, f"Disarmed by {reason}")
         if self.mode in (modes.LAND, modes.TAKEOFF, modes.RTL):
@@ -317,13 +322,24 @@ class Commander:
         return ACCEPTED
 
     def reposition(self, n: float, e: float, d: float, yaw: float) -> int:
-        if not self.armed or not self.in_air:
+        """DO_REPOSITION as PX4: Hold at (n, e, d) while armed, from any mode (also out of
+        Takeoff and Land); armed on the ground it climbs to the target first."""
+        if not self.armed:
             return TEMP_REJECTED
         if not self.local_position_ok():
             return TEMP_REJECTED
         self._set_mode(modes.HOLD)
         self.target = (n, e, d)
         self.target_yaw = yaw if _finite(yaw) else self.sim.yaw_est
+        self._hold_from_ground = not self.in_air
+        return ACCEPTED
+
+    def start_orbit(self, task: Any) -> int:
+        """Fly ``task`` (an ``orbit.OrbitTask``) in Orbit (PX4's POSCTL.ORBIT)."""
+        est = self.sim.est
+        task.start(est.pn, est.pe, est.pd, est.vn, est.ve, est.vd)
+        self.orbit = task
+        self._set_mode(modes.ORBIT)
         return ACCEPTED
 
     def change_speed(self, speed: float) -> int:
@@ -343,14 +359,13 @@ class Commander:
             self.set_home_here()  # PX4 sets home once the position estimate is valid
         self._land_detector()
         self._failsafes()
+        if self.geofence is not None:
+            self.geofence.check(self)
         if not self.armed:
             return None
         flying_mission = self.mode == modes.MISSION and not self.navigator.finished
-        if (
-            not self.in_air
-            and self.mode not in (modes.TAKEOFF, modes.OFFBOARD)
-            and not flying_mission
-        ):
+        grounded = not self.in_air and self.mode not in (modes.TAKEOFF, modes.OFFBOARD)
+        if grounded and not self._hold_from_ground and not flying_mission:
             return "idle"
         return self._setpoint(dt)
 
@@ -408,6 +423,14 @@ class Commander:
                 self._set_mode(modes.HOLD)
                 self.target = (tn, te, td)
             return c.setpoint(yaw)
+        if self._hold_from_ground:  # a reposition from the ground: climb, then go
+            if self.in_air or self.target is None:
+                self._hold_from_ground = False
+            else:
+                c.step(dt, c.n, c.e, self.target[2], 1.0, p["MPC_TKO_SPEED"], dn)
+                return c.setpoint(yaw)
+        if self.mode == modes.ORBIT and self.orbit is not None:
+            return self.orbit.setpoint(dt, est, self._cruise(), up, dn)
         if self.mode in (modes.HOLD, modes.POSCTL):
             if self.target is None:
                 # Brake to a stop and hold there.
@@ -543,7 +566,8 @@ class Commander:
         # is back, then land on it), 2 descend (level, to the ground, whatever happens).
         pos_ok = self.local_position_ok()
         needs_pos = (
-            self.mode in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF, modes.MISSION)
+            self.mode
+            in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF, modes.MISSION, modes.ORBIT)
             or (
                 self.mode == modes.OFFBOARD
                 and self.offboard is not None

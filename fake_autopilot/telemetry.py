@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from . import modes
+from . import imu, modes
 from .commander import Commander
 from .mavlink import mav
 from .simulation import Simulation
@@ -38,6 +38,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_VFR_HUD: 2.0,
     mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: 0.0,
     mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 0.0,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU: 0.0,
 }
 HEARTBEAT_HZ = 2.0
 HEARTBEAT_MIN_WALL_HZ = 2.0  # keeps MAVSDK's 3 s wall-clock heartbeat timeout happy at low speed
@@ -61,6 +62,7 @@ class Telemetry:
         self.sim = sim
         self.commander = commander
         self.epoch_s = epoch_s
+        self._imu = imu.ImuPublisher()
         self.interval: dict[int, float] = {
             k: (1.0 / v if v > 0 else 0.0) for k, v in DEFAULT_RATES_HZ.items()
         }
@@ -84,6 +86,7 @@ class Telemetry:
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
             mav.MAVLINK_MSG_ID_FLIGHT_INFORMATION: self.flight_information,
             mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
+            mav.MAVLINK_MSG_ID_HIGHRES_IMU: lambda: self._imu.build(self.sim),
         }
         self._next_heartbeat = 0.0
         self.last_heartbeat_wall = 0.0
