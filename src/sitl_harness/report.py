@@ -22,7 +22,16 @@ from .geo import eq4_distance
 from .metrics import orbital_error
 from .scenario import Scenario
 
-__all__ = ["FORMATS", "ReportRow", "build_report", "pick_metrics", "render_report"]
+__all__ = [
+    "FORMATS",
+    "ReportRow",
+    "build_report",
+    "format_value",
+    "markdown_table",
+    "pick_metrics",
+    "render_report",
+    "text_table",
+]
 
 FORMATS = ("text", "markdown", "md", "json")
 
@@ -155,7 +164,9 @@ def build_report(rows: RowsLike) -> dict[str, Any]:
 _NA = "-"
 
 
-def _fmt(v: Any, kind: str) -> str:
+def format_value(v: Any, kind: str) -> str:
+    """One table cell: ``kind`` m (mm), m4, pct, deg_e (3 significant), deg, s, ok; a missing or
+    non-finite value is ``-``."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return _NA
     if kind == "m":
@@ -202,23 +213,23 @@ def _main_table(data: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]
         body.append(
             [
                 r["name"],
-                _fmt(p["setting_distance_m"], "m"),
-                _fmt(p["d_eq4_m"], "m4"),
-                _fmt(p["d_consistent"], "ok"),
-                _fmt(p["actual_distance_m"], "m"),
-                _fmt(m.get("actual_distance_m"), "m"),
-                _fmt(p["orbital_error_pct"], "pct"),
-                _fmt(m.get("orbital_error_pct"), "pct"),
-                _fmt(p["rmse_la_deg"], "deg_e"),
-                _fmt(m.get("rmse_la_time_deg"), "deg_e"),
-                _fmt(m.get("rmse_la_foot_deg"), "deg_e"),
-                _fmt(m.get("rmse_la_time_m"), "m"),
-                _fmt(m.get("rmse_la_foot_m"), "m"),
-                _fmt(p["rmse_lo_deg"], "deg_e"),
-                _fmt(m.get("rmse_lo_time_deg"), "deg_e"),
-                _fmt(m.get("rmse_lo_foot_deg"), "deg_e"),
-                _fmt(m.get("rmse_lo_time_m"), "m"),
-                _fmt(m.get("rmse_lo_foot_m"), "m"),
+                format_value(p["setting_distance_m"], "m"),
+                format_value(p["d_eq4_m"], "m4"),
+                format_value(p["d_consistent"], "ok"),
+                format_value(p["actual_distance_m"], "m"),
+                format_value(m.get("actual_distance_m"), "m"),
+                format_value(p["orbital_error_pct"], "pct"),
+                format_value(m.get("orbital_error_pct"), "pct"),
+                format_value(p["rmse_la_deg"], "deg_e"),
+                format_value(m.get("rmse_la_time_deg"), "deg_e"),
+                format_value(m.get("rmse_la_foot_deg"), "deg_e"),
+                format_value(m.get("rmse_la_time_m"), "m"),
+                format_value(m.get("rmse_la_foot_m"), "m"),
+                format_value(p["rmse_lo_deg"], "deg_e"),
+                format_value(m.get("rmse_lo_time_deg"), "deg_e"),
+                format_value(m.get("rmse_lo_foot_deg"), "deg_e"),
+                format_value(m.get("rmse_lo_time_m"), "m"),
+                format_value(m.get("rmse_lo_foot_m"), "m"),
             ]
         )
     return header, body
@@ -246,11 +257,12 @@ def _diag_table(data: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]
         if m is None:
             body.append([r["name"]] + [_NA] * len(cols))
         else:
-            body.append([r["name"]] + [_fmt(m.get(key), kind) for _, key, kind in cols])
+            body.append([r["name"]] + [format_value(m.get(key), kind) for _, key, kind in cols])
     return header, body
 
 
-def _text_table(header: list[str], body: list[list[str]]) -> list[str]:
+def text_table(header: list[str], body: list[list[str]]) -> list[str]:
+    """A plain-text table (first column left-aligned, the others right-aligned), as lines."""
     widths = [max(len(h), *(len(row[i]) for row in body)) for i, h in enumerate(header)]
 
     def line(cells: Iterable[str]) -> str:
@@ -264,7 +276,8 @@ def _text_table(header: list[str], body: list[list[str]]) -> list[str]:
     return out
 
 
-def _md_table(header: list[str], body: list[list[str]]) -> list[str]:
+def markdown_table(header: list[str], body: list[list[str]]) -> list[str]:
+    """A GitHub-flavoured Markdown table (numbers right-aligned), as lines."""
     out = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1))]
     out[-1] += "|"
     out.extend("| " + " | ".join(row) + " |" for row in body)
@@ -295,17 +308,17 @@ def render_report(rows: RowsLike, fmt: str = "text") -> str:
     flags = _flag_lines(data)
     if fmt == "text":
         out = ["Table I (paper) beside this run", ""]
-        out += _text_table(main_h, main_b)
+        out += text_table(main_h, main_b)
         out += ["", "Run diagnostics (WGS84 tangent plane at A1; XT = cross-track)", ""]
-        out += _text_table(diag_h, diag_b)
+        out += text_table(diag_h, diag_b)
         if flags:
             out += ["", "Flags:"] + [f"  * {f}" for f in flags]
         out += ["", "Notes:"] + [f"  * {n}" for n in report["notes"]]
         return "\n".join(out) + "\n"
     out = ["## Table I (paper) beside this run", ""]
-    out += _md_table(main_h, main_b)
+    out += markdown_table(main_h, main_b)
     out += ["", "### Run diagnostics (WGS84 tangent plane at A1; XT = cross-track)", ""]
-    out += _md_table(diag_h, diag_b)
+    out += markdown_table(diag_h, diag_b)
     if flags:
         out += ["", "**Flags**", ""] + [f"- {f}" for f in flags]
     out += ["", "**Notes**", ""] + [f"- {n}" for n in report["notes"]]

@@ -617,6 +617,7 @@ class MissionRunner:
         plan = MissionPlan(
             [
                 waypoint(lat, lon, True, nan),
+                *(waypoint(wlat, wlon, True, nan) for wlat, wlon in m.waypoints),
                 waypoint(fr.a2.lat_deg, fr.a2.lon_deg, False, m.acceptance_radius_m),
             ]
         )

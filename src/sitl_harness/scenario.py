@@ -7,6 +7,7 @@ Every validation failure raises :class:`ScenarioError` with ``"<file>: <dotted.k
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import os
 import reprlib
@@ -53,6 +54,8 @@ STAGES = ("connect", "ready", "arm", "takeoff", "climb", "offboard", "track", "h
 ALTITUDE_CEILING_M = argtypes.ALTITUDE_CEILING_M  # one set of limits for the CLI and the files
 MAX_SPEED_M_S = argtypes.MAX_SPEED_M_S
 MIN_LINE_LENGTH_M = 1.0
+MAX_WAYPOINTS = 100
+"""Most intermediate waypoints a mission flight may list (``mission.waypoints``)."""
 POLE_KEEP_OUT_M = 1000.0
 """A line passing closer than this to a pole is refused: north and longitude are undefined at
 the pole, so neither the local frame of the vehicle nor Table I's degrees mean anything there.
@@ -102,7 +105,8 @@ class PaperValues:
 class MissionConfig:
     """``[mission]``: altitude above home (m), speed (m/s), acceptance radius at A2 (m), offboard
     interface, control rate (Hz), lateral start offset from A1 (m, right +), hold at A2 (s),
-    and how far the start point may be from the vehicle when the mission begins (m)."""
+    how far the start point may be from the vehicle when the mission begins (m), and the
+    intermediate waypoints a mission flight (``control = "mission"``) flies between A1 and A2."""
 
     altitude_m: float
     speed_m_s: float
@@ -112,6 +116,7 @@ class MissionConfig:
     start_offset_m: float = 0.0
     hold_s: float = 2.0
     max_start_distance_m: float = 100.0
+    waypoints: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -233,11 +238,25 @@ class Scenario:
             min_speed_m_s=min(0.5, 0.5 * v),
         ).validate()
 
+    def path_length_m(self) -> float:
+        """Horizontal length of the path flown: A1 -> ``mission.waypoints`` -> A2 (|A1A2|
+        without waypoints), in the tangent plane at A1."""
+        if not self.mission.waypoints:
+            return self.frame.length_m
+        pts = [(0.0, 0.0)]
+        for lat, lon in self.mission.waypoints:
+            n, e, _ = self.frame.to_ned(lat, lon, 0.0)
+            pts.append((n, e))
+        n, e, _ = self.frame.to_ned(self.a2.lat_deg, self.a2.lon_deg, 0.0)
+        pts.append((n, e))
+        return sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
+
     def track_timeout_s(self) -> float:
-        """``timeouts.track_s``, or if 0: ``2 (|A1A2| + |start_offset|) / speed + 10 s``."""
+        """``timeouts.track_s``, or if 0: ``2 (path + |start_offset|) / speed + 10 s`` (the
+        path is |A1A2|, or A1 -> waypoints -> A2 for a mission with waypoints)."""
         if self.timeouts.track_s > 0:
             return self.timeouts.track_s
-        dist = self.frame.length_m + abs(self.mission.start_offset_m)
+        dist = self.path_length_m() + abs(self.mission.start_offset_m)
         return 2.0 * dist / self.mission.speed_m_s + 10.0
 
     def with_overrides(self, **overrides: Any) -> Scenario:
@@ -281,6 +300,10 @@ class Scenario:
         }
         out["paper"]["a1"] = list(self.paper.a1)
         out["paper"]["a2"] = list(self.paper.a2)
+        if self.mission.waypoints:
+            out["mission"]["waypoints"] = [list(w) for w in self.mission.waypoints]
+        else:  # absent, as before waypoints existed: the summaries of line flights unchanged
+            del out["mission"]["waypoints"]
         for f in self.faults:
             d = {k: v for k, v in _dc_dict(f).items() if v is not None and k != "params"}
             d.update(copy.deepcopy(f.params))
@@ -303,7 +326,7 @@ def _dc_dict(obj: Any) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class _Key:
-    kind: str  # "float" | "int" | "str" | "latlon" | "enum"
+    kind: str  # "float" | "int" | "str" | "latlon" | "latlons" | "enum"
     required: bool = False
     lo: float | None = None
     lo_open: bool = False
@@ -346,6 +369,7 @@ _SCHEMA: dict[str, dict[str, _Key]] = {
         "start_offset_m": _f(-50.0, 50.0),
         "hold_s": _f(0.0, 600.0),
         "max_start_distance_m": _f(0.0, 100_000.0, lo_open=True),
+        "waypoints": _Key("latlons", hi=MAX_WAYPOINTS),
     },
     "guidance": {
         "omega_rad_s": _f(0.0, 10.0, lo_open=True, required=True),
@@ -423,6 +447,12 @@ def _check(label: str, key: str, spec: _Key, value: Any) -> Any:
         lat = _check(label, f"{key}[0] (lat)", _f(-90.0, 90.0), value[0])
         lon = _check(label, f"{key}[1] (lon)", _f(-180.0, 180.0), value[1])
         return (lat, lon)
+    if spec.kind == "latlons":
+        if not isinstance(value, list | tuple):
+            raise err(f"expected an array of [lat, lon] pairs, got {_show(value)}")
+        if spec.hi is not None and len(value) > spec.hi:
+            raise err(f"at most {spec.hi:g} waypoints, got {len(value)}")
+        return tuple(_check(label, f"{key}[{i}]", _Key("latlon"), v) for i, v in enumerate(value))
     if spec.kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise err(f"expected an integer, got {_type_name(value)} {_show(value)}")
@@ -554,6 +584,12 @@ def parse_scenario(raw: Mapping[str, Any], label: str, source: Path | None = Non
         )
 
     mission = MissionConfig(**{**t["mission"], "control": ControlMode(t["mission"]["control"])})
+    if mission.waypoints and mission.control != ControlMode.MISSION:
+        raise ScenarioError(
+            f"{label}: mission.waypoints: only a mission flight flies waypoints (mission.control "
+            f'= "mission"); the law flies the straight line A1->A2 (control = '
+            f'"{mission.control.value}")'
+        )
     gvals = dict(t["guidance"])
     gvals["variant"] = LawVariant(gvals.get("variant", LawVariant.SOFT_LANDING))
     guidance = GuidanceConfig(**gvals)

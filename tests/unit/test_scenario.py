@@ -458,3 +458,48 @@ def test_bad_overrides() -> None:
         sc.with_overrides(**{"flight.speed": 3.0})
     with pytest.raises(ScenarioError, match=r"guidance.delta_rad_s: reaching condition"):
         sc.with_overrides(speed_m_s=8.0)
+
+
+# --- mission waypoints --------------------------------------------------------------------------
+
+
+def _mission_raw(waypoints: Any) -> dict[str, Any]:
+    return _set(_set(_base_raw(), "mission.control", "mission"), "mission.waypoints", waypoints)
+
+
+def test_mission_waypoints_load_round_trip_and_lengthen_the_track_timeout(tmp_path: Path) -> None:
+    """A mission flight may list intermediate waypoints: loaded as (lat, lon) pairs, kept by
+    to_dict, and the derived track timeout counts the longer path."""
+    line = load_scenario(REPO_SCENARIOS / "flight_test_1.toml")
+    wp = (A1[0] - 5e-5, A1[1] + 5e-5)  # ~5.5 m south, ~5.5 m east of A1
+    sc = load_scenario(_write(tmp_path, _mission_raw([list(wp)])))
+    assert sc.mission.control == ControlMode.MISSION and sc.mission.waypoints == (wp,)
+    assert parse_scenario(sc.to_dict(), "mem") == sc
+    assert sc.to_dict()["mission"]["waypoints"] == [list(wp)]
+    assert "waypoints" not in line.to_dict()["mission"], "a line flight's summary is unchanged"
+    assert sc.path_length_m() > line.frame.length_m + 1.0
+    assert line.path_length_m() == line.frame.length_m
+    assert sc.track_timeout_s() > line.track_timeout_s()
+
+
+@pytest.mark.parametrize(
+    "waypoints, problem",
+    [
+        ("north", "mission.waypoints: expected an array of [lat, lon] pairs, got 'north'"),
+        ([[10.25, 105.96, 5.0]], "mission.waypoints[0]: expected [lat, lon] (2 numbers)"),
+        ([[10.25, 105.96], [91.0, 0.0]], "mission.waypoints[1][0] (lat): must be <= 90, got 91"),
+        ([[10.25, 105.96]] * 101, "mission.waypoints: at most 100 waypoints, got 101"),
+    ],
+)
+def test_bad_mission_waypoints(tmp_path: Path, waypoints: Any, problem: str) -> None:
+    msg = _error(tmp_path, _mission_raw(waypoints))
+    assert msg.startswith("flight_test_1.toml: ") and problem in msg, msg
+
+
+def test_waypoints_are_refused_on_a_law_flight(tmp_path: Path) -> None:
+    raw = _set(_base_raw(), "mission.waypoints", [[10.25, 105.96]])
+    msg = _error(tmp_path, raw)
+    assert msg.startswith("flight_test_1.toml: mission.waypoints: only a mission flight"), msg
+    sc = load_scenario(_write(tmp_path, _mission_raw([[10.25, 105.96]])))
+    with pytest.raises(ScenarioError, match=r"mission\.waypoints: only a mission flight"):
+        sc.with_overrides(**{"mission.control": "velocity"})

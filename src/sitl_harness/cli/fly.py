@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
+from ..baseline import BaselinePair, build_baseline, render_baseline, write_baseline
 from ..faults import plan_faults
 from ..feasibility import check_battery_range
 from ..geo import GeoPoint, TrackFrame
@@ -15,6 +17,7 @@ from ..mission import line_scenario
 from ..report import ReportRow, build_report, pick_metrics, render_report
 from ..scenario import (
     MIN_LINE_LENGTH_M,
+    ControlMode,
     ScenarioError,
     find_scenarios,
     load_scenario,
@@ -22,7 +25,7 @@ from ..scenario import (
 )
 from .connect_url import check_port_free, parse_connect_url
 from .execute import Plan, RunResult, execute
-from .rundirs import plan_run_dirs
+from .rundirs import PlannedRun, plan_run_dirs, timestamp
 from .ui import Ui
 from .usage import DEFAULT_SIM_SPEED, EXIT_OK, PROG, UsageError
 
@@ -50,9 +53,17 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return o
 
 
-def common_plan(args: argparse.Namespace, scenarios: list, names: list[str], argv, ui) -> Plan:
+def common_plan(
+    args: argparse.Namespace,
+    scenarios: list,
+    names: list[str],
+    argv,
+    ui,
+    runs: list[PlannedRun] | None = None,
+) -> Plan:
     """Check everything a batch of flights needs (connection, battery range, faults, run
-    directories, the port) before anything starts; raises :class:`UsageError`."""
+    directories, the port) before anything starts; raises :class:`UsageError`. ``runs``: run
+    directories already planned for ``scenarios`` (else one per scenario from ``--out``)."""
     connect = parse_connect_url(args.connect) if args.connect else None
     if connect:
         given = [f for f, v in (("--sim-speed", args.sim_speed), ("--seed", args.seed),
@@ -69,7 +80,9 @@ def common_plan(args: argparse.Namespace, scenarios: list, names: list[str], arg
             plan_faults(sc)  # what fly() would refuse, refused before anything starts
         except ScenarioError as e:
             raise UsageError(str(e)) from None
-    runs = plan_run_dirs(scenarios, args.out, single=len(scenarios) == 1 and args.command == "fly")
+    if runs is None:
+        single = len(scenarios) == 1 and args.command == "fly"
+        runs = plan_run_dirs(scenarios, args.out, single=single)
     if connect:
         check_port_free(connect)
     sim_speed = args.sim_speed if args.sim_speed is not None else DEFAULT_SIM_SPEED
@@ -169,6 +182,8 @@ def cmd_scenario_run(args: argparse.Namespace, argv: list[str]) -> int:
         except ScenarioError as e:
             raise UsageError(str(e)) from None
     labels = [sc.source.name if sc.source else sc.name for sc in scenarios]
+    if args.baseline:
+        return _run_with_baseline(args, argv, ui, scenarios, labels)
     plan = common_plan(args, scenarios, labels, argv, ui)
     results, code = execute(plan)
     rows = _report_rows(results, args.metrics)
@@ -179,11 +194,85 @@ def cmd_scenario_run(args: argparse.Namespace, argv: list[str]) -> int:
     elif rows and not args.quiet:
         ui.out()
         ui.out(render_report(rows, args.format).rstrip("\n"))
+    return _say_failed(ui, args, results, plan, code)
+
+
+def _say_failed(ui: Ui, args: argparse.Namespace, results: list[RunResult], plan: Plan,
+                code: int) -> int:  # fmt: skip
     failed = [r for r in results if not r.ok]
     if failed and not args.json:
         ui.err(f"{PROG}: {len(failed)} of {len(plan.runs)} missions failed: "
                + ", ".join(str(r.summary.get("scenario")) for r in failed))  # fmt: skip
     return code
+
+
+def _run_with_baseline(
+    args: argparse.Namespace, argv: list[str], ui: Ui, scenarios: list, labels: list[str]
+) -> int:
+    """``scenario run --baseline mission``: each scenario flown by its law into
+    ``OUT/NAME`` and as a PX4 mission into ``OUT/mission/NAME``, in turn; Table I of the law's
+    flights, then the law beside the mission (printed, and ``OUT/baseline.md``/``.json``)."""
+    if args.control == ControlMode.MISSION.value:
+        raise UsageError("--baseline mission: --control mission leaves no law flight to compare")
+    for sc, label in zip(scenarios, labels, strict=True):
+        if sc.mission.control == ControlMode.MISSION:
+            raise UsageError(
+                f'--baseline mission: {label} flies mission.control = "mission" already; the '
+                "baseline is flown beside a law flight"
+            )
+        if sc.name == "mission":
+            raise UsageError(
+                f"--baseline mission: {label}: a scenario named 'mission' would share "
+                "OUT/mission with the baseline's runs"
+            )
+    try:
+        missions = [sc.with_overrides(**{"mission.control": "mission"}) for sc in scenarios]
+    except ScenarioError as e:
+        raise UsageError(str(e)) from None
+    out = Path(args.out) if args.out else Path("runs") / f"{timestamp()}-baseline"
+    law_runs = plan_run_dirs(scenarios, str(out), single=False)
+    mission_runs = plan_run_dirs(missions, str(out / "mission"), single=False)
+    runs = [r for pair in zip(law_runs, mission_runs, strict=True) for r in pair]
+    plan = common_plan(
+        args, scenarios + missions, labels + [f"{x} (mission)" for x in labels], argv, ui, runs
+    )
+    results, code = execute(plan)
+    by_run = {id(r.run): r for r in results}
+
+    def way(pr: PlannedRun) -> tuple[Any, str | None]:
+        r = by_run.get(id(pr))
+        if r is None:
+            return None, "not flown"
+        err = None if r.ok else (
+            f"{r.summary.get('outcome')} at {r.summary.get('failed_stage')}: "
+            f"{r.summary.get('reason')}"
+        )  # fmt: skip
+        return pick_metrics(r.summary, args.metrics), err
+
+    pairs = []
+    for sc, lr, mr in zip(scenarios, law_runs, mission_runs, strict=True):
+        (lm, le), (mm, me) = way(lr), way(mr)
+        pairs.append(BaselinePair(sc, lm, mm, le, me))
+    files = write_baseline(pairs, out) if results else []
+    law_results = [by_run[id(pr)] for pr in law_runs if id(pr) in by_run]
+    rows = _report_rows(law_results, args.metrics)
+    if args.json:
+        print(json.dumps({"exit_code": code, "runs": [r.summary for r in results],
+                          "report": build_report(rows) if rows else None,
+                          "baseline": build_baseline(pairs),
+                          "baseline_files": [str(f) for f in files]},
+                         indent=2, default=str))  # fmt: skip
+    elif results and not args.quiet:
+        fmt = "markdown" if args.format == "md" else args.format
+        if rows and fmt != "json":
+            ui.out()
+            ui.out(render_report(rows, fmt).rstrip("\n"))
+        ui.out()
+        ui.out(render_baseline(pairs, fmt).rstrip("\n"))
+        if fmt != "json":
+            ui.out()
+            ui.out("written: " + ", ".join(str(f) for f in files))
+    return _say_failed(ui, args, results, plan, code)
 
 
 def cmd_scenario_list(args: argparse.Namespace, argv: list[str]) -> int:

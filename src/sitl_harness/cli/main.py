@@ -80,8 +80,9 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
     )
     g.add_argument(
         "--control",
-        choices=("attitude", "velocity"),
-        help="offboard interface" + default("velocity"),
+        choices=("attitude", "velocity", "mission"),
+        help="offboard interface, or mission: no law, the autopilot flies A1->A2 as a PX4 "
+        "mission (the baseline)" + default("velocity"),
     )
     g = p.add_argument_group("vehicle")
     argtypes.add_sim_speed(
@@ -211,6 +212,13 @@ def build_parser() -> argparse.ArgumentParser:
                            formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     run.add_argument("names", nargs="*", metavar="NAME|FILE", help="scenario names or files")
     run.add_argument("--all", action="store_true", help="every scenario 'scenario list' shows")
+    run.add_argument(
+        "--baseline",
+        choices=("mission",),
+        help="also fly each scenario as a PX4 mission (the autopilot's own line tracking, "
+        "same line, GPS, wind and seed) into --out/mission/NAME, and print and write "
+        "(--out/baseline.md, baseline.json) the law beside it",
+    )
     _add_table_options(run, "format of the final table (default text)")
     _add_flight_options(run, fly_defaults=False)
     run.set_defaults(func=_command("fly", "cmd_scenario_run"))

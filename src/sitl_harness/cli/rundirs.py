@@ -19,6 +19,7 @@ __all__ = [
     "lock_run_dirs",
     "plan_run_dirs",
     "remove_run_dir",
+    "timestamp",
     "unplan",
 ]
 
@@ -32,7 +33,8 @@ class PlannedRun:
     started: bool = False
 
 
-def _timestamp() -> str:
+def timestamp() -> str:
+    """Now, as the run directories name it: ``YYYYmmdd-HHMMSS``."""
     return _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
 
 
@@ -109,7 +111,7 @@ def plan_run_dirs(scenarios: list, out: str | None, single: bool) -> list[Planne
     """One checked run directory per scenario: ``runs/<timestamp>-<name>[-k]/`` by default,
     ``out`` itself when ``single`` (``fly``), else ``out/<name>[-k]/``."""
     runs: list[PlannedRun] = []
-    stamp = _timestamp()
+    stamp = timestamp()
     used: set[Path] = set()
     for sc in scenarios:
         if out is None:
