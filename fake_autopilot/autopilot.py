@@ -45,6 +45,7 @@ CMD_NAV_LAND, CMD_NAV_TAKEOFF, CMD_DO_SET_MODE, CMD_DO_CHANGE_SPEED = 21, 22, 17
 CMD_DO_SET_HOME, CMD_DO_REPOSITION, CMD_ARM_DISARM, CMD_INJECT_FAILURE = 179, 192, 400, 420
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 511, 512, 520
 CMD_NAV_RTL, CMD_FLIGHTTERMINATION, CMD_PREFLIGHT_REBOOT = 20, 185, 246
+CMD_DO_SET_MISSION_CURRENT = 224
 
 # FAILURE_UNIT / FAILURE_TYPE
 FAILURE_UNIT_GPS = 4
@@ -516,6 +517,10 @@ class FakeAutopilot:
             return c.change_speed(p[1])
         if cmd == CMD_DO_SET_HOME:
             return self._set_home(p, is_int)
+        if cmd == CMD_DO_SET_MISSION_CURRENT:  # its MISSION_CURRENT at once, as for the message
+            self._ack(msg, c.navigator.set_current_command(p[0], p[1]))
+            self._mission_messages(self.sim.t)
+            return None
         if cmd == CMD_REQUEST_MESSAGE:
             return self._request_message(msg, p[0])
         if cmd == CMD_REQUEST_CAPABILITIES:

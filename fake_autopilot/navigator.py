@@ -157,6 +157,23 @@ class Navigator:
         self._send_current()
         return True
 
+    def set_current_command(self, seq: float, reset: float) -> int:
+        """MAV_CMD_DO_SET_MISSION_CURRENT (224), as PX4's navigator answers it: param1 the item
+        (-1: keep the current one), param2 a MAV_BOOL (1: reset the DO_JUMP counters). DENIED
+        for a non-finite param1 below -1 or a param2 other than 0/1, FAILED without a mission
+        or out of range, else ACCEPTED: the mission goes on from that item (a finished one is
+        no longer finished), as with MISSION_SET_CURRENT."""
+        if not (math.isfinite(seq) and seq >= -1 and math.isfinite(reset) and reset in (0.0, 1.0)):
+            return int(mav.MAV_RESULT_DENIED)
+        index = self.current if int(seq) == -1 else int(seq)
+        if not 0 <= index < len(self.items):
+            return int(mav.MAV_RESULT_FAILED)
+        if reset:
+            self._jumps.clear()
+        if index != self.current or self.finished or reset:
+            self.set_current(index)
+        return int(mav.MAV_RESULT_ACCEPTED)
+
     def _reset_item(self) -> None:
         """A new current item; ``_hold_sp`` (the previous position setpoint) stays: the next
         line starts there."""

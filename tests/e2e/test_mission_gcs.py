@@ -195,3 +195,24 @@ def test_set_current_and_a_first_waypoint_beyond_mis_dist_1wp(gcs):
     assert ack.result == mav.MAV_RESULT_TEMPORARILY_REJECTED
     ack = gcs.command(400, 1.0)
     assert ack.result == mav.MAV_RESULT_ACCEPTED, "arming in Hold is not blocked by it"
+
+
+def test_do_set_mission_current_command_224_as_px4(gcs):
+    """MAV_CMD_DO_SET_MISSION_CURRENT (what QGroundControl sends): FAILED without a mission,
+    DENIED for bad params, FAILED out of range, ACCEPTED with MISSION_CURRENT at that seq
+    (-1 keeps it), all answered while sim time stands."""
+    _wait_ready(gcs)
+    assert gcs.command(224, 0.0, 0.0).result == mav.MAV_RESULT_FAILED, "no mission yet"
+    assert _upload(gcs, [_wp(0, 5, 0), _wp(1, 10, 0), _wp(2, 15, 0)]) == 0
+    for p1, p2 in ((NAN, 0.0), (-2.0, 0.0), (1.0, 2.0)):
+        assert gcs.command(224, p1, p2).result == mav.MAV_RESULT_DENIED, (p1, p2)
+    assert gcs.command(224, 3.0, 0.0).result == mav.MAV_RESULT_FAILED, "out of range"
+    t_ms = gcs.t_ms
+    ack = gcs.command(224, 2.0, 0.0)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    cur = gcs.recv(1.0, "MISSION_CURRENT", lambda m: m.seq == 2)[-1]
+    assert cur.total == 3 and cur.mission_state == 2  # NOT_STARTED
+    assert gcs.command(224, -1.0, 1.0).result == mav.MAV_RESULT_ACCEPTED
+    msgs = gcs.grant(1.5)
+    assert {m.seq for m in _of(msgs, "MISSION_CURRENT")} == {2}, "-1 kept the item"
+    assert gcs.t_ms == t_ms + 1500, "only the grant moved sim time"

@@ -98,6 +98,42 @@ def test_mission_started_on_the_ground_climbs_to_mis_takeoff_alt_first():
     assert v.c.navigator.finished and abs(v.sim.truth.pd + 3.0) < 0.8
 
 
+def _reached(v: Vehicle) -> list[int]:
+    return [m.seq for m in v.c.navigator.out if m.get_type() == "MISSION_ITEM_REACHED"]
+
+
+def test_do_set_mission_current_224_answers_and_jump_reset_as_px4():
+    """MAV_CMD_DO_SET_MISSION_CURRENT: DENIED for bad params, FAILED without a mission or out
+    of range, ACCEPTED otherwise (-1 keeps the item); after a finished mission it flies again
+    from the item, and param2 = 1 resets the DO_JUMP counters (the jump is flown again)."""
+    v = Vehicle(SIM_GPS_NOISE=0.0)
+    nav = v.c.navigator
+    ok, denied, failed = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED, mav.MAV_RESULT_FAILED
+    assert nav.set_current_command(0.0, 0.0) == failed, "no mission"
+    v.step(5.0)
+    jump = mt.Item(2, 2, 177, 0, 1, 1.0, 1.0, 0.0, 0.0, 0, 0, 0.0)  # DO_JUMP to 1, once
+    v.c.mission_loaded([_wp(0, 0, 0, 5.0), _wp(1, 8, 0, 5.0), jump], 0)
+    for p1, p2 in ((NAN, 0.0), (-2.0, 0.0), (1.0, 0.5), (1.0, NAN)):
+        assert nav.set_current_command(p1, p2) == denied, (p1, p2)
+    assert nav.set_current_command(3.0, 0.0) == failed, "out of range"
+    assert nav.set_current_command(1.0, 0.0) == ok and nav.current == 1
+    assert nav.set_current_command(-1.0, 0.0) == ok and nav.current == 1, "-1 keeps it"
+    assert nav.set_current_command(0.0, 0.0) == ok and nav.current == 0
+    assert v.c.arm(False) == 0 and v.c.set_mode(4, 4) == 0
+    v.step(120.0, until=lambda: nav.finished)
+    assert nav.finished and _reached(v) == [0, 1, 1]  # wp, wp, (jump) wp again
+    nav.out.clear()
+    assert nav.set_current_command(1.0, 0.0) == ok and not nav.finished
+    assert v.c.set_mode(4, 4) == 0
+    v.step(60.0, until=lambda: nav.finished)
+    assert nav.finished and _reached(v) == [1], "the jump was used up: not flown again"
+    nav.out.clear()
+    assert nav.set_current_command(1.0, 1.0) == ok and not nav.finished
+    assert v.c.set_mode(4, 4) == 0
+    v.step(60.0, until=lambda: nav.finished)
+    assert nav.finished and _reached(v) == [1, 1], "param2 = 1 reset the jump counter"
+
+
 class Wire:
     """Messages as the vehicle receives them: packed by a GCS (245/190) and parsed."""
 
