@@ -61,6 +61,8 @@ def test_one_flight_test_both_ways_writes_both_rows_with_finite_metrics(tmp_path
     out = proc.stdout
     assert out.index("Table I (paper) beside this run") < out.index("Baseline: the law beside")
     assert "written: b/baseline.md, b/baseline.json" in out
+    assert "2 m/s, velocity, soft_landing" in out
+    assert "2 m/s, mission, flown by the autopilot" in out
     # `report` on OUT reads the law's runs; OUT/mission holds the baseline's.
     rep = run_cli("report", "b/mission", "--format", "json", cwd=tmp_path)
     assert rep.returncode == 0, rep.stderr

@@ -85,10 +85,14 @@ def summary_lines(summary: dict[str, Any], run_dir: Path) -> list[str]:
     )
     a1, a2 = paper.get("a1", ["?", "?"]), paper.get("a2", ["?", "?"])
     lines = [head]
+    flown_by = (  # a mission flight has no law: the autopilot flies it
+        "mission, flown by the autopilot"
+        if mission.get("control") == "mission"
+        else f"{mission.get('control')}, {params.get('guidance', {}).get('variant')}"
+    )
     lines.append(
         f"  line     A1 {a1[0]:.7f},{a1[1]:.7f} -> A2 {a2[0]:.7f},{a2[1]:.7f}  "
-        f"at {mission.get('altitude_m', 0):g} m, {mission.get('speed_m_s', 0):g} m/s, "
-        f"{mission.get('control')}, {params.get('guidance', {}).get('variant')}"
+        f"at {mission.get('altitude_m', 0):g} m, {mission.get('speed_m_s', 0):g} m/s, {flown_by}"
     )
     if m:
         lines.append(
