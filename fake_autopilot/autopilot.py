@@ -15,6 +15,7 @@ import logging
 import math
 import random
 import select
+import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -152,7 +153,11 @@ class FakeAutopilot:
         self.link.faults = self._link_faults()
         self.gcs = GcsLink(self, Endpoint.parse(config.gcs, config.allow_remote), config.seed,
                            config.signing_key) if config.gcs else None  # fmt: skip
-        self._read_socks = [self.link.sock] + ([self.gcs.sock] if self.gcs else [])
+        # A stop (a signal handler, another thread) wakes the loop's select at once.
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self._read_socks = [self.link.sock, self._wake_r] + ([self.gcs.sock] if self.gcs else [])
         self.params.on_change(self._param_changed)
         self._stop = threading.Event()
         self._hb_now = False
@@ -180,7 +185,10 @@ class FakeAutopilot:
         return self.link.local_port
 
     def stop(self) -> None:
+        """End the main loop (safe from a signal handler): it returns within one step."""
         self._stop.set()
+        with contextlib.suppress(OSError):
+            self._wake_w.send(b"\0")
 
     def run(self) -> None:
         """Main loop until stopped: free-running (paced by the wall clock) or lockstep."""
@@ -293,6 +301,8 @@ class FakeAutopilot:
         self.link.close()
         if self.gcs:
             self.gcs.close()
+        for sock in (self._wake_r, self._wake_w):
+            sock.close()
 
     # -- one step ------------------------------------------------------------------------------
     def step(self, flush: bool = True) -> None:
@@ -489,16 +499,19 @@ class FakeAutopilot:
 
     def _mission_messages(self, t: float) -> None:
         """The mission protocol's timers and progress at sim ``t``, and what they send."""
-        c = self.commander
-        self.missions.tick(t)
-        c.navigator.tick(t, c.mission_state())
-        self._outbox.extend(self.missions.out)  # answers: to the link that asked
-        self.missions.out.clear()
-        for msg in c.navigator.out:  # progress (MISSION_CURRENT, ITEM_REACHED): to both links
-            self._outbox.append(msg)
-            if self.gcs:
-                self.gcs.broadcast(msg)
-        c.navigator.out.clear()
+        c, missions = self.commander, self.missions
+        missions.tick(t)
+        if c.navigator.announced:
+            c.navigator.tick(t, c.mission_state())
+        if missions.out:  # answers: to the link that asked
+            self._outbox.extend(missions.out)
+            missions.out.clear()
+        if c.navigator.out:  # progress (MISSION_CURRENT, ITEM_REACHED): to both links
+            for msg in c.navigator.out:
+                self._outbox.append(msg)
+                if self.gcs:
+                    self.gcs.broadcast(msg)
+            c.navigator.out.clear()
 
     @contextlib.contextmanager
     def answering_on(self, outbox: list[Any], telemetry: Telemetry) -> Iterator[list[Any]]:

@@ -129,7 +129,7 @@ class Navigator:
     _sent_current: tuple[int, int, int] | None = None
     _checked: str | None = None  # the last feasibility verdict announced
     _feas_key: Any = None
-    _announced: bool = False
+    announced: bool = False  # a mission message touched the plan: MISSION_CURRENT from now on
     _feas: str | None = None
 
     # -- plan ----------------------------------------------------------------------------------
@@ -436,14 +436,14 @@ class Navigator:
 
     def _send_current(self) -> None:
         self._next_current_t = -math.inf  # the next tick sends it
-        self._announced = True
+        self.announced = True
 
     def tick(self, t: float, state: int) -> None:
         """MISSION_CURRENT at 1 Hz and on change; MISSION_ITEM_REACHED repeated at 1 Hz.
         Nothing until a mission protocol message first touched the plan (PX4 streams it from
         boot; here a flight that never uses missions keeps its link traffic, so a lossy link
         drops the same messages as before missions existed)."""
-        if not self._announced:
+        if not self.announced:
             return
         total = len(self.items) if self.items else 65535
         now = (self.current, total, state)
