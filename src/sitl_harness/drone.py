@@ -485,7 +485,8 @@ class Drone:
         (the fault engine), a vehicle that refuses (DENIED: SYS_FAILURE_EN is 0) gets
         SYS_FAILURE_EN = 1 first, and a re-broadcast MAVSDK missed is made once more."""
         end = time.monotonic() + FAILURE_EN_WALL_S
-        for attempt in range(20):
+        attempt = 0
+        while True:
             try:
                 await self.request(
                     "inject GPS failure",
@@ -493,18 +494,18 @@ class Drone:
                 )
                 return
             except VehicleError as e:
-                late = time.monotonic() > end
-                if attempt == 19 or not (
-                    (enable and e.reason == "DENIED") or (e.reason == "DISABLED" and not late)
-                ):
+                if enable:  # 20 tries, 20 ms or more apart (MAVSDK's wall-clock param cache)
+                    if attempt == 19 or e.reason not in ("DENIED", "DISABLED"):
+                        raise
+                elif e.reason != "DISABLED" or time.monotonic() > end:
                     raise
                 if e.reason == "DENIED":
                     await self.set_param("SYS_FAILURE_EN", 1, integer=True)
                 elif enable and attempt in (4, 12):  # the re-broadcast was missed: again
                     await self.set_param("SYS_FAILURE_EN", 0, integer=True)
                     await self.set_param("SYS_FAILURE_EN", 1, integer=True)
-            await asyncio.sleep(max(0.01, self.clock.wall_for(0.1)))
-        raise AssertionError("unreachable")
+            attempt += 1
+            await asyncio.sleep(max(0.02, self.clock.wall_for(0.1)) if enable else 0.01)
 
     # -- helpers -------------------------------------------------------------------------------
     async def system_info(self) -> Any:
