@@ -168,24 +168,34 @@ def build_report(
             "failsafes": c["failsafes"], "bound_m": c["bound_m"], **{k: c[k] for k in _AXES},
             **{k: _dist(v[sl]) for k, v in sorted_cols.items()},
         })  # fmt: skip
-    # Per fault kind (the plots), in file order within each.
-    kinds = _ordered_faults(cells)
-    code = {f: j for j, f in enumerate(kinds)}
-    cell_code = np.zeros(max(cells, default=-1) + 1, dtype=np.int64)
-    for idx, c in cells.items():
-        cell_code[idx] = code[c["fault"]]
-    kind_a = cell_code[cell_a] if n else cell_a
-    xt = col_a["xt_fault_max_m"]
-    xt = np.where(np.isfinite(xt) & (xt != 0), xt, col_a["xt_track_max_m"])  # a or b
-    by_kind: dict[str, dict[str, list[float | None]]] = {}
-    for f in kinds:
-        mask = kind_a == code[f]
-        by_kind[f] = {
-            "duration": dur_a[mask].tolist(),
-            "xt": _none_for_nan(xt[mask]),
-            "rec": _none_for_nan(col_a["recover_s"][mask]),
-            "ok": ok_a[mask].astype(float).tolist(),
-        }
+    by_kind = _by_kind(cells, cell_a, ok_a, dur_a, col_a)
+    resources = _resources(out, res_end)
+    man = {}
+    with contextlib.suppress(OSError, json.JSONDecodeError):
+        man = json.loads((out / MANIFEST_NAME).read_text())
+    return {
+        "matrix": m.name,
+        "matrix_path": str(m.path),
+        "description": m.description,
+        "seed": seed,
+        "out": str(out),
+        "elapsed_s": man.get("elapsed_s"),
+        "totals": totals,
+        "cells": rows,
+        "failsafes": failsafes,
+        "failures": failures,
+        "by_kind": by_kind,
+        "resources": resources,
+        "worker": {"wall_s": _dist(walls), "cpu_s": _dist(cpu), "peak_rss_kb": _dist(rss)},
+        "criteria": m.criteria.to_dict(),
+        "interfaces": interfaces(m),
+        "unreadable_lines": skipped,
+    }
+
+
+def _resources(out: Path, res_end: dict[str, int] | None) -> dict[str, Any]:
+    """The soak process's resources over its last session (``resources.jsonl``): RSS growth,
+    threads, fds and sockets after warm-up, and ``ok`` if nothing grew."""
     resources: dict[str, Any] = {}
     rpath = out / RESOURCES_NAME
     if rpath.exists():
@@ -227,27 +237,35 @@ def build_report(
             )
     if res_end:
         resources["end"] = res_end
-    man = {}
-    with contextlib.suppress(OSError, json.JSONDecodeError):
-        man = json.loads((out / MANIFEST_NAME).read_text())
-    return {
-        "matrix": m.name,
-        "matrix_path": str(m.path),
-        "description": m.description,
-        "seed": seed,
-        "out": str(out),
-        "elapsed_s": man.get("elapsed_s"),
-        "totals": totals,
-        "cells": rows,
-        "failsafes": failsafes,
-        "failures": failures,
-        "by_kind": by_kind,
-        "resources": resources,
-        "worker": {"wall_s": _dist(walls), "cpu_s": _dist(cpu), "peak_rss_kb": _dist(rss)},
-        "criteria": m.criteria.to_dict(),
-        "interfaces": interfaces(m),
-        "unreadable_lines": skipped,
-    }
+    return resources
+
+
+def _by_kind(
+    cells: dict[int, dict[str, Any]], cell_a: Any, ok_a: Any, dur_a: Any, col_a: dict[str, Any]
+) -> dict[str, dict[str, list[float | None]]]:
+    """Per fault kind (the plots), in file order within each: duration, cross-track, recovery
+    and pass of every run."""
+    import numpy as np
+
+    n = int(cell_a.size)
+    kinds = _ordered_faults(cells)
+    code = {f: j for j, f in enumerate(kinds)}
+    cell_code = np.zeros(max(cells, default=-1) + 1, dtype=np.int64)
+    for idx, c in cells.items():
+        cell_code[idx] = code[c["fault"]]
+    kind_a = cell_code[cell_a] if n else cell_a
+    xt = col_a["xt_fault_max_m"]
+    xt = np.where(np.isfinite(xt) & (xt != 0), xt, col_a["xt_track_max_m"])  # a or b
+    by_kind: dict[str, dict[str, list[float | None]]] = {}
+    for f in kinds:
+        mask = kind_a == code[f]
+        by_kind[f] = {
+            "duration": dur_a[mask].tolist(),
+            "xt": _none_for_nan(xt[mask]),
+            "rec": _none_for_nan(col_a["recover_s"][mask]),
+            "ok": ok_a[mask].astype(float).tolist(),
+        }
+    return by_kind
 
 
 def _f(x: Any, spec: str = ".2f") -> str:
