@@ -195,9 +195,10 @@ def check_item(item: Item, mission_type: int) -> int:
     ):
         return ERROR  # a polygon needs at least three vertices
     if cmd in (NAV_FENCE_CIRCLE_INCL, NAV_FENCE_CIRCLE_EXCL) and not (
-        math.isfinite(item.param1) and item.param1 > 0
+        math.isfinite(item.param1) and item.param1 >= 0
     ):
-        return INVALID_PARAM1
+        return INVALID_PARAM1  # PX4 stores any radius; a radius 0 (MAVSDK's geofence example
+        # sends one as its "no circle") is accepted, NaN or negative is refused here
     return ACCEPTED
 
 

@@ -196,3 +196,13 @@ def test_transfer_refusals():
     w.tx.tick(10.0)
     assert w.texts[-1] == "Operation timeout" and w.tx.state == mt.State.IDLE
     assert w.stored == []
+
+
+@pytest.mark.parametrize(("radius", "result"), [(0.0, mt.ACCEPTED), (8.0, mt.ACCEPTED),
+                                                (NAN, mt.INVALID_PARAM1),
+                                                (-1.0, mt.INVALID_PARAM1)])  # fmt: skip
+def test_a_fence_circle_of_radius_0_is_accepted_as_px4_stores_it(radius: float, result: int):
+    """MAVSDK's geofence example uploads Circle(Point(0, 0), 0) as its "no circle"."""
+    circle = mt.Item(0, 0, mt.NAV_FENCE_CIRCLE_INCL, 0, 1, radius, 0.0, 0.0, 0.0, 0, 0, 0.0,
+                     mission_type=mt.FENCE)  # fmt: skip
+    assert mt.check_item(circle, mt.FENCE) == result
