@@ -29,7 +29,7 @@ from .clock import SimClock
 from .commander import Commander, OffboardSetpoint
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .geodesy import GeoOrigin
-from .geofence import Geofence
+from .geofence import Geofence, areas_from_plan
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
 from .links import GcsLink
 from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_grant, marker
@@ -134,7 +134,9 @@ class FakeAutopilot:
         self.commander.geofence = Geofence()
         self.telemetry = Telemetry(self.sim, self.commander, self.epoch_s)
         c = self.commander
-        self.missions = MissionTransfer(c.mission_loaded, c.navigator.set_current, self._status)
+        self.missions = MissionTransfer(
+            c.mission_loaded, c.navigator.set_current, self._status, on_fence=self._fence_loaded
+        )
         self.clock = SimClock(speed=config.sim_speed, dt=self.sim.dt)
         self.epoch0 = time.time()
         # The timeline is validated before any file is opened (sensors.FaultError).
@@ -496,6 +498,15 @@ class FakeAutopilot:
         handler = self._handlers.get(mid)
         if handler:
             handler(self, msg)
+
+    def _fence_loaded(self, items: list[Any]) -> None:
+        """An uploaded (or cleared) fence plan: its polygons and circles are the fence now."""
+
+        def to_ne(lat: float, lon: float) -> tuple[float, float]:
+            n, e, _ = self.origin.to_ned(lat, lon, self.origin.alt_m)
+            return n, e
+
+        self.commander.geofence.areas = areas_from_plan(items, to_ne)
 
     def _mission_messages(self, t: float) -> None:
         """The mission protocol's timers and progress at sim ``t``, and what they send."""

@@ -2,19 +2,21 @@
 (``navigator/geofence.cpp``, ``commander/failsafe``).
 
 Inside = within ``GF_MAX_HOR_DIST`` of home horizontally and below ``GF_MAX_VER_DIST`` above
-home (each 0 = off), inside every inclusion area and outside every exclusion area of
-``Geofence.areas``. A breach while armed in the air runs ``GF_ACTION`` once (until the vehicle is
-inside again): 0 none, 1 warn (a status text), 2 Hold, 3 Return, 4 flight termination, 5 Land.
+home (each 0 = off), inside at least one inclusion area (if there is any) and outside every
+exclusion area of ``Geofence.areas`` (PX4's ``isInsidePolygonOrCircle``). A breach while
+armed in the air runs ``GF_ACTION`` once (until the vehicle is inside again): 0 none, 1 warn
+(a status text), 2 Hold, 3 Return, 4 flight termination, 5 Land.
 A goto (DO_REPOSITION) whose target is outside is not applied, as PX4's navigator.
 
-``areas`` is the hook for an uploaded fence plan (MISSION_ITEM_INT of mission type FENCE, the
-mission protocol's): put ``CircleArea`` and ``PolygonArea`` objects there (NED metres about the
-simulation's origin); the check reads them on every step.
+``areas`` comes from the uploaded fence plan (MISSION_ITEM_INT of mission type FENCE, the
+mission protocol's; ``areas_from_plan``): ``CircleArea`` and ``PolygonArea`` objects in NED
+metres about the simulation's origin; the check reads them on every step.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -28,7 +30,8 @@ NONE, WARN, HOLD, RTL, TERMINATE, LAND = 0, 1, 2, 3, 4, 5
 
 
 class FenceArea(Protocol):
-    inclusion: bool
+    @property
+    def inclusion(self) -> bool: ...
 
     def contains(self, n: float, e: float) -> bool: ...
 
@@ -62,6 +65,43 @@ class PolygonArea:
         return inside
 
 
+POLY_INCL, POLY_EXCL, CIRCLE_INCL, CIRCLE_EXCL = 5001, 5002, 5003, 5004  # MAV_CMD_NAV_FENCE_*
+
+
+class PlanItem(Protocol):
+    """What a fence item carries (``mission_transfer.Item``): x, y in degE7."""
+
+    command: int
+    param1: float
+    x: int
+    y: int
+
+
+def areas_from_plan(
+    items: Sequence[PlanItem], to_ne: Callable[[float, float], tuple[float, float]]
+):
+    """The areas of a fence plan: each run of ``param1`` polygon vertices one polygon (as PX4
+    groups them), each circle item a circle of radius ``param1``; other items (a return point)
+    are not areas. ``to_ne(lat, lon)`` maps degrees to NED metres."""
+    areas: list[FenceArea] = []
+    i = 0
+    while i < len(items):
+        it = items[i]
+        if it.command in (POLY_INCL, POLY_EXCL):
+            count = max(3, int(it.param1))
+            run = items[i : i + count]
+            if len(run) == count and all(v.command == it.command for v in run):
+                verts = tuple(to_ne(v.x * 1e-7, v.y * 1e-7) for v in run)
+                areas.append(PolygonArea(verts, inclusion=it.command == POLY_INCL))
+            i += count
+            continue
+        if it.command in (CIRCLE_INCL, CIRCLE_EXCL):
+            n, e = to_ne(it.x * 1e-7, it.y * 1e-7)
+            areas.append(CircleArea(n, e, it.param1, inclusion=it.command == CIRCLE_INCL))
+        i += 1
+    return areas
+
+
 @dataclass
 class Geofence:
     """The parameter limits (read from the commander's parameters) plus uploaded areas."""
@@ -81,9 +121,11 @@ class Geofence:
             return "distance"
         if max_ver > 0 and hd - d > max_ver:
             return "altitude"
-        for a in self.areas:
-            if a.contains(n, e) != a.inclusion:
-                return "inclusion area" if a.inclusion else "exclusion area"
+        inclusions = [a for a in self.areas if a.inclusion]
+        if inclusions and not any(a.contains(n, e) for a in inclusions):
+            return "inclusion area"
+        if any(a.contains(n, e) for a in self.areas if not a.inclusion):
+            return "exclusion area"
         return None
 
     def active(self, c: Commander) -> bool:

@@ -197,8 +197,7 @@ def check_item(item: Item, mission_type: int) -> int:
     if cmd in (NAV_FENCE_CIRCLE_INCL, NAV_FENCE_CIRCLE_EXCL) and not (
         math.isfinite(item.param1) and item.param1 >= 0
     ):
-        return INVALID_PARAM1  # PX4 stores any radius; a radius 0 (MAVSDK's geofence example
-        # sends one as its "no circle") is accepted, NaN or negative is refused here
+        return INVALID_PARAM1  # PX4 stores any radius, 0 too; NaN or negative is refused here
     return ACCEPTED
 
 
@@ -213,12 +212,14 @@ class MissionTransfer:
     """The transfer state machine and the three stored plans.
 
     ``on_mission(items, current)`` is called when a new mission (type 0) is stored or cleared,
-    ``on_set_current(seq)`` on MISSION_SET_CURRENT, ``status(severity, text)`` for status texts.
-    Messages to send are appended to ``out``."""
+    ``on_fence(items)`` likewise for the fence plan, ``on_set_current(seq)`` on
+    MISSION_SET_CURRENT, ``status(severity, text)`` for status texts. Messages to send are
+    appended to ``out``."""
 
     on_mission: Callable[[list[Item], int], None]
     on_set_current: Callable[[int], bool]
     status: Callable[[int, str], None]
+    on_fence: Callable[[list[Item]], None] = lambda items: None
     plans: dict[int, list[Item]] = field(
         default_factory=lambda: {MISSION: [], FENCE: [], RALLY: []}
     )
@@ -402,6 +403,8 @@ class MissionTransfer:
         self.plans[mtype] = list(items)
         if mtype == MISSION:
             self.on_mission(self.plans[MISSION], current)
+        elif mtype == FENCE:
+            self.on_fence(self.plans[FENCE])
 
     # -- sim time ------------------------------------------------------------------------------
     def tick(self, t: float) -> None:

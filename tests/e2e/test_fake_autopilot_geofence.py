@@ -1,11 +1,20 @@
-"""Geofence breach actions (GF_ACTION) on the parameter limits (GF_MAX_HOR_DIST, GF_MAX_VER_DIST),
-flown with real MAVSDK against the real fake in lockstep; and a goto outside is not applied."""
+"""Geofence breach actions (GF_ACTION) on the parameter limits (GF_MAX_HOR_DIST, GF_MAX_VER_DIST)
+and on a fence uploaded with MAVSDK's Geofence plugin, flown with real MAVSDK against the real
+fake in lockstep; and a goto outside is not applied."""
 
 from __future__ import annotations
 
 import math
 
 import pytest
+from mavsdk.asyncio.plugins.geofence import (
+    Circle,
+    FenceType,
+    GeofenceAsync,
+    GeofenceData,
+    Point,
+    Polygon,
+)
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from fake_autopilot.launcher import LaunchOptions, launch
@@ -112,6 +121,35 @@ async def test_no_limits_no_fence():
         await _fly_north(drone, 5.0, 8.0, lambda: False)
         assert _north(drone) > 30.0 and t.flight_mode == FlightMode.OFFBOARD
         assert not drone.saw_status("Geofence")
+    finally:
+        await drone.close()
+        ap.stop()
+
+
+async def test_an_uploaded_inclusion_polygon_is_the_fence_and_its_breach_holds():
+    """A square of +-10 m about home and an exclusion circle far away uploaded through MAVSDK's
+    Geofence plugin, GF_ACTION 2: flying north, the vehicle holds just beyond the square's north
+    edge (inside one inclusion area is enough); after clear_geofence it flies on past it."""
+    ap, drone = await _airborne({"GF_ACTION": 2})
+    t = drone.tel
+    try:
+        lat0, lon0 = t.home_lat, t.home_lon
+        dlat = FENCE_M / M_PER_DEG_LAT
+        dlon = FENCE_M / (M_PER_DEG_LAT * math.cos(math.radians(lat0)))
+        square = [
+            Point(lat0 + a * dlat, lon0 + b * dlon) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))
+        ]
+        geofence = GeofenceAsync(drone.system)
+        far = Circle(Point(lat0 - 50 * dlat, lon0), 5.0, FenceType.EXCLUSION)
+        await geofence.upload_geofence(GeofenceData([Polygon(square, FenceType.INCLUSION)], [far]))
+        await _fly_north(drone, 3.0, 12.0, lambda: t.flight_mode != FlightMode.OFFBOARD)
+        assert drone.saw_status("Geofence breached (inclusion area), holding")
+        assert t.flight_mode == FlightMode.HOLD
+        await drone.wait_until(lambda: math.hypot(t.vn, t.ve) < 0.2, 10.0, "stopped")
+        assert FENCE_M < _north(drone) < FENCE_M + 3.0
+        await geofence.clear_geofence()
+        await _fly_north(drone, 3.0, 4.0, lambda: t.flight_mode != FlightMode.OFFBOARD)
+        assert t.flight_mode == FlightMode.OFFBOARD and _north(drone) > FENCE_M + 6.0
     finally:
         await drone.close()
         ap.stop()

@@ -202,7 +202,7 @@ def test_transfer_refusals():
                                                 (NAN, mt.INVALID_PARAM1),
                                                 (-1.0, mt.INVALID_PARAM1)])  # fmt: skip
 def test_a_fence_circle_of_radius_0_is_accepted_as_px4_stores_it(radius: float, result: int):
-    """MAVSDK's geofence example uploads Circle(Point(0, 0), 0) as its "no circle"."""
+    """PX4's parser stores a circle's radius as it comes (an empty circle is no error)."""
     circle = mt.Item(0, 0, mt.NAV_FENCE_CIRCLE_INCL, 0, 1, radius, 0.0, 0.0, 0.0, 0, 0, 0.0,
                      mission_type=mt.FENCE)  # fmt: skip
     assert mt.check_item(circle, mt.FENCE) == result
