@@ -194,8 +194,9 @@ def _east(drone: Drone) -> float:
     return (drone.tel.lon - drone.tel.home_lon) * M_PER_DEG * math.cos(math.radians(drone.tel.lat))
 
 
-async def test_mission_baseline_flies_a1_a2_and_is_scored_like_the_law(tmp_path):
-    """``mission.control = "mission"``: flight test 3's line flown by the autopilot as a
+@pytest.mark.parametrize("name", [f"flight_test_{k}" for k in range(1, 6)])
+async def test_mission_baseline_flies_a1_a2_and_is_scored_like_the_law(tmp_path, name):
+    """``mission.control = "mission"``: each paper flight's line flown by the autopilot as a
     two-waypoint mission through MAVSDK Mission, scored by the same Table I metrics."""
     import dataclasses
 
@@ -203,7 +204,7 @@ async def test_mission_baseline_flies_a1_a2_and_is_scored_like_the_law(tmp_path)
     from sitl_harness.mission import FlightOptions, fly
     from sitl_harness.scenario import ControlMode, find_scenarios, load_scenario
 
-    sc = load_scenario(find_scenarios()["flight_test_3"])
+    sc = load_scenario(find_scenarios()[name])
     sc = dataclasses.replace(
         sc, mission=dataclasses.replace(sc.mission, control=ControlMode.MISSION)
     )
