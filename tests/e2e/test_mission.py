@@ -84,14 +84,15 @@ async def test_upload_download_clear_and_set_current(card, drone: Drone):
 
 
 async def test_fly_a_four_waypoint_mission_with_pause_and_resume(card, drone: Drone):
-    """Takes off from the ground into the first waypoint, flies the lines in order (reached
-    items in order), pauses 5 s in Hold where it is, resumes, finishes and holds."""
+    """With a camera and a gimbal item: takes off from the ground into the first waypoint,
+    flies the lines in order (reached items in order), pauses 5 s in Hold where it is,
+    resumes, finishes and holds; then RTL lands it at home and it disarms by itself."""
     await card.wait_until_ready()
     mission = MissionAsync(drone.system)
     items = [
         _item(drone, 0, 0, 8),
         _item(drone, 30, 0, 8, camera_action=MissionItem.CameraAction.TAKE_PHOTO),
-        _item(drone, 30, 25, 10),
+        _item(drone, 30, 25, 10, gimbal_pitch_deg=-45.0, gimbal_yaw_deg=30.0),
         _item(drone, 0, 25, 10, is_fly_through=False),
     ]
     await mission.upload_mission(MissionPlan(items))
@@ -123,12 +124,17 @@ async def test_fly_a_four_waypoint_mission_with_pause_and_resume(card, drone: Dr
         assert done, "mission finished"
         await drone.wait_until(lambda: drone.tel.flight_mode == FlightMode.HOLD, 2.0, "Hold")
         await drone.clock.sleep(1.0)
+        assert math.hypot(_north(drone), _east(drone) - 25.0) < 1.5
+        assert abs(drone.tel.rel_alt - 10.0) < 0.8
+        await drone.action.return_to_launch()
+        await drone.wait_until_disarmed(90.0)  # auto-disarm after landing at home
     finally:
         reached.stop()
-    # The camera item (MAVLink item 2, after the second waypoint) is stepped over, and reached.
-    assert reached.seqs == [0, 1, 2, 3, 4], reached.seqs  # wp, wp, camera, wp, wp
-    assert math.hypot(_north(drone), _east(drone) - 25.0) < 1.5
-    assert abs(drone.tel.rel_alt - 10.0) < 0.8
+    # The camera and gimbal items are stepped over, and reached, in order.
+    # MAVSDK makes 8 MAVLink items of the 4 waypoints (the camera and gimbal commands beside
+    # them); the payload ones are stepped over, and every item is reached once, in order.
+    assert reached.seqs == list(range(8)), reached.seqs
+    card.assert_home_within(1.5)
 
 
 async def test_mission_raw_with_jump_and_camera_then_rtl_and_disarm(card, drone: Drone):
