@@ -42,6 +42,14 @@ KEEP_PASSING = ("none", "worker", "client")
 KEPT_ROOT = "sitl-soak-kept"
 
 
+def _probe(address: str) -> None:
+    """For a ``tcp://HOST:PORT`` address, one TCP connection attempt (``OSError`` if refused or
+    unreachable within ``CONNECT_TIMEOUT_S``); other schemes are left to Dask."""
+    m = re.fullmatch(r"tcp://\[?([^\]]+?)\]?:(\d+)/?", address)
+    if m:
+        socket.create_connection((m.group(1), int(m.group(2))), CONNECT_TIMEOUT_S).close()
+
+
 def kept_dir(tag: str, run_id: str) -> Path:
     """Where ``--keep-passing worker`` keeps a passing run on its worker host: under the
     host's temporary directory, one folder per campaign (``tag``)."""
@@ -157,6 +165,7 @@ class DaskPool:
                 self.client.register_plugin(HoldWorkersLock(str(out)))
             return
         try:
+            _probe(address)  # nobody listening: say so at once, not after Dask's 10 s of retries
             self.client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
         except (OSError, TimeoutError) as e:
             why = f"{type(e).__name__}: {e}".replace("\n", " ")
