@@ -164,6 +164,7 @@ class FakeAutopilot:
         self._stop = threading.Event()
         self._hb_now = False
         self._outbox: list[Any] = []
+        self._transfer_outbox: list[Any] | None = None  # the outbox of the mission transfer's link
         self._rebroadcast: list[tuple[float, str]] = []  # (due, name): see _param_changed
         self._truth_f: TextIO | None = None
         self._truth_w: Any = None
@@ -493,6 +494,7 @@ class FakeAutopilot:
         if target not in (0, 1):
             return
         if self.missions.handle(msg, self.sim.t):
+            self._transfer_outbox = self._outbox  # its timers answer on the link it came from
             self._mission_messages(self.sim.t)
             return
         handler = self._handlers.get(mid)
@@ -514,8 +516,9 @@ class FakeAutopilot:
         missions.tick(t)
         if c.navigator.announced:
             c.navigator.tick(t, c.mission_state())
-        if missions.out:  # answers: to the link that asked
-            self._outbox.extend(missions.out)
+        if missions.out:  # answers and re-requests: to the link of the transfer
+            to = self._outbox if self._transfer_outbox is None else self._transfer_outbox
+            to.extend(missions.out)
             missions.out.clear()
         if c.navigator.out:  # progress (MISSION_CURRENT, ITEM_REACHED): to both links
             for msg in c.navigator.out:

@@ -230,3 +230,28 @@ def test_fake_autopilot_gcs_bad_input():
         "fake-autopilot: error: --gcs: bad connection 'udpin:127.0.0.1:x': port 'x' is not a "
         "number\n"
     )
+
+
+async def test_a_transfer_from_the_gcs_is_re_requested_on_the_gcs_link_only():
+    """A mission upload the GCS starts and then leaves: the vehicle's re-requests (every 0.25 s
+    of sim time, granted by the API link) go to the GCS, none to the API link."""
+    gcs = ThreadGcs().start()
+    ap = launch(LaunchOptions(lockstep=True, gcs=gcs.url))
+    drone = Drone(math.inf, lockstep=True)
+    api_requests: list = []
+    try:
+        await drone.connect(ap.mavsdk_url)
+        task = asyncio.create_task(_collect(drone, "MISSION_REQUEST_INT", api_requests))
+        await gcs.wait_for("heartbeat", lambda: gcs.of("HEARTBEAT"))
+        gcs.send(mav.MAVLink_mission_count_message(1, 1, 2, 0))
+        await gcs.wait_for("first request", lambda: gcs.of("MISSION_REQUEST_INT"))
+        await drone.clock.sleep(1.1)  # sim time for four re-requests
+        await gcs.wait_for("re-requests", lambda: len(gcs.of("MISSION_REQUEST_INT")) >= 5)
+        await drone.clock.sync()
+        task.cancel()
+        assert [r.seq for r in gcs.of("MISSION_REQUEST_INT")][:5] == [0] * 5
+        assert api_requests == [], "the API link got the GCS's transfer"
+    finally:
+        await drone.close()
+        ap.stop()
+        gcs.close()
