@@ -112,13 +112,24 @@ async def test_do_orbit_refused_on_the_ground(tmp_path):
         ap.stop()
 
 
-async def test_goto_during_takeoff_is_accepted_and_flown(tmp_path):
-    ap = launch(LaunchOptions(lockstep=True, seed=2))
+async def _armed(seed: int) -> tuple:
+    """A lockstep fake launched, connected, ready and armed on the ground (closed on failure)."""
+    ap = launch(LaunchOptions(lockstep=True, seed=seed))
     drone = Drone(math.inf, lockstep=True)
     try:
         await drone.connect(ap.mavsdk_url)
         await drone.wait_until_ready()
         await drone.arm()
+    except BaseException:
+        await drone.close()
+        ap.stop()
+        raise
+    return ap, drone
+
+
+async def test_goto_during_takeoff_is_accepted_and_flown(tmp_path):
+    ap, drone = await _armed(seed=2)
+    try:
         t = drone.tel
         await drone.action.takeoff()
         await drone.wait_until(lambda: t.flight_mode == FlightMode.TAKEOFF, 2.0, "Takeoff")
@@ -143,12 +154,8 @@ async def test_goto_during_takeoff_is_accepted_and_flown(tmp_path):
 
 
 async def test_goto_armed_on_the_ground_climbs_and_goes(tmp_path):
-    ap = launch(LaunchOptions(lockstep=True, seed=5))
-    drone = Drone(math.inf, lockstep=True)
+    ap, drone = await _armed(seed=5)
     try:
-        await drone.connect(ap.mavsdk_url)
-        await drone.wait_until_ready()
-        await drone.arm()
         t = drone.tel
         lat, lon = t.home_lat, t.home_lon + 6.0 / (M_PER_DEG_LAT * math.cos(math.radians(t.lat)))
         await drone.goto(lat, lon, t.home_alt + 3.0, 90.0)
