@@ -483,9 +483,12 @@ class Drone:
         time after a change (protocol note §9): a DISABLED is asked again for up to
         ``FAILURE_EN_WALL_S`` of wall time (in lockstep time stands meanwhile). With ``enable``
         (the fault engine), a vehicle that refuses (DENIED: SYS_FAILURE_EN is 0) gets
-        SYS_FAILURE_EN = 1 first, and a re-broadcast MAVSDK missed is made once more."""
-        end = time.monotonic() + FAILURE_EN_WALL_S
-        attempt = 0
+        SYS_FAILURE_EN = 1 first, a re-broadcast MAVSDK missed is made again every 10 tries,
+        and the wall-time bound is the clock's "vehicle gone" rule (``stall_wall_s``): how
+        long MAVSDK takes to learn the parameter depends on the machine's load, never the
+        verdict."""
+        end = time.monotonic() + (self.clock.stall_wall_s if enable else FAILURE_EN_WALL_S)
+        refusals = 0
         while True:
             try:
                 await self.request(
@@ -494,17 +497,15 @@ class Drone:
                 )
                 return
             except VehicleError as e:
-                if enable:  # 20 tries, 20 ms or more apart (MAVSDK's wall-clock param cache)
-                    if attempt == 19 or e.reason not in ("DENIED", "DISABLED"):
-                        raise
-                elif e.reason != "DISABLED" or time.monotonic() > end:
+                again = e.reason == "DISABLED" or (enable and e.reason == "DENIED")
+                if not again or time.monotonic() > end:
                     raise
                 if e.reason == "DENIED":
                     await self.set_param("SYS_FAILURE_EN", 1, integer=True)
-                elif enable and attempt in (4, 12):  # the re-broadcast was missed: again
+                elif enable and refusals % 10 == 4:  # the re-broadcast was missed: again
                     await self.set_param("SYS_FAILURE_EN", 0, integer=True)
                     await self.set_param("SYS_FAILURE_EN", 1, integer=True)
-            attempt += 1
+                refusals += 1
             await asyncio.sleep(max(0.02, self.clock.wall_for(0.1)) if enable else 0.01)
 
     # -- helpers -------------------------------------------------------------------------------

@@ -97,3 +97,58 @@ async def test_a_timed_out_injection_is_sent_again(timeouts: int, ok: bool):
         with pytest.raises(VehicleError, match="TIMEOUT"):
             await d.inject_gps_failure(FailureType.OFF, enable=True)
     assert d.failure.calls == min(timeouts + 1, d.command_retries + 1)
+
+
+class RefusingFailurePlugin:
+    """Failure.inject refused with ``result`` ``times`` times (MAVSDK's own DISABLED while it
+    has not yet seen SYS_FAILURE_EN = 1, or the vehicle's DENIED), then accepted."""
+
+    def __init__(self, result: FailureResult, times: int) -> None:
+        self.result, self.times, self.calls = result, times, 0
+
+    async def inject(self, unit, ftype, instance) -> None:
+        self.calls += 1
+        if self.calls <= self.times:
+            raise FailureError(self.result, "inject()", unit, ftype, instance)
+
+
+def _recording_params(d: Drone) -> list[tuple[str, float]]:
+    sets: list[tuple[str, float]] = []
+
+    async def set_param(name: str, value: float, integer: bool = False) -> None:
+        sets.append((name, value))
+
+    d.set_param = set_param  # type: ignore[method-assign]
+    return sets
+
+
+async def test_the_engine_waits_out_a_slow_parameter_cache_on_wall_time_not_a_try_count():
+    """30 DISABLED (0.6 s of wall time, more than 20 quick tries): still injected, with the
+    re-broadcast asked again every 10 tries; a DENIED sets SYS_FAILURE_EN first."""
+    d, _ = _heard_drone()
+    sets = _recording_params(d)
+    d.failure = RefusingFailurePlugin(FailureResult.DISABLED, 30)
+    await d.inject_gps_failure(FailureType.OFF, enable=True)
+    assert d.failure.calls == 31
+    assert sets == [("SYS_FAILURE_EN", 0), ("SYS_FAILURE_EN", 1)] * 3  # tries 5, 15, 25
+    d, _ = _heard_drone()
+    sets = _recording_params(d)
+    d.failure = RefusingFailurePlugin(FailureResult.DENIED, 1)
+    await d.inject_gps_failure(FailureType.OFF, enable=True)
+    assert sets == [("SYS_FAILURE_EN", 1)] and d.failure.calls == 2
+
+
+async def test_a_refused_injection_ends_at_its_wall_bound_or_at_once_when_plain():
+    d, _ = _heard_drone()
+    _recording_params(d)
+    d.clock.stall_wall_s = 0.3
+    d.failure = RefusingFailurePlugin(FailureResult.DISABLED, 10**6)
+    t0 = time.monotonic()
+    with pytest.raises(VehicleError, match=r"DISABLED$"):
+        await d.inject_gps_failure(FailureType.OFF, enable=True)
+    assert 0.3 <= time.monotonic() - t0 < 2.0  # it waited its bound, then stopped
+    d, _ = _heard_drone()
+    d.failure = RefusingFailurePlugin(FailureResult.DENIED, 1)
+    with pytest.raises(VehicleError, match=r"DENIED$"):
+        await d.inject_gps_failure(FailureType.OFF)  # plain: the caller enables injection
+    assert d.failure.calls == 1
