@@ -396,7 +396,10 @@ class FakeAutopilot:
     # -- callbacks from the commander ----------------------------------------------------------
     def _status(self, severity: int, text: str) -> None:
         self.commander.events.append((self.sim.t, text))
-        msg = mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0)
+        self._to_all_links(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+
+    def _to_all_links(self, msg: Any) -> None:
+        """``msg`` for every link (the one being answered, and the GCS link if there is one)."""
         self._outbox.append(msg)
         if self.gcs:
             self.gcs.broadcast(msg)
@@ -437,9 +440,7 @@ class FakeAutopilot:
     def _queue_rebroadcasts(self, now: float) -> None:
         """Changed parameters due for re-broadcast by ``now`` (wall s in lockstep, else sim s)."""
         while self._rebroadcast and self._rebroadcast[0][0] <= now:
-            self._outbox.append(msg := self._param_value(self._rebroadcast.pop(0)[1]))
-            if self.gcs:
-                self.gcs.broadcast(msg)
+            self._to_all_links(self._param_value(self._rebroadcast.pop(0)[1]))
 
     # -- fault timeline (sim time) -------------------------------------------------------------
     def _run_timeline(self) -> None:
@@ -522,9 +523,7 @@ class FakeAutopilot:
             missions.out.clear()
         if c.navigator.out:  # progress (MISSION_CURRENT, ITEM_REACHED): to both links
             for msg in c.navigator.out:
-                self._outbox.append(msg)
-                if self.gcs:
-                    self.gcs.broadcast(msg)
+                self._to_all_links(msg)
             c.navigator.out.clear()
 
     @contextlib.contextmanager
