@@ -337,6 +337,8 @@ class FakeAutopilot:
             self.gcs.step(t, wall)
         if flush:
             self.link.flush()
+            if self.gcs:
+                self.gcs.flush()
 
     def _send_outbox(self, t: float) -> None:
         """Everything queued for the link (answers, state changes, telemetry) at sim ``t``."""

@@ -38,6 +38,7 @@ class ThreadGcs:
         self.mav = mav.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=190)
         self.mav.robust_parsing = True
         self.msgs: list = []
+        self.per_datagram: list[int] = []  # messages in each datagram received
         self.peer = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -56,7 +57,9 @@ class ThreadGcs:
             try:
                 data, addr = self.sock.recvfrom(65535)
                 self.peer = addr
-                self.msgs.extend(self.mav.parse_buffer(data) or [])
+                got = self.mav.parse_buffer(data) or []
+                self.per_datagram.append(len(got))
+                self.msgs.extend(got)
             except TimeoutError:
                 pass
             if self.peer and time.monotonic() >= next_hb:
@@ -253,5 +256,24 @@ async def test_a_transfer_from_the_gcs_is_re_requested_on_the_gcs_link_only():
         assert api_requests == [], "the API link got the GCS's transfer"
     finally:
         await drone.close()
+        ap.stop()
+        gcs.close()
+
+
+def test_free_running_the_gcs_link_is_sent_every_step_not_when_a_datagram_fills():
+    """``fake-autopilot --gcs`` at real time, no harness: the GCS gets its frames as the API
+    link does, flushed with each step (a few messages a datagram), not held back until
+    1,400 bytes have piled up (some 25 messages, a quarter of a second at 1x)."""
+    gcs = ThreadGcs().start()
+    ap = launch(LaunchOptions(sim_speed=1.0, gcs=gcs.url))
+    try:
+        deadline = time.monotonic() + 5.0
+        while len(gcs.of("GLOBAL_POSITION_INT")) < 10:
+            assert time.monotonic() < deadline, "no telemetry on the GCS link"
+            time.sleep(0.05)
+        # What one step sends (up to ~11 when several streams fall due together); a datagram
+        # filled to 1,400 bytes holds 24-29 of these messages.
+        assert max(gcs.per_datagram) <= 15, gcs.per_datagram
+    finally:
         ap.stop()
         gcs.close()
