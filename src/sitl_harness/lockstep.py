@@ -76,7 +76,7 @@ class LockstepClock:
         """Start granting through ``send_grant(k, target_ms)`` (it only queues the message):
         a grant of the time already reached answers with the vehicle's clock (and proves it
         is in lockstep). The marker must reach ``on_marker`` after every message the vehicle
-        sent before it (``drone.Inbox``)."""
+        sent before it (``inbox.Inbox``)."""
         self._send = send_grant
         await self._grant(0.0)
         self._synced = True

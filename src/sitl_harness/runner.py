@@ -544,18 +544,9 @@ class MissionRunner:
         t_next = period_start(d.clock.now(), dt)
         while True:
             t_next += dt
-            await d.clock.sleep_until(t_next)
+            t = await self._next_period(t_next, deadline)
             tel = d.tel
-            t = d.clock.now()
-            if t > deadline:
-                raise MissionError(Stage.TRACK, f"A2 not reached within {sc.track_timeout_s():g} s")
-            if tel.flight_mode != FlightMode.OFFBOARD:
-                mode = tel.flight_mode.name if tel.flight_mode else "?"
-                raise MissionError(
-                    Stage.TRACK,
-                    f"vehicle left offboard (now {mode})",
-                    ExitStatus.FAILSAFE,
-                )
+            self._check_mode((FlightMode.OFFBOARD,), "offboard")
             # GPS: the reported position while it is good, else dead reckoning (GpsWatch).
             newest = self._newest_message_t()
             for what in watch.update(tel, t, vn_cmd, ve_cmd, newest):
@@ -594,6 +585,26 @@ class MissionRunner:
                 self.rec.event(t, "arrived", along=along, cross=cross)
                 return
 
+    async def _next_period(self, t_next: float, deadline: float) -> float:
+        """Sleep to the control period at ``t_next``: the sim time reached, or the track
+        stage's timeout (a ``MissionError`` naming it) once past ``deadline``."""
+        await self.drone.clock.sleep_until(t_next)
+        t = self.drone.clock.now()
+        if t > deadline:
+            raise MissionError(
+                Stage.TRACK, f"A2 not reached within {self.sc.track_timeout_s():g} s"
+            )
+        return t
+
+    def _check_mode(self, allowed: tuple[FlightMode, ...], what: str) -> None:
+        """A failsafe took the vehicle out of ``allowed`` modes: the track stage fails so."""
+        mode = self.drone.tel.flight_mode
+        if mode not in allowed:
+            name = mode.name if mode else "?"
+            raise MissionError(
+                Stage.TRACK, f"vehicle left {what} (now {name})", ExitStatus.FAILSAFE
+            )
+
     async def _track_mission(self) -> None:
         """The baseline (``mission.control = "mission"``): no law, the autopilot flies the
         line itself. A1 (the start point) and A2 go up as a two-waypoint mission through
@@ -629,16 +640,11 @@ class MissionRunner:
         started = False
         while True:
             t_next += dt
-            await d.clock.sleep_until(t_next)
-            t, tel = d.clock.now(), d.tel
-            if t > deadline:
-                raise MissionError(Stage.TRACK, f"A2 not reached within {sc.track_timeout_s():g} s")
+            t = await self._next_period(t_next, deadline)
+            tel = d.tel
             started = started or tel.flight_mode == FlightMode.MISSION
-            if started and tel.flight_mode not in (FlightMode.MISSION, FlightMode.HOLD):
-                mode = tel.flight_mode.name if tel.flight_mode else "?"
-                raise MissionError(
-                    Stage.TRACK, f"vehicle left the mission (now {mode})", ExitStatus.FAILSAFE
-                )
+            if started:
+                self._check_mode((FlightMode.MISSION, FlightMode.HOLD), "the mission")
             n, e, _ = fr.to_ned(tel.lat, tel.lon, 0.0)
             along, cross = fr.track(n, e)
             self.hooks.tracking(along / fr.length_m, t)
