@@ -23,15 +23,30 @@ job a module:
 
 from __future__ import annotations
 
-from ..argtypes import duration as parse_duration
-from .campaign import SoakOptions, SoakRunner
-from .campaign_report import build_report, render_report, write_plots
-from .command import add_soak_parser, main, run_soak_command
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from .judge import judge
 from .matrix import Cell, Criteria, Matrix, Onset, SoakError, cell_scenario, load_matrix
 from .outcome import FlightOutcome, outcome_of, read_truth
 from .plan import RunSpec, plan, run_spec
 from .store import ResultsStore, lock_out, read_records
+
+_PUBLIC = {
+    "parse_duration": ("..argtypes", "duration"),
+    "SoakOptions": (".campaign", None),
+    "SoakRunner": (".campaign", None),
+    "build_report": (".campaign_report", None),
+    "render_report": (".campaign_report", None),
+    "write_plots": (".campaign_report", None),
+    "add_soak_parser": (".command", None),
+    "main": (".command", None),
+    "run_soak_command": (".command", None),
+}
+"""The campaign's names -> (module, its name there), loaded on first use (PEP 562): a mission
+process imports ``soak.mission`` and what it needs, not the campaign, its report and Dask. The
+light modules are imported here: ``plan`` and ``judge`` are also module names, and a lazy
+function would be shadowed by its module once that is imported."""
 
 __all__ = [
     "Cell",
@@ -61,3 +76,19 @@ __all__ = [
     "run_spec",
     "write_plots",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _PUBLIC:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module, attr = _PUBLIC[name]
+    value = getattr(importlib.import_module(module, __name__), attr or name)
+    globals()[name] = value
+    return value
+
+
+if TYPE_CHECKING:
+    from ..argtypes import duration as parse_duration
+    from .campaign import SoakOptions, SoakRunner
+    from .campaign_report import build_report, render_report, write_plots
+    from .command import add_soak_parser, main, run_soak_command
