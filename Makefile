@@ -12,10 +12,17 @@ $(BIN)/sitl-harness: pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $@
 
+# The editable install leaves our own modules uncompiled, and with PYTHONDONTWRITEBYTECODE=1
+# (set on this machine) every fake autopilot and mission process would compile them again:
+# ~0.1 s of CPU each. Up to date, this is a stat per file.
+COMPILE := $(BIN)/python -m compileall -q src fake_autopilot
+
 paper: $(BIN)/sitl-harness
+	$(COMPILE)
 	$(BIN)/sitl-harness scenario run --all --sim-speed $(SPEED) --out runs/paper
 
 test: $(BIN)/sitl-harness
+	$(COMPILE)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
