@@ -74,6 +74,12 @@ def processes() -> list[int]:
     return []
 
 
+def parent_of(pid: int) -> int | None:
+    """The parent pid of ``pid``, ``None`` if it is gone."""
+    f = _stat_fields(pid)
+    return int(f[1]) if f and len(f) > 1 else None
+
+
 def pgid_of(pid: int) -> int | None:
     f = _stat_fields(pid)
     return int(f[2]) if f and len(f) > 2 else None

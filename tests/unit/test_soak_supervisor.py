@@ -12,14 +12,23 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from fake_autopilot import proc
-from sitl_harness.soak.supervisor import RESULT_PREFIX, Supervisor
+from sitl_harness.soak import forkserver
+from sitl_harness.soak.supervisor import PRELOAD, RESULT_PREFIX, Supervisor
 
 PY = sys.executable
 
 
 def _py(code: str) -> list[str]:
     return [PY, "-c", textwrap.dedent(code)]
+
+
+@pytest.fixture(params=[True, False], ids=["forked", "exec"])
+def fork(request):
+    """Every test on both ways of starting a worker: forked from the fork server, exec'd."""
+    return request.param
 
 
 def _gone(pid: int, within_s: float = 3.0) -> bool:
@@ -31,8 +40,8 @@ def _gone(pid: int, within_s: float = 3.0) -> bool:
     return False
 
 
-def test_a_clean_worker_gives_its_result_and_leaves_nothing():
-    sup = Supervisor()
+def test_a_clean_worker_gives_its_result_and_leaves_nothing(fork):
+    sup = Supervisor(fork=fork)
     code = f"import sys; print({RESULT_PREFIX!r} + sys.stdin.read())"
     fin = sup.run(_py(code), json.dumps({"run_id": "r1", "status": "pass"}).encode(), 30)
     assert not fin.hung and fin.returncode == 0
@@ -40,7 +49,7 @@ def test_a_clean_worker_gives_its_result_and_leaves_nothing():
     assert sup.leaks(fin.pid, None) == []
 
 
-def test_a_hang_is_killed_with_its_whole_group(tmp_path):
+def test_a_hang_is_killed_with_its_whole_group(tmp_path, fork):
     pidfile = tmp_path / "child"
     code = f"""
         import subprocess, time
@@ -49,12 +58,12 @@ def test_a_hang_is_killed_with_its_whole_group(tmp_path):
         Path({str(pidfile)!r}).write_text(str(child.pid))
         time.sleep(60)
     """
-    fin = Supervisor().run(_py(code), b"", 3)
+    fin = Supervisor(fork=fork).run(_py(code), b"", 3)
     assert fin.hung and fin.result() == {}
     assert _gone(int(pidfile.read_text()))
 
 
-def test_a_process_left_in_the_group_is_a_leak_and_is_killed(tmp_path):
+def test_a_process_left_in_the_group_is_a_leak_and_is_killed(tmp_path, fork):
     pidfile = tmp_path / "child"
     code = f"""
         import subprocess
@@ -62,7 +71,7 @@ def test_a_process_left_in_the_group_is_a_leak_and_is_killed(tmp_path):
         child = subprocess.Popen(["sleep", "60"], stdout=subprocess.DEVNULL)
         Path({str(pidfile)!r}).write_text(str(child.pid))
     """
-    sup = Supervisor()
+    sup = Supervisor(fork=fork)
     fin = sup.run(_py(code), b"", 30)
     pid = int(pidfile.read_text())
     leaks = sup.leaks(fin.pid, None)
@@ -90,7 +99,7 @@ def _wait_port(path: Path) -> int:
     return int(path.read_text())
 
 
-def test_a_process_escaped_from_the_group_holding_the_port_is_a_leak(tmp_path):
+def test_a_process_escaped_from_the_group_holding_the_port_is_a_leak(tmp_path, fork):
     portfile = tmp_path / "port"
     code = f"""
         import subprocess, sys
@@ -99,7 +108,7 @@ def test_a_process_escaped_from_the_group_holding_the_port_is_a_leak(tmp_path):
                                   stdout=subprocess.DEVNULL)
         print(holder.pid)
     """
-    sup = Supervisor()
+    sup = Supervisor(fork=fork)
     fin = sup.run(_py(code), b"", 30)
     holder = int(fin.stdout.split()[0])
     port = _wait_port(portfile)
@@ -109,9 +118,9 @@ def test_a_process_escaped_from_the_group_holding_the_port_is_a_leak(tmp_path):
     assert _gone(holder) and not proc.udp_port_bound(port)
 
 
-def test_a_port_held_by_another_running_worker_is_not_a_leak(tmp_path):
+def test_a_port_held_by_another_running_worker_is_not_a_leak(tmp_path, fork):
     portfile = tmp_path / "port"
-    sup = Supervisor()
+    sup = Supervisor(fork=fork)
     other = threading.Thread(
         target=sup.run, args=([PY, "-c", textwrap.dedent(HOLD_PORT), str(portfile)], b"", 20)
     )
@@ -143,3 +152,76 @@ def test_waiting_for_descendants_skips_pythons_resource_tracker_not_a_real_child
     finally:
         child.kill()
         child.wait()
+
+
+def test_a_forked_worker_starts_with_the_mission_loaded_and_its_server_as_parent():
+    sup = Supervisor(fork=True)
+    code = f"""
+        import json, os, sys
+        loaded = all(m in sys.modules for m in {list(PRELOAD)!r})
+        got = dict(loaded=loaded, server=os.getppid(), pgid=os.getpgid(0), argv=sys.argv[1],
+                   stdin=sys.stdin.read())
+        print({RESULT_PREFIX!r} + json.dumps(got))
+    """
+    fin = sup.run([*_py(code), "x"], b"fed", 30)
+    rec = fin.result()
+    assert fin.returncode == 0 and rec["loaded"] and rec["argv"] == "x" and rec["stdin"] == "fed"
+    assert rec["pgid"] == fin.pid  # a session of its own, as exec'd workers have
+    assert "sitl_harness.soak.forkserver" in proc.cmdline(rec["server"])
+    assert proc.cmdline(fin.pid) == ""  # gone; while it runs, ps shows its own command line:
+    seen = sup.run(_py("import os; print(open(f'/proc/{os.getpid()}/cmdline').read())"), b"", 30)
+    assert seen.stdout.decode().startswith(f"{PY} -c import os")
+    again = sup.run([*_py(code), "y"], b"", 30).result()
+    assert again["server"] == rec["server"]  # one server per process, started once
+
+
+def test_exit_codes_and_tracebacks_of_a_forked_worker():
+    sup = Supervisor(fork=True)
+    assert sup.run(_py("import sys; sys.exit(3)"), b"", 30).returncode == 3
+    fin = sup.run(_py("raise ValueError('boom')"), b"", 30)
+    assert fin.returncode == 1 and "ValueError: boom" in fin.stderr_tail
+    fin = sup.run(_py("import os, signal; os.kill(os.getpid(), signal.SIGKILL)"), b"", 30)
+    assert fin.returncode == -9 and not fin.hung
+
+
+def test_a_forked_worker_still_running_is_a_descendant_to_wait_for():
+    sup = Supervisor(fork=True)
+    sup.run(_py("pass"), b"", 30)  # the server is up: it alone is not waited for
+    assert sup.wait_descendants_gone(timeout_s=0.3) == []
+    done = threading.Event()
+    pids: list[int] = []
+
+    def sleeper():
+        child = forkserver.shared(PRELOAD)
+        pids.append(
+            child.start("import time; time.sleep(30)", [], b"", "/dev/null", "/dev/null").pid
+        )
+        done.set()
+
+    threading.Thread(target=sleeper).start()
+    assert done.wait(10)
+    try:
+        assert sup.wait_descendants_gone(timeout_s=0.3) == pids
+    finally:
+        proc.kill_group(pids[0])
+
+
+def test_a_dead_fork_server_is_a_crash_not_a_hang_and_is_started_again():
+    sup = Supervisor(fork=True)
+    server = forkserver.shared(PRELOAD)
+    sup.run(_py("pass"), b"", 30)
+    first = server._proc
+    assert first is not None
+    result: list = []
+    t = threading.Thread(
+        target=lambda: result.append(sup.run(_py("import time; time.sleep(30)"), b"", 20))
+    )
+    t.start()
+    time.sleep(1.0)
+    first.kill()
+    t.join(10)
+    fin = result[0]
+    assert not fin.hung and fin.returncode is None and fin.wall_s < 10
+    assert _gone(fin.pid)  # the worker died with its server
+    assert sup.run(_py("import sys; sys.exit(4)"), b"", 30).returncode == 4
+    assert server._proc is not first

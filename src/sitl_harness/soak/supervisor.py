@@ -22,13 +22,42 @@ from typing import Any
 
 from fake_autopilot import proc
 
+from . import forkserver
+
 WORKER_BOOT = "import sys; from sitl_harness.soak.mission import main; sys.exit(main())"
-"""``python -c WORKER_BOOT SOAK_PID RUN_DIR``: one mission (``soak.mission``)."""
+"""``python -c WORKER_BOOT SOAK_PID RUN_DIR``: one mission (``soak.mission``); ``SOAK_PID`` 0
+when it is forked (the fork server has set its death signal)."""
 RESULT_PREFIX = "SOAK-RESULT "
 """The worker's one line of result on stdout: this prefix, then JSON."""
 
 
-PYTHON_HELPERS = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
+PRELOAD = ("sitl_harness.soak.mission", "sitl_harness.mission", "fake_autopilot.__main__")
+"""What the fork server imports once, so a mission process starts with it loaded."""
+
+PYTHON_HELPERS = (
+    "multiprocessing.resource_tracker",
+    "multiprocessing.forkserver",
+    "sitl_harness.soak.forkserver",
+)
+"""Command lines of helper processes that live as long as their parent (Dask's resource
+tracker, our fork server): a direct child running one of them is not a stray descendant."""
+
+
+def _helper(pid: int) -> bool:
+    """``pid`` runs a helper and was not forked by one."""
+
+    def runs_helper(p: int | None) -> bool:
+        return p is not None and any(h in proc.cmdline(p) for h in PYTHON_HELPERS)
+
+    return runs_helper(pid) and not runs_helper(proc.parent_of(pid))
+
+
+def _read(path: str) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            return f.read()
+    except OSError:
+        return b""
 
 
 def proc_status() -> dict[str, int]:
@@ -78,10 +107,13 @@ class Finished:
 class Supervisor:
     """Runs processes isolated and checks what they leave behind (thread-safe)."""
 
-    def __init__(self, pass_fds: Sequence[int] = ()) -> None:
-        self.pass_fds = tuple(pass_fds)
+    def __init__(self, fork: bool = True) -> None:
+        """``fork``: a ``python -c`` program is forked from this process's fork server
+        (``forkserver.shared(PRELOAD)``), which has imported the mission's modules already;
+        else (and any other program) it is exec'd. Both give the same isolation."""
+        self.fork = fork
         self._lock = threading.Lock()
-        self._running: dict[int, subprocess.Popen] = {}
+        self._running: set[int] = set()
         self.subreaper = False
 
     def become_subreaper(self) -> bool:
@@ -96,20 +128,46 @@ class Supervisor:
     def run(self, argv: Sequence[str], stdin: bytes, timeout_s: float) -> Finished:
         """Start ``argv`` in a new session, feed it ``stdin``, wait (wall) up to ``timeout_s``;
         at the timeout its whole group is killed. ``OSError`` if it cannot start."""
+        argv = list(argv)
+        if self.fork and argv[:2] == [sys.executable, "-c"] and len(argv) > 2:
+            return self._run_forked(argv[2], argv[3:], stdin, timeout_s)
+        return self._run_exec(argv, stdin, timeout_s)
+
+    def _run_forked(self, code: str, args: list[str], stdin: bytes, timeout_s: float) -> Finished:
+        t0 = time.monotonic()
+        with tempfile.TemporaryDirectory(prefix="soak-io-") as io_dir:
+            out, err = os.path.join(io_dir, "stdout"), os.path.join(io_dir, "stderr")
+            child = forkserver.shared(PRELOAD).start(code, args, stdin, out, err)
+            with self._lock:
+                self._running.add(child.pid)
+            try:
+                hung = not child.wait(timeout_s)
+                if hung:
+                    proc.kill_group(child.pid)
+                    proc.kill(child.pid)  # in case it had not yet made its own session
+                    child.wait(5.0)
+            finally:
+                with self._lock:
+                    self._running.discard(child.pid)
+            stdout = _read(out)
+            tail = _read(err).decode(errors="replace").strip().splitlines()[-5:]
+        wall = time.monotonic() - t0
+        return Finished(child.pid, stdout, " | ".join(tail), child.returncode, hung, wall)
+
+    def _run_exec(self, argv: list[str], stdin: bytes, timeout_s: float) -> Finished:
         t0 = time.monotonic()
         with tempfile.TemporaryFile() as err:
             child = subprocess.Popen(
-                list(argv),
+                argv,
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=err,
                 start_new_session=True,
                 env=dict(os.environ, PYTHONUNBUFFERED="1"),
                 close_fds=True,
-                pass_fds=self.pass_fds,
             )
             with self._lock:
-                self._running[child.pid] = child
+                self._running.add(child.pid)
             hung = False
             try:
                 stdout, _ = child.communicate(stdin, timeout=timeout_s)
@@ -124,7 +182,7 @@ class Supervisor:
                 hung = True
             finally:
                 with self._lock:
-                    self._running.pop(child.pid, None)
+                    self._running.discard(child.pid)
             err.seek(0)
             tail = err.read().decode(errors="replace").strip().splitlines()[-5:]
         return Finished(
@@ -171,16 +229,12 @@ class Supervisor:
     def wait_descendants_gone(self, timeout_s: float = 5.0) -> list[int]:
         """Wait (wall) until this process has no live descendant (processes that die on
         their own, e.g. by a death signal), reaping them; the pids still alive after that.
-        Python's own helper processes (multiprocessing's resource tracker, which Dask's
-        cluster starts and which lives as long as this process) are not waited for."""
+        Helper processes that live as long as their parent (``PYTHON_HELPERS``) are not
+        waited for; what a fork server forked (its command line is the server's) is."""
         end = time.monotonic() + timeout_s
         while True:
             self.reap_orphans()
-            left = [
-                pid
-                for pid in proc.descendants(os.getpid())
-                if not any(h in proc.cmdline(pid) for h in PYTHON_HELPERS)
-            ]
+            left = [pid for pid in proc.descendants(os.getpid()) if not _helper(pid)]
             if not left or time.monotonic() > end:
                 return left
             time.sleep(0.05)
@@ -190,7 +244,8 @@ def fly_attempt(sup: Supervisor, payload: dict[str, Any], timeout_s: float) -> d
     """One attempt of one run: its mission task in a worker process (``WORKER_BOOT``) in
     ``payload["run_dir"]``, under ``sup``; the record (a *hang* past ``timeout_s``, a *crash*
     without a result, a *leak* fails it) with ``worker_wall_s``."""
-    argv = [sys.executable, "-c", WORKER_BOOT, str(os.getpid()), str(payload["run_dir"])]
+    parent = 0 if sup.fork else os.getpid()  # forked: the server set its death signal
+    argv = [sys.executable, "-c", WORKER_BOOT, str(parent), str(payload["run_dir"])]
     try:
         fin = sup.run(argv, json.dumps(payload).encode(), timeout_s)
     except OSError as e:
