@@ -20,7 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from . import standby
 from .proc import die_with_parent
+from .standby import ForkedProcess
 
 
 class LaunchError(RuntimeError):
@@ -47,7 +49,7 @@ class LaunchOptions:
 
 @dataclass
 class LaunchedAutopilot:
-    process: subprocess.Popen
+    process: subprocess.Popen | ForkedProcess  # the latter: a standby taken (``standby``)
     port: int
     stderr: IO[str]  # an unlinked temp file: nothing is left behind, even if we are killed
     faults_path: Path | None = None
@@ -81,7 +83,7 @@ class LaunchedAutopilot:
         if self.faults_path:
             with contextlib.suppress(OSError):
                 self.faults_path.unlink()
-        return p.returncode
+        return p.wait()  # reaped above: its exit code
 
     def __enter__(self) -> LaunchedAutopilot:
         return self
@@ -121,19 +123,29 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
             json.dump(opts.faults, f)
         faults_path = Path(name)
     err = tempfile.TemporaryFile("w+")  # noqa: SIM115 - owned by the handle, closed in stop()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        command_line(opts, faults_path),
-        stdout=subprocess.PIPE,
-        stderr=err,
-        stdin=subprocess.DEVNULL,
-        env=env,
-        preexec_fn=die_with_parent,  # SIGTERM when we exit
-        text=True,
-    )
+    cmd = command_line(opts, faults_path)
+    proc: subprocess.Popen | ForkedProcess
+    ready = standby.take()
+    if ready is not None:  # forked in advance, its modules loaded (``standby``)
+        r, w = os.pipe()
+        try:
+            proc = ready.start(cmd[3:], w, err.fileno())  # what follows "python -m fake_autopilot"
+        finally:
+            os.close(w)
+        out: IO[str] = os.fdopen(r, "r")
+    else:
+        proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=err,
+            stdin=subprocess.DEVNULL,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            preexec_fn=die_with_parent,  # SIGTERM when we exit
+            text=True,
+        )
+        assert proc.stdout is not None  # stdout=PIPE
+        out = proc.stdout
     handle = LaunchedAutopilot(proc, 0, err, faults_path)
-    out = proc.stdout
-    assert out is not None  # stdout=PIPE
     sel = selectors.DefaultSelector()
     sel.register(out, selectors.EVENT_READ)
     deadline = time.monotonic() + timeout_s
@@ -153,10 +165,10 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
                 info = json.loads(line)
                 if info.get("ready"):
                     handle.port = int(info["port"])
-                    out.close()
                     return handle
     except BaseException:
         handle.stop()
         raise
     finally:
         sel.close()
+        out.close()

@@ -1,6 +1,7 @@
 """The mission task: one run of a soak, flown in a worker process of its own.
 
-``python -c BOOT SOAK_PID RUN_DIR`` (``supervisor.WORKER_BOOT``) reads the run's payload (JSON,
+``python -c BOOT SOAK_PID RUN_DIR`` (``supervisor.WORKER_BOOT``; forked from the worker's fork
+server, ``soak.forkserver``, with this module already imported) reads the run's payload (JSON,
 ``plan.payload``) on stdin, flies it through ``mission.fly`` with its own fake autopilot,
 judges it, and prints one ``SOAK-RESULT {...}`` line. The worker dies with the soak (SIGKILL
 on the parent's death, set in the worker itself) and its fake dies with the worker (the
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fake_autopilot import proc, simspeed
+from fake_autopilot import proc, simspeed, standby
 
 from ..faults import ScenarioFaults
 from .judge import judge
@@ -126,8 +127,10 @@ def main() -> int:
     import resource
     import traceback
 
-    if len(sys.argv) > 1:
+    if len(sys.argv) > 1 and int(sys.argv[1]) > 0:  # 0: forked, the fork server has set it
         proc.die_with_parent(signal.SIGKILL, parent_pid=int(sys.argv[1]))
+    with contextlib.suppress(OSError):
+        standby.prepare()  # its fake, forked while this process is still clean
     payload = json.loads(sys.stdin.read())
     result: dict[str, Any] = {"run_id": payload["run_id"], "status": "crash", "reasons": []}
     mavsdk_tail: list[str] = []
