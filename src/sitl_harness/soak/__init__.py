@@ -11,7 +11,8 @@ job a module:
 * ``mission``: the mission task, flown in a worker process of its own (the only module that
   loads MAVSDK); ``outcome``: what a flight left behind; ``judge``: outcome -> verdict (pure);
 * ``supervisor``: worker processes isolated (own session, wall timeout = *hang*, leaked
-  processes or ports = *leak*), on ``fake_autopilot.proc``;
+  processes or ports = *leak*), on ``fake_autopilot.proc``; ``forkserver``: they are forked
+  from a server that has imported the mission already;
 * ``store``: ``results.jsonl`` (appended, fsynced; torn lines skipped, each run id once),
   ``soak.json``, the exclusive ``--out`` lock (held by the workers too);
 * ``dask_pool``: the cluster (embedded or ``--scheduler``), the task ``fly_remote`` and the
