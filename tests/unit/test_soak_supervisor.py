@@ -6,6 +6,7 @@ another running worker is not a leak. Part of the default test run."""
 from __future__ import annotations
 
 import json
+import os
 import sys
 import textwrap
 import threading
@@ -14,8 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from fake_autopilot import proc
-from sitl_harness.soak import forkserver
+from fake_autopilot import forkserver, proc
 from sitl_harness.soak.supervisor import PRELOAD, RESULT_PREFIX, Supervisor
 
 PY = sys.executable
@@ -167,12 +167,23 @@ def test_a_forked_worker_starts_with_the_mission_loaded_and_its_server_as_parent
     rec = fin.result()
     assert fin.returncode == 0 and rec["loaded"] and rec["argv"] == "x" and rec["stdin"] == "fed"
     assert rec["pgid"] == fin.pid  # a session of its own, as exec'd workers have
-    assert "sitl_harness.soak.forkserver" in proc.cmdline(rec["server"])
+    assert "fake_autopilot.forkserver" in proc.cmdline(rec["server"])
     assert proc.cmdline(fin.pid) == ""  # gone; while it runs, ps shows its own command line:
     seen = sup.run(_py("import os; print(open(f'/proc/{os.getpid()}/cmdline').read())"), b"", 30)
     assert seen.stdout.decode().startswith(f"{PY} -c import os")
     again = sup.run([*_py(code), "y"], b"", 30).result()
     assert again["server"] == rec["server"]  # one server per process, started once
+
+
+def test_a_forked_worker_has_the_callers_directory_and_environment_of_the_moment(
+    tmp_path, monkeypatch
+):
+    sup = Supervisor(fork=True)
+    sup.run(_py("pass"), b"", 30)  # the server runs, started elsewhere
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SITL_TEST_MARK", "here")
+    code = "import os; print(os.getcwd(), os.environ.get('SITL_TEST_MARK'))"
+    assert sup.run(_py(code), b"", 30).stdout.decode().split() == [str(tmp_path), "here"]
 
 
 def test_exit_codes_and_tracebacks_of_a_forked_worker():
@@ -188,22 +199,17 @@ def test_a_forked_worker_still_running_is_a_descendant_to_wait_for():
     sup = Supervisor(fork=True)
     sup.run(_py("pass"), b"", 30)  # the server is up: it alone is not waited for
     assert sup.wait_descendants_gone(timeout_s=0.3) == []
-    done = threading.Event()
-    pids: list[int] = []
-
-    def sleeper():
-        child = forkserver.shared(PRELOAD)
-        pids.append(
-            child.start("import time; time.sleep(30)", [], b"", "/dev/null", "/dev/null").pid
-        )
-        done.set()
-
-    threading.Thread(target=sleeper).start()
-    assert done.wait(10)
+    null = os.open(os.devnull, os.O_RDWR)
     try:
-        assert sup.wait_descendants_gone(timeout_s=0.3) == pids
+        sleeper = forkserver.shared(PRELOAD).start(
+            "import time; time.sleep(30)", [], (null, null, null), new_session=True
+        )
     finally:
-        proc.kill_group(pids[0])
+        os.close(null)
+    try:
+        assert sup.wait_descendants_gone(timeout_s=0.3) == [sleeper.pid]
+    finally:
+        sleeper.kill()
 
 
 def test_a_dead_fork_server_is_a_crash_not_a_hang_and_is_started_again():
@@ -221,7 +227,7 @@ def test_a_dead_fork_server_is_a_crash_not_a_hang_and_is_started_again():
     first.kill()
     t.join(10)
     fin = result[0]
-    assert not fin.hung and fin.returncode is None and fin.wall_s < 10
+    assert not fin.hung and fin.returncode == -9 and fin.wall_s < 10  # its death signal
     assert _gone(fin.pid)  # the worker died with its server
     assert sup.run(_py("import sys; sys.exit(4)"), b"", 30).returncode == 4
     assert server._proc is not first

@@ -20,9 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fake_autopilot import proc
-
-from . import forkserver
+from fake_autopilot import forkserver, proc
 
 WORKER_BOOT = "import sys; from sitl_harness.soak.mission import main; sys.exit(main())"
 """``python -c WORKER_BOOT SOAK_PID RUN_DIR``: one mission (``soak.mission``); ``SOAK_PID`` 0
@@ -37,7 +35,7 @@ PRELOAD = ("sitl_harness.soak.mission", "sitl_harness.mission", "fake_autopilot.
 PYTHON_HELPERS = (
     "multiprocessing.resource_tracker",
     "multiprocessing.forkserver",
-    "sitl_harness.soak.forkserver",
+    "fake_autopilot.forkserver",
 )
 """Command lines of helper processes that live as long as their parent (Dask's resource
 tracker, our fork server): a direct child running one of them is not a stray descendant."""
@@ -50,14 +48,6 @@ def _helper(pid: int) -> bool:
         return p is not None and any(h in proc.cmdline(p) for h in PYTHON_HELPERS)
 
     return runs_helper(pid) and not runs_helper(proc.parent_of(pid))
-
-
-def _read(path: str) -> bytes:
-    try:
-        with open(path, "rb") as f:
-            return f.read()
-    except OSError:
-        return b""
 
 
 def proc_status() -> dict[str, int]:
@@ -135,22 +125,30 @@ class Supervisor:
 
     def _run_forked(self, code: str, args: list[str], stdin: bytes, timeout_s: float) -> Finished:
         t0 = time.monotonic()
-        with tempfile.TemporaryDirectory(prefix="soak-io-") as io_dir:
-            out, err = os.path.join(io_dir, "stdout"), os.path.join(io_dir, "stderr")
-            child = forkserver.shared(PRELOAD).start(code, args, stdin, out, err)
+        with tempfile.TemporaryFile() as inp, tempfile.TemporaryFile() as out, \
+                tempfile.TemporaryFile() as err:  # fmt: skip
+            inp.write(stdin)
+            inp.seek(0)
+            fds = (inp.fileno(), out.fileno(), err.fileno())
+            child = forkserver.shared(PRELOAD).start(code, args, fds, new_session=True)
             with self._lock:
                 self._running.add(child.pid)
+            hung = False
             try:
-                hung = not child.wait(timeout_s)
-                if hung:
-                    proc.kill_group(child.pid)
-                    proc.kill(child.pid)  # in case it had not yet made its own session
+                child.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                hung = True
+                proc.kill_group(child.pid)
+                child.kill()  # in case it had not yet made its own session
+                with contextlib.suppress(subprocess.TimeoutExpired):
                     child.wait(5.0)
             finally:
                 with self._lock:
                     self._running.discard(child.pid)
-            stdout = _read(out)
-            tail = _read(err).decode(errors="replace").strip().splitlines()[-5:]
+            out.seek(0)
+            stdout = out.read()
+            err.seek(0)
+            tail = err.read().decode(errors="replace").strip().splitlines()[-5:]
         wall = time.monotonic() - t0
         return Finished(child.pid, stdout, " | ".join(tail), child.returncode, hung, wall)
 
