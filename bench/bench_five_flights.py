@@ -4,7 +4,8 @@ default) and, side by side in the same run, free-running at 10x (the pre-lockste
 Per flight: outcome, achieved speed factor (sim s per wall s from the first to the last clock
 reading of the flight), wall time of the whole flight (launch and connect included), and CPU
 seconds of the fake autopilot and of the harness per sim second (the fake's CPU includes its
-start-up, measured alone and printed once).
+start-up, measured alone and printed once; fakes are forked by this process's fork server,
+whose own start-up is printed once too).
 
     .venv/bin/python bench/bench_five_flights.py [--free-speed 10] [--rounds 1]
 """
@@ -20,15 +21,30 @@ import tempfile
 import time
 from pathlib import Path
 
-from fake_autopilot import simspeed
+from fake_autopilot import forkserver, launcher, simspeed
 from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.scenario import find_scenarios, load_scenario
 
 
+def _proc_cpu(pid: int | None, own: bool) -> float:
+    """CPU seconds of ``pid`` itself (``own``) or of the children it has reaped."""
+    if pid is None:
+        return 0.0
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    i = 11 if own else 13  # utime, stime / cutime, cstime
+    return (int(f[i]) + int(f[i + 1])) / os.sysconf("SC_CLK_TCK")
+
+
 def _children_cpu() -> float:
+    """CPU seconds of the fakes that have ended: exec'd (our children) or forked by our fork
+    server (its children, reaped by it before it reports their exit)."""
     t = os.times()
-    return t.children_user + t.children_system
+    server = forkserver.shared(launcher.FAKE_PRELOAD).pid
+    return t.children_user + t.children_system + _proc_cpu(server, own=False)
 
 
 def fake_startup_cpu() -> float:
@@ -75,6 +91,9 @@ def show(label: str, rows: list[dict]) -> None:
 async def run(free_speed: float, rounds: int) -> None:
     names = sorted(n for n in find_scenarios() if n.startswith("flight_test_"))
     print(f"fake autopilot start-up and stop alone: {fake_startup_cpu():.2f} s CPU")
+    server = forkserver.shared(launcher.FAKE_PRELOAD).pid
+    print(f"its fork server (started by the first launch, once a process): "
+          f"{_proc_cpu(server, own=True):.2f} s CPU")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(rounds):
             locked = [await flight(n, Path(tmp) / f"l{k}", True, simspeed.MAX) for n in names]

@@ -12,6 +12,7 @@ import contextlib
 import json
 import os
 import selectors
+import signal
 import subprocess
 import sys
 import tempfile
@@ -20,7 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from . import standby
+from . import forkserver, standby
+from .forkserver import Forked
 from .proc import die_with_parent
 from .standby import ForkedProcess
 
@@ -49,7 +51,8 @@ class LaunchOptions:
 
 @dataclass
 class LaunchedAutopilot:
-    process: subprocess.Popen | ForkedProcess  # the latter: a standby taken (``standby``)
+    # exec'd, a standby taken (``standby``), or forked by this process's fork server
+    process: subprocess.Popen | ForkedProcess | Forked
     port: int
     stderr: IO[str]  # an unlinked temp file: nothing is left behind, even if we are killed
     faults_path: Path | None = None
@@ -69,7 +72,7 @@ class LaunchedAutopilot:
     def alive(self) -> bool:
         return self.process.poll() is None
 
-    def stop(self, timeout: float = 5.0) -> int:
+    def stop(self, timeout: float = 5.0) -> int | None:
         """SIGTERM, then SIGKILL after ``timeout``; always reaps. Returns the exit code."""
         p = self.process
         if p.poll() is None:
@@ -113,6 +116,28 @@ def command_line(opts: LaunchOptions, faults_path: Path | None) -> list[str]:
     return cmd
 
 
+FAKE_BOOT = "import sys; from fake_autopilot.__main__ import main; sys.exit(main())"
+FAKE_PRELOAD = ("fake_autopilot.__main__",)
+
+
+def _fork(args: list[str], stdout_fd: int, stderr_fd: int) -> Forked | None:
+    """``fake-autopilot ARGS`` forked from this process's fork server; ``None`` if it cannot
+    be (then it is exec'd)."""
+    null = os.open(os.devnull, os.O_RDONLY)
+    try:
+        return forkserver.shared(FAKE_PRELOAD).start(
+            FAKE_BOOT,
+            args,
+            (null, stdout_fd, stderr_fd),
+            death_signal=signal.SIGTERM,
+            title=[sys.executable, "-m", "fake_autopilot", *args],  # what ps shows, as exec'd
+        )
+    except OSError:
+        return None
+    finally:
+        os.close(null)
+
+
 def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> LaunchedAutopilot:
     """Start the process and wait (wall time) for its ready line."""
     opts = opts or LaunchOptions()
@@ -124,16 +149,24 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
         faults_path = Path(name)
     err = tempfile.TemporaryFile("w+")  # noqa: SIM115 - owned by the handle, closed in stop()
     cmd = command_line(opts, faults_path)
-    proc: subprocess.Popen | ForkedProcess
+    proc: subprocess.Popen | ForkedProcess | Forked | None = None
+    out: IO[str] | None = None
     ready = standby.take()
-    if ready is not None:  # forked in advance, its modules loaded (``standby``)
+    if cmd[1:3] == ["-m", "fake_autopilot"]:  # (a profiler may wrap it: then it is exec'd)
         r, w = os.pipe()
         try:
-            proc = ready.start(cmd[3:], w, err.fileno())  # what follows "python -m fake_autopilot"
+            if ready is not None:  # forked in advance by this process (``standby``)
+                with contextlib.suppress(OSError):  # it died: the fork server, or exec
+                    proc = ready.start(cmd[3:], w, err.fileno())
+            if proc is None:  # forked by this process's fork server, its modules loaded
+                proc = _fork(cmd[3:], w, err.fileno())
         finally:
             os.close(w)
-        out: IO[str] = os.fdopen(r, "r")
-    else:
+            if proc is None:
+                os.close(r)
+        if proc is not None:
+            out = os.fdopen(r, "r")
+    if proc is None or out is None:
         proc = subprocess.Popen(
             cmd,
             stdout=subprocess.PIPE,

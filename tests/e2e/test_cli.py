@@ -36,6 +36,7 @@ from geographiclib.geodesic import Geodesic
 from matplotlib.image import imread
 from pymavlink import mavutil
 
+from fake_autopilot.proc import cmdline, descendants
 from sitl_harness.export import TABLE_COLUMNS
 from sitl_harness.feasibility import battery_range_m
 from sitl_harness.geo import GeoPoint, TrackFrame
@@ -756,15 +757,13 @@ def _start_and_wait_for_track(cwd: Path, run: str, speed: str, ignore_sigint: bo
         proc.kill()
         pytest.fail("tracking never started")
     time.sleep(0.3)  # a few sim seconds into the track
-    children = []
-    for task in Path(f"/proc/{proc.pid}/task").iterdir():
-        children += [int(x) for x in (task / "children").read_text().split()]
-    return proc, children
+    # The fake and the fork server it was forked from (``fake_autopilot.forkserver``).
+    return proc, descendants(proc.pid)
 
 
 def test_sigkill_mid_track_leaves_a_readable_tlog_and_table(tmp_path: Path):
     proc, children = _start_and_wait_for_track(tmp_path, "killed", "10")
-    assert children, "the fake autopilot runs as a child of the CLI"
+    assert any("fake_autopilot --connect" in cmdline(c) for c in children), "no fake under the CLI"
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=10)
     deadline = time.monotonic() + 5

@@ -1,7 +1,8 @@
-"""A fake autopilot forked in advance (``fake_autopilot.standby``) is the same fake: the
-launcher takes it, it answers MAVLink on its port, stops on SIGTERM, reports a bad command
-line like an exec'd one, and dies with the process that forked it. Each case runs in a fresh
-Python process, the kind of clean process allowed to fork one (the pytest process has threads).
+"""A fake autopilot forked, not exec'd, is the same fake: forked in advance by a clean process
+(``fake_autopilot.standby``) or by the launching process's fork server
+(``fake_autopilot.forkserver``), it answers MAVLink on its port, stops on SIGTERM, reports a
+bad command line like an exec'd one, shows its command line in ps, and dies with the process
+that launched it. Each case runs in a fresh Python process (the standby needs a clean one).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def test_the_launcher_takes_the_standby_and_it_flies_as_a_fake():
         m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.port}", source_system=255)
         m.mav.heartbeat_send(6, 8, 0, 0, 0)
         hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
-        second = launch(LaunchOptions(sim_speed=5.0))  # taken once: this one is exec'd
+        second = launch(LaunchOptions(sim_speed=5.0))  # taken once: the fork server's
         kinds = [forked, type(second.process).__name__]
         codes = [ap.stop(), second.stop()]
         print(json.dumps(dict(kinds=kinds, parent=parent, me=os.getpid(),
@@ -52,7 +53,7 @@ def test_the_launcher_takes_the_standby_and_it_flies_as_a_fake():
                               cmdline=cmdline)))
         """
     )
-    assert got["kinds"] == ["ForkedProcess", "Popen"]
+    assert got["kinds"] == ["ForkedProcess", "Forked"]
     assert got["parent"] == got["me"] and got["heartbeat"]
     assert got["codes"] == [0, 0] and not proc.udp_port_bound(got["port"])
     assert "-m fake_autopilot --connect udpin:127.0.0.1:0" in got["cmdline"]  # as ps shows it
@@ -94,3 +95,96 @@ def test_an_unused_standby_exits_with_its_parent():
     while proc.alive(got["standby"]) and time.monotonic() < end:
         time.sleep(0.05)
     assert not proc.alive(got["standby"])
+
+
+FORKED = """
+    import json, os, sys, time
+    from fake_autopilot.launcher import LaunchError, LaunchOptions, launch
+"""
+
+
+def _run_forked(code: str, timeout: float = 60) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(FORKED) + textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_launches_from_one_process_are_forked_by_its_fork_server():
+    got = _run_forked(
+        """
+        from pymavlink import mavutil
+        aps = [launch(LaunchOptions(sim_speed=5.0)) for _ in range(3)]
+        kinds = sorted({type(a.process).__name__ for a in aps})
+        parents = [int(open(f"/proc/{a.pid}/stat").read().rsplit(")", 1)[1].split()[1])
+                   for a in aps]
+        pgids = [os.getpgid(a.pid) for a in aps]
+        cmdline = open(f"/proc/{aps[1].pid}/cmdline").read()
+        m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{aps[2].port}", source_system=255)
+        m.mav.heartbeat_send(6, 8, 0, 0, 0)
+        hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+        codes = [a.stop() for a in aps]
+        print(json.dumps(dict(kinds=kinds, parents=parents, pgids=pgids, me=os.getpgid(0),
+                              heartbeat=hb is not None, codes=codes, cmdline=cmdline)))
+        """
+    )
+    assert got["kinds"] == ["Forked"] and len(set(got["parents"])) == 1  # one server
+    assert got["pgids"] == [got["me"]] * 3  # in the launcher's group, as an exec'd fake is
+    assert got["heartbeat"] and got["codes"] == [0, 0, 0]
+    assert "-m fake_autopilot --connect udpin:127.0.0.1:0" in got["cmdline"]  # as ps shows it
+
+
+def test_a_fork_servers_fake_reports_a_bad_command_line_as_an_exec_one_does():
+    got = _run_forked(
+        """
+        try:
+            launch(LaunchOptions(home=(95.0, 0.0, 0.0)))
+        except LaunchError as e:
+            print(json.dumps(dict(error=str(e))))
+        """
+    )
+    assert "95" in got["error"] and "lat" in got["error"].lower()
+
+
+def test_a_fork_servers_fake_dies_with_the_process_that_launched_it():
+    code = textwrap.dedent(FORKED) + textwrap.dedent(
+        """
+        ap = launch(LaunchOptions(sim_speed=1.0, exit_after_gcs_loss_s=600.0))
+        print(ap.pid, flush=True)
+        time.sleep(60)
+        """
+    )
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout is not None
+        fake = int(p.stdout.readline())
+        assert proc.alive(fake)
+    finally:
+        p.kill()  # SIGKILL: no stop(); the server dies of its death signal, then the fake
+        p.wait()
+    end = time.monotonic() + 10
+    while proc.alive(fake) and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not proc.alive(fake)
+
+
+def test_a_fork_servers_fake_runs_in_the_callers_directory_of_the_moment(tmp_path):
+    """The server was started elsewhere: a relative log path still lands where the caller is
+    when it launches, as with Popen."""
+    got = _run_forked(
+        f"""
+        first = launch(LaunchOptions(sim_speed=5.0))  # starts the server in this directory
+        first.stop()
+        os.chdir({str(tmp_path)!r})
+        ap = launch(LaunchOptions(sim_speed=5.0, truth_log="truth.csv"))
+        time.sleep(0.5)
+        ap.stop()
+        print(json.dumps(dict(kind=type(ap.process).__name__)))
+        """
+    )
+    assert got["kind"] == "Forked"
+    assert (tmp_path / "truth.csv").stat().st_size > 0

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from fake_autopilot import proc
 from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness.drone import Drone
 from sitl_harness.geo import GeoPoint, TrackFrame
@@ -85,16 +86,12 @@ async def test_vehicle_gone_mid_track_is_a_stage_failure_not_a_hang(tmp_path, si
     mine: list[int] = []
 
     def kill_the_fake() -> None:
-        for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
-            try:
-                with open(f"/proc/{pid}/cmdline", "rb") as f:
-                    cmd = f.read().split(b"\0")
-                with open(f"/proc/{pid}/stat") as f:
-                    ppid = int(f.read().split()[3])
-            except OSError:
-                continue
-            if ppid == os.getpid() and b"fake_autopilot" in cmd:
-                mine.append(pid)
+        # Ours: under this process (forked by its fork server), the one flying now.
+        mine.extend(
+            pid
+            for pid in proc.descendants(os.getpid())
+            if "-m fake_autopilot --connect" in proc.cmdline(pid)
+        )
         for pid in mine:
             os.kill(pid, signal.SIGKILL)
 
