@@ -300,6 +300,7 @@ class SoakRunner:
         t0 = time.monotonic()
         deadline = t0 + remaining if remaining is not None else None
         base = proc_status()
+        self._workers_seen: set[str] = set()  # the workers this session has had a result from
         self.pool.refresh()
         self._log_resources(0, base, workers=max(1, self.pool.workers()))
         # One feeder: submits the plan's runs to the cluster, queues their records for us.
@@ -327,7 +328,9 @@ class SoakRunner:
                 self.store.append(rec)
                 self._count(rec)
                 self.session_done += 1
-                self._log_resources(self.session_done, proc_status())
+                self._workers_seen.add(str(rec.get("worker_address") or rec.get("worker_pid")))
+                seen = len(self._workers_seen)
+                self._log_resources(self.session_done, proc_status(), workers_seen=seen)
                 self._progress(t0, total, deadline)
                 if self.session_done % 10 == 0:
                     self._save_elapsed(t0)

@@ -169,7 +169,7 @@ def build_report(
             **{k: _dist(v[sl]) for k, v in sorted_cols.items()},
         })  # fmt: skip
     by_kind = _by_kind(cells, cell_a, ok_a, dur_a, col_a)
-    resources = _resources(out, res_end)
+    resources = resource_summary(out, res_end)
     man = {}
     with contextlib.suppress(OSError, json.JSONDecodeError):
         man = json.loads((out / MANIFEST_NAME).read_text())
@@ -193,7 +193,7 @@ def build_report(
     }
 
 
-def _resources(out: Path, res_end: dict[str, int] | None) -> dict[str, Any]:
+def resource_summary(out: Path, res_end: dict[str, int] | None) -> dict[str, Any]:
     """The soak process's resources over its last session (``resources.jsonl``): RSS growth,
     threads, fds and sockets after warm-up, and ``ok`` if nothing grew."""
     resources: dict[str, Any] = {}
@@ -212,8 +212,14 @@ def _resources(out: Path, res_end: dict[str, int] | None) -> dict[str, Any]:
         if samples:
             first, last = samples[0], samples[-1]
             # Warmed up: after the first 10 % of the runs, and after every worker's first
-            # result (the client's connections to the cluster open as they are first used).
+            # result (the client's connections to the cluster open as they are first used; a
+            # worker may deliver its first after another's second or third).
             warm = max(1, last["runs"] // 10, int(first.get("workers", 1)))
+            every_worker = max((s.get("workers_seen", 0) for s in samples), default=0)
+            seen_all = next(
+                (s["runs"] for s in samples if s.get("workers_seen", 0) >= every_worker), 0
+            )
+            warm = max(warm, seen_all)
             after = [s for s in samples if s["runs"] >= warm]
             ref = after[0] if after else first
             resources = {
