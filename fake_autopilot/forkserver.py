@@ -30,6 +30,8 @@ import sys
 import threading
 from typing import Any
 
+from .proc import Signals
+
 SERVE = (
     "import sys; from fake_autopilot.forkserver import serve; serve(int(sys.argv[1]), sys.argv[2:])"
 )
@@ -144,7 +146,7 @@ def _retitle(argv: list[str]) -> None:
         setproctitle(" ".join(argv))
 
 
-class Forked:
+class Forked(Signals):
     """A program the server forked, with what ``subprocess.Popen`` offers for it: ``pid``
     (also its process group with ``new_session``), ``returncode`` once the server reaped it
     (negative: the signal that killed it; if the server died first, minus the death signal
@@ -171,12 +173,6 @@ class Forked:
         if self.pid > 0 and not self.done.is_set():
             with contextlib.suppress(ProcessLookupError):
                 os.kill(self.pid, sig)
-
-    def terminate(self) -> None:
-        self.send_signal(signal.SIGTERM)
-
-    def kill(self) -> None:
-        self.send_signal(signal.SIGKILL)
 
 
 class ForkServer:

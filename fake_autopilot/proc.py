@@ -194,3 +194,17 @@ def descendants(root: int) -> list[int]:
         frontier = {p for p, pp in parent.items() if pp in frontier and p not in found}
         found |= frontier
     return sorted(found)
+
+
+class Signals:
+    """``terminate`` and ``kill`` for a Popen-like handle of a forked child (``forkserver``,
+    ``standby``): through its own ``send_signal``, which knows whether it has exited."""
+
+    def send_signal(self, sig: int) -> None:
+        raise NotImplementedError
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)

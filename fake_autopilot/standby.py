@@ -14,17 +14,16 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
 import socket
 import sys
 import time
 
-from .proc import die_with_parent
+from .proc import Signals, die_with_parent
 
 _standby: Standby | None = None
 
 
-class ForkedProcess:
+class ForkedProcess(Signals):
     """What ``subprocess.Popen`` offers the launcher, for a child forked by this process."""
 
     def __init__(self, pid: int) -> None:
@@ -58,12 +57,6 @@ class ForkedProcess:
         if self.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(self.pid, sig)
-
-    def terminate(self) -> None:
-        self.send_signal(signal.SIGTERM)
-
-    def kill(self) -> None:
-        self.send_signal(signal.SIGKILL)
 
 
 class Standby:

@@ -98,10 +98,18 @@ def latest_sim_ms(gcs: Gcs) -> int:
     return gcs.recv(2.0, "ATTITUDE")[-1].time_boot_ms
 
 
+FLOOD_SPEED = 2.0
+"""Free-running at 2x, not 10x: what this test shows is that the receive work per loop
+iteration is bounded (an unbounded read loop stalls sim time entirely under a flood, at any
+speed). At 10x the share of the wall clock the bounded work leaves depends on the machine's
+speed and load (on this 2-core machine, slowed down by its host, the flood thread and the
+fake's parsing took it from 9.9x to 2.1x), which is a benchmark's question, not a test's."""
+
+
 def test_a_flood_does_not_starve_the_physics():
     """The peer itself floods junk and valid frames: sim time keeps running (the receive
     work per loop iteration is bounded) and the link keeps answering."""
-    with launch(LaunchOptions(sim_speed=SPEED, seed=13)) as ap:
+    with launch(LaunchOptions(sim_speed=FLOOD_SPEED, seed=13)) as ap:
         gcs = Gcs(ap.port)
         rng = random.Random(13)
         valid = b"".join(
