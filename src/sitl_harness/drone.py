@@ -329,6 +329,8 @@ class Drone:
             subscribe(self._inbox.subscriber(apply))
 
     async def close(self) -> None:
+        if isinstance(self.clock, LockstepClock):
+            self.clock.detach()  # before destroy(): a grant's re-send timer may be pending
         if self._inbox is not None:
             self._inbox.closed = True  # MAVSDK's callbacks may still fire until destroy()
         if self._mavsdk is not None:

@@ -81,6 +81,19 @@ class LockstepClock:
         await self._grant(0.0)
         self._synced = True
 
+    def detach(self) -> None:
+        """The link is going away (the drone closes): no more grants, no re-send timer left to
+        fire on a destroyed MAVSDK; a wait from now on fails at once (``ClockStalled``)."""
+        self._send = None
+        if self._failure is None:
+            self._failure = ClockStalled("the drone was closed")
+        for _, fut in list(self._sleepers.values()):
+            if not fut.done():
+                fut.set_exception(self._failure)
+        self._sleepers.clear()
+        if self._marker is not None and not self._marker[1].done():
+            self._marker[1].set_exception(self._failure)  # its grant's re-send timer stops
+
     def on_marker(self, k: int, t_ms: int) -> None:
         """The vehicle's step-done marker for grant ``k`` (from the MAVLink stream)."""
         self.heard()
@@ -275,7 +288,11 @@ class LockstepClock:
                     )
                 )
                 return
-            send(k, target_ms)
+            try:
+                send(k, target_ms)
+            except Exception as e:  # a timer callback must not raise: the grant fails
+                fut.set_exception(ClockStalled(f"cannot re-send the lockstep grant: {e}"))
+                return
             resend[0] = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
 
         send(k, target_ms)

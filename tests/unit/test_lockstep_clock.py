@@ -16,15 +16,20 @@ from sitl_harness.simclock import SimTimeout
 
 
 class Vehicle:
-    """Answers grant k for T ms with marker (k, T), and notes each grant."""
+    """Answers grant k for T ms with marker (k, T), and notes each grant; ``quiet``: notes
+    it and does not answer; ``broken``: the send raises (a destroyed MAVSDK plugin)."""
 
     def __init__(self, clock: LockstepClock) -> None:
         self.clock = clock
         self.grants: list[int] = []
+        self.quiet = self.broken = False
 
     def send(self, k: int, target_ms: int) -> None:
+        if self.broken:
+            raise RuntimeError("plugin destroyed")
         self.grants.append(target_ms)
-        asyncio.get_running_loop().call_soon(self.clock.on_marker, k, target_ms)
+        if not self.quiet:
+            asyncio.get_running_loop().call_soon(self.clock.on_marker, k, target_ms)
 
 
 async def _attached() -> tuple[LockstepClock, Vehicle]:
@@ -96,3 +101,40 @@ async def test_a_delegating_task_gives_time_away_and_holds_it_when_done():
     assert len(vehicle.grants) == n and clock.now() == reached, "a grant raced the tear-down"
     sampler_stop.set()
     s.cancel()
+
+
+async def test_detach_fails_the_grant_in_flight_and_no_resend_fires_after(monkeypatch):
+    """The drone closes while a grant waits for its marker (the vehicle went quiet): the
+    waiter learns it at once and the re-send timer does not fire into a destroyed MAVSDK."""
+    import sitl_harness.lockstep as lockstep
+    from sitl_harness.simclock import ClockStalled
+
+    monkeypatch.setattr(lockstep, "GRANT_RESEND_WALL_S", 0.01)
+    clock, vehicle = await _attached()
+    vehicle.quiet = True  # it stopped answering
+    sleeper = asyncio.ensure_future(clock.sleep_until(0.05))
+    await asyncio.sleep(0.03)
+    assert len(vehicle.grants) >= 2 and not sleeper.done()  # granted, and re-sent
+    clock.detach()
+    with pytest.raises(ClockStalled, match="closed"):
+        await sleeper
+    n = len(vehicle.grants)
+    await asyncio.sleep(0.05)
+    assert len(vehicle.grants) == n, "a grant was re-sent after detach"
+    with pytest.raises(ClockStalled):
+        await clock.sleep(0.1)  # and later waits fail at once
+
+
+async def test_a_resend_that_raises_fails_the_grant_not_the_loop(monkeypatch):
+    import sitl_harness.lockstep as lockstep
+    from sitl_harness.simclock import ClockStalled
+
+    monkeypatch.setattr(lockstep, "GRANT_RESEND_WALL_S", 0.01)
+    clock, vehicle = await _attached()
+    vehicle.quiet = True
+    sleeper = asyncio.ensure_future(clock.sleep_until(0.05))
+    while not vehicle.grants:  # the grant is out, its marker never comes
+        await asyncio.sleep(0)
+    vehicle.broken = True  # by the time the grant is re-sent
+    with pytest.raises(ClockStalled, match="cannot re-send the lockstep grant: plugin destroyed"):
+        await asyncio.wait_for(sleeper, 2.0)
