@@ -161,7 +161,9 @@ class FakeAutopilot:
         self._wake_w.setblocking(False)
         self._read_socks = [self.link.sock, self._wake_r] + ([self.gcs.sock] if self.gcs else [])
         self.params.on_change(self._param_changed)
-        self._stop = threading.Event()
+        # A plain flag, not a threading.Event: stop() runs in signal handlers, and Event.set
+        # takes a lock that a second signal arriving inside it would wait on forever.
+        self._stopping = False
         self._hb_now = False
         self._outbox: list[Any] = []
         self._transfer_outbox: list[Any] | None = None  # the outbox of the mission transfer's link
@@ -188,8 +190,9 @@ class FakeAutopilot:
         return self.link.local_port
 
     def stop(self) -> None:
-        """End the main loop (safe from a signal handler): it returns within one step."""
-        self._stop.set()
+        """End the main loop (safe from a signal handler, also one that interrupts another
+        stop(): it takes no lock): it returns within one step."""
+        self._stopping = True
         with contextlib.suppress(OSError):
             self._wake_w.send(b"\0")
 
@@ -206,7 +209,7 @@ class FakeAutopilot:
         self.ready.set()
         clock, sim, link = self.clock, self.sim, self.link
         try:
-            while not self._stop.is_set():
+            while not self._stopping:
                 wait = clock.wall_until_next_step()
                 if wait > 0:
                     select.select(self._read_socks, [], [], min(wait, 0.05))
@@ -235,7 +238,7 @@ class FakeAutopilot:
         self.ready.set()
         link = self.link
         try:
-            while not self._stop.is_set():
+            while not self._stopping:
                 if not link.pending:
                     select.select(self._read_socks, [], [], LOCKSTEP_IDLE_WALL_S)
                 for msg in link.receive(self.sim.t, bypass=is_grant):

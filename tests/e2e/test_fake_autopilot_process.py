@@ -196,3 +196,36 @@ async def test_a_full_disk_ends_the_logs_not_the_flight():
         finally:
             await d.close()
         assert "no more" in ap.stderr_text()
+
+
+NESTED_STOP = """
+import signal, sys, threading
+from fake_autopilot.autopilot import AutopilotConfig, FakeAutopilot
+
+ap = FakeAutopilot(AutopilotConfig(connect="udpin:127.0.0.1:0", lockstep=True))
+signal.signal(signal.SIGUSR1, lambda *_: ap.stop())  # as SIGTERM's handler does
+
+def tracer(frame, event, arg):
+    # A second signal arrives inside stop(): with a threading.Event, inside Event.set while
+    # it holds its lock (at notify_all), where the nested stop() waited for it forever; now
+    # at stop()'s first call into Python code (contextlib.suppress).
+    if event == "call" and frame.f_code.co_name in ("notify_all", "__init__"):
+        sys.settrace(None)
+        signal.raise_signal(signal.SIGUSR1)
+    return tracer
+
+sys.settrace(tracer)
+ap.stop()
+sys.settrace(None)
+ap.run()  # returns at once: stopped
+print("stopped")
+"""
+
+
+def test_a_signal_inside_stop_does_not_deadlock_the_fake():
+    """PDEATHSIG's SIGTERM and a second signal close together: a lockstep fake left by a killed
+    harness was found blocked for ever on the lock of its own stop flag."""
+    out = subprocess.run(
+        [sys.executable, "-c", NESTED_STOP], capture_output=True, text=True, timeout=20
+    )
+    assert out.returncode == 0 and out.stdout.strip() == "stopped", out.stderr[-2000:]
