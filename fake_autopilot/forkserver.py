@@ -28,9 +28,10 @@ import socket
 import subprocess
 import sys
 import threading
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
 
-from .proc import Signals
+from . import proc
 
 SERVE = (
     "import sys; from fake_autopilot.forkserver import serve; serve(int(sys.argv[1]), sys.argv[2:])"
@@ -44,8 +45,6 @@ def serve(fd: int, preload: list[str]) -> None:
     """The server's main loop (in its own process): see the module."""
     import importlib
     import selectors
-
-    from . import proc
 
     for name in preload:
         importlib.import_module(name)
@@ -76,7 +75,7 @@ def serve(fd: int, preload: list[str]) -> None:
             req = json.loads(msg)
             pid = os.fork()
             if pid == 0:
-                _child(req, fds, me, (sel, sock, wake_r, wake_w), proc)
+                _child(req, fds, me, (sel, sock, wake_r, wake_w))
             for f in fds:
                 os.close(f)
             ids[pid] = req["id"]
@@ -94,9 +93,8 @@ def serve(fd: int, preload: list[str]) -> None:
                 sock.send(json.dumps({"id": rid, "exit": code}).encode())
 
 
-def _child(req: dict[str, Any], fds: list[int], server: int, own: tuple, proc: Any) -> None:
+def _child(req: dict[str, Any], fds: list[int], server: int, own: tuple) -> NoReturn:
     """In the forked child: become the program of ``req`` and never return."""
-    code = 1
     try:
         if req.get("new_session"):
             os.setsid()
@@ -107,29 +105,45 @@ def _child(req: dict[str, Any], fds: list[int], server: int, own: tuple, proc: A
         for f in own:
             with contextlib.suppress(OSError):
                 f.close() if hasattr(f, "close") else os.close(f)
+    except BaseException:
+        os._exit(1)
+    sys.argv = ["-c", *req["args"]]
+
+    def run() -> None:
+        os.chdir(req["cwd"])  # the caller's, now, as a Popen child has (after the title:
+        os.environ.clear()  # setproctitle takes its room from the original environment)
+        os.environ.update(req["env"])
+        exec(compile(req["code"], "<string>", "exec"), {"__name__": "__main__"})
+
+    become(fds, req.get("title") or [sys.executable, "-c", req["code"], *req["args"]], run)
+
+
+def become(fds: Sequence[int], title: list[str], run: Callable[[], int | None]) -> NoReturn:
+    """In a forked child, be a program: ``fds`` as stdin, stdout and stderr (each closed after),
+    ``title`` as the command line ps shows, then ``run()``; exit with its status as
+    ``python`` would (a ``SystemExit``'s code, 1 and a traceback for an exception), never
+    returning (``os._exit``: nothing of the parent's is flushed or finalised twice)."""
+    code = 1
+    try:
         for std, f in enumerate(fds):
             os.dup2(f, std)
             os.close(f)
         sys.stdin = open(0, closefd=False)  # noqa: SIM115 - lives until _exit
         sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
         sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
-        sys.argv = ["-c", *req["args"]]
-        _retitle(req.get("title") or [sys.executable, "-c", req["code"], *req["args"]])
-        os.chdir(req["cwd"])  # the caller's, now, as a Popen child has (after the title:
-        os.environ.clear()  # setproctitle takes its room from the original environment)
-        os.environ.update(req["env"])
+        _retitle(title)
         try:
-            exec(compile(req["code"], "<string>", "exec"), {"__name__": "__main__"})
-            code = 0
+            got = run()
+            code = got if isinstance(got, int) else 0
         except SystemExit as e:
             code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
             if e.code is not None and not isinstance(e.code, int):
                 print(e.code, file=sys.stderr)
-        except BaseException:
-            import traceback
+    except BaseException:
+        import traceback
 
-            traceback.print_exc()
-            code = 1
+        traceback.print_exc()
+        code = 1
     finally:
         with contextlib.suppress(Exception):
             sys.stdout.flush()
@@ -146,7 +160,7 @@ def _retitle(argv: list[str]) -> None:
         setproctitle(" ".join(argv))
 
 
-class Forked(Signals):
+class Forked(proc.Signals):
     """A program the server forked, with what ``subprocess.Popen`` offers for it: ``pid``
     (also its process group with ``new_session``), ``returncode`` once the server reaped it
     (negative: the signal that killed it; if the server died first, minus the death signal
@@ -163,10 +177,11 @@ class Forked(Signals):
     def poll(self) -> int | None:
         return self.returncode
 
-    def wait(self, timeout: float | None = None) -> int | None:
+    def wait(self, timeout: float | None = None) -> int:
         """Wait (wall) until it has exited; ``subprocess.TimeoutExpired`` after ``timeout``."""
         if not self.done.wait(timeout):
             raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout or 0.0)
+        assert self.returncode is not None  # set before done, also when the server died
         return self.returncode
 
     def send_signal(self, sig: int) -> None:
@@ -235,15 +250,13 @@ class ForkServer:
     def _keep(self) -> None:
         """The server's thread: starts it (its death signal is tied to this thread, which lives
         as long as the process) and reads its answers until it exits."""
-        from .proc import die_with_parent
-
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         try:
             p = subprocess.Popen(
                 [sys.executable, "-c", SERVE, str(theirs.fileno()), *self.preload],
                 stdin=subprocess.DEVNULL,
                 pass_fds=[theirs.fileno()],
-                preexec_fn=die_with_parent,  # SIGTERM when this process exits
+                preexec_fn=proc.die_with_parent,  # SIGTERM when this process exits
             )
         except OSError:
             self._ready.set()

@@ -72,7 +72,7 @@ class LaunchedAutopilot:
     def alive(self) -> bool:
         return self.process.poll() is None
 
-    def stop(self, timeout: float = 5.0) -> int | None:
+    def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, then SIGKILL after ``timeout``; always reaps. Returns the exit code."""
         p = self.process
         if p.poll() is None:

@@ -18,6 +18,7 @@ import socket
 import sys
 import time
 
+from . import forkserver
 from .proc import Signals, die_with_parent
 
 _standby: Standby | None = None
@@ -100,37 +101,22 @@ def take() -> Standby | None:
 
 
 def _serve(channel: socket.socket, parent: int) -> None:
-    code = 1
     try:
         die_with_parent(parent_pid=parent)  # SIGTERM when our parent exits, as a launched fake
         msg, fds, _, _ = socket.recv_fds(channel, 1 << 16, 2)
         channel.close()
-        if not msg or len(fds) != 2:
-            os._exit(0)  # not wanted
-        args = json.loads(msg)
-        devnull = os.open(os.devnull, os.O_RDONLY)
-        for src, dst in ((devnull, 0), (fds[0], 1), (fds[1], 2)):
-            os.dup2(src, dst)
-            os.close(src)
-        sys.stdin = open(0, closefd=False)  # noqa: SIM115 - lives until _exit
-        sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
-        sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
-        sys.argv = ["fake-autopilot", *args]
-        with contextlib.suppress(ImportError):  # ps shows what an exec'd fake shows
-            from setproctitle import setproctitle
+    except BaseException:
+        os._exit(1)
+    if not msg or len(fds) != 2:
+        os._exit(0)  # not wanted
+    args = json.loads(msg)
+    sys.argv = ["fake-autopilot", *args]
 
-            setproctitle(" ".join([sys.executable, "-m", "fake_autopilot", *args]))
+    def run() -> int:
         from .__main__ import main
 
-        code = main(args)
-    except SystemExit as e:
-        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    except BaseException:
-        import traceback
+        return main(args)
 
-        traceback.print_exc()
-    finally:
-        with contextlib.suppress(Exception):
-            sys.stdout.flush()
-            sys.stderr.flush()
-        os._exit(code & 0xFF)
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    title = [sys.executable, "-m", "fake_autopilot", *args]  # what ps shows for an exec'd fake
+    forkserver.become((devnull, fds[0], fds[1]), title, run)
