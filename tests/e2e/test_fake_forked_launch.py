@@ -13,25 +13,41 @@ import sys
 import textwrap
 import time
 
+import pytest
+
 from fake_autopilot import proc
 
-PRELUDE = """
+FORKED = """
     import json, os, sys, time
-    from fake_autopilot import standby
     from fake_autopilot.launcher import LaunchError, LaunchOptions, launch
+"""
+STANDBY = (
+    FORKED
+    + """
+    from fake_autopilot import standby
     assert standby.prepare()
 """
+)
 
 
-def _run(code: str, timeout: float = 60) -> dict:
+def _run(code: str, prelude: str = STANDBY, timeout: float = 60) -> dict:
+    """``code`` in a fresh Python process after ``prelude``; the JSON of its last line."""
     out = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(PRELUDE) + textwrap.dedent(code)],
+        [sys.executable, "-c", textwrap.dedent(prelude) + textwrap.dedent(code)],
         capture_output=True,
         text=True,
         timeout=timeout,
     )
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _gone(pid: int, within_s: float = 10.0) -> bool:
+    """``pid`` has exited within ``within_s`` wall seconds (it dies of a death signal)."""
+    end = time.monotonic() + within_s
+    while proc.alive(pid) and time.monotonic() < end:
+        time.sleep(0.05)
+    return not proc.alive(pid)
 
 
 def test_the_launcher_takes_the_standby_and_it_flies_as_a_fake():
@@ -59,14 +75,16 @@ def test_the_launcher_takes_the_standby_and_it_flies_as_a_fake():
     assert "-m fake_autopilot --connect udpin:127.0.0.1:0" in got["cmdline"]  # as ps shows it
 
 
-def test_a_standby_fake_reports_a_bad_command_line_as_an_exec_one_does():
+@pytest.mark.parametrize("prelude", [STANDBY, FORKED], ids=["standby", "fork-server"])
+def test_a_forked_fake_reports_a_bad_command_line_as_an_exec_one_does(prelude):
     got = _run(
         """
         try:
             launch(LaunchOptions(home=(95.0, 0.0, 0.0)))
         except LaunchError as e:
             print(json.dumps(dict(error=str(e))))
-        """
+        """,
+        prelude=prelude,
     )
     assert "95" in got["error"] and "lat" in got["error"].lower()
 
@@ -79,43 +97,20 @@ def test_a_standby_fake_dies_with_the_process_that_forked_it():
         os._exit(0)  # no stop(): killed by the kernel's death signal, as an exec'd fake is
         """
     )
-    end = time.monotonic() + 10
-    while proc.alive(got["fake"]) and time.monotonic() < end:
-        time.sleep(0.05)
-    assert not proc.alive(got["fake"])
+    assert _gone(got["fake"])
 
 
 def test_an_unused_standby_exits_with_its_parent():
     got = _run(
         """
-        print(json.dumps(dict(standby=standby._standby.pid)))
+        print(json.dumps(dict(standby=standby.take().pid)))  # taken, never started
         """
     )
-    end = time.monotonic() + 10
-    while proc.alive(got["standby"]) and time.monotonic() < end:
-        time.sleep(0.05)
-    assert not proc.alive(got["standby"])
-
-
-FORKED = """
-    import json, os, sys, time
-    from fake_autopilot.launcher import LaunchError, LaunchOptions, launch
-"""
-
-
-def _run_forked(code: str, timeout: float = 60) -> dict:
-    out = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(FORKED) + textwrap.dedent(code)],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-    assert out.returncode == 0, out.stderr
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    assert _gone(got["standby"])
 
 
 def test_launches_from_one_process_are_forked_by_its_fork_server():
-    got = _run_forked(
+    got = _run(
         """
         from pymavlink import mavutil
         aps = [launch(LaunchOptions(sim_speed=5.0)) for _ in range(3)]
@@ -130,24 +125,13 @@ def test_launches_from_one_process_are_forked_by_its_fork_server():
         codes = [a.stop() for a in aps]
         print(json.dumps(dict(kinds=kinds, parents=parents, pgids=pgids, me=os.getpgid(0),
                               heartbeat=hb is not None, codes=codes, cmdline=cmdline)))
-        """
+        """,
+        prelude=FORKED,
     )
     assert got["kinds"] == ["Forked"] and len(set(got["parents"])) == 1  # one server
     assert got["pgids"] == [got["me"]] * 3  # in the launcher's group, as an exec'd fake is
     assert got["heartbeat"] and got["codes"] == [0, 0, 0]
     assert "-m fake_autopilot --connect udpin:127.0.0.1:0" in got["cmdline"]  # as ps shows it
-
-
-def test_a_fork_servers_fake_reports_a_bad_command_line_as_an_exec_one_does():
-    got = _run_forked(
-        """
-        try:
-            launch(LaunchOptions(home=(95.0, 0.0, 0.0)))
-        except LaunchError as e:
-            print(json.dumps(dict(error=str(e))))
-        """
-    )
-    assert "95" in got["error"] and "lat" in got["error"].lower()
 
 
 def test_a_fork_servers_fake_dies_with_the_process_that_launched_it():
@@ -166,16 +150,13 @@ def test_a_fork_servers_fake_dies_with_the_process_that_launched_it():
     finally:
         p.kill()  # SIGKILL: no stop(); the server dies of its death signal, then the fake
         p.wait()
-    end = time.monotonic() + 10
-    while proc.alive(fake) and time.monotonic() < end:
-        time.sleep(0.05)
-    assert not proc.alive(fake)
+    assert _gone(fake)
 
 
 def test_a_fork_servers_fake_runs_in_the_callers_directory_of_the_moment(tmp_path):
     """The server was started elsewhere: a relative log path still lands where the caller is
     when it launches, as with Popen."""
-    got = _run_forked(
+    got = _run(
         f"""
         first = launch(LaunchOptions(sim_speed=5.0))  # starts the server in this directory
         first.stop()
@@ -184,7 +165,8 @@ def test_a_fork_servers_fake_runs_in_the_callers_directory_of_the_moment(tmp_pat
         time.sleep(0.5)
         ap.stop()
         print(json.dumps(dict(kind=type(ap.process).__name__)))
-        """
+        """,
+        prelude=FORKED,
     )
     assert got["kind"] == "Forked"
     assert (tmp_path / "truth.csv").stat().st_size > 0

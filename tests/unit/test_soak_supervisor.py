@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 import textwrap
 import threading
@@ -216,7 +217,7 @@ def test_a_dead_fork_server_is_a_crash_not_a_hang_and_is_started_again():
     sup = Supervisor(fork=True)
     server = forkserver.shared(PRELOAD)
     sup.run(_py("pass"), b"", 30)
-    first = server._proc
+    first = server.pid
     assert first is not None
     result: list = []
     t = threading.Thread(
@@ -224,10 +225,10 @@ def test_a_dead_fork_server_is_a_crash_not_a_hang_and_is_started_again():
     )
     t.start()
     time.sleep(1.0)
-    first.kill()
+    os.kill(first, signal.SIGKILL)
     t.join(10)
     fin = result[0]
     assert not fin.hung and fin.returncode == -9 and fin.wall_s < 10  # its death signal
     assert _gone(fin.pid)  # the worker died with its server
     assert sup.run(_py("import sys; sys.exit(4)"), b"", 30).returncode == 4
-    assert server._proc is not first
+    assert server.pid not in (None, first)  # a new server
