@@ -5,6 +5,7 @@ lockstep it neither advances nor holds time (a flight's truth is the same byte f
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import socket
 import subprocess
@@ -131,7 +132,10 @@ async def test_gcs_link_sees_the_flight_and_is_answered_alone(tmp_path):
     assert ack.result == mav.MAV_RESULT_ACCEPTED
     assert (ack.target_system, ack.target_component) == (GCS_SYSID, 190)
     assert {a.command for a in gcs.of("COMMAND_ACK")} == {511}, "API answers stay on the API"
-    assert api_acks and all('"command":511' not in a.fields_json for a in api_acks)
+    # MAVSDK sends a 511 of its own (EXTENDED_SYS_STATE at 1 Hz, on Action enable), so the API
+    # link may carry a 511 ACK: none of its ACKs may be addressed to the GCS.
+    api_ack_fields = [json.loads(a.fields_json) for a in api_acks]
+    assert api_ack_fields and all(f["target_system"] != GCS_SYSID for f in api_ack_fields)
     assert len(gcs.of("HIGHRES_IMU")) >= 45 and not api_imu
 
 
