@@ -18,7 +18,7 @@ polarization sag (``R_pol``, ``tau``).  The current is solved exactly from
 from __future__ import annotations
 
 import math
-from itertools import pairwise
+from bisect import bisect_left
 
 from fake_autopilot.vehicle import AIR_DENSITY_KG_M3, QuadParams
 
@@ -40,6 +40,7 @@ _OCV_TABLE: tuple[tuple[float, float], ...] = (
     (0.90, 4.08),
     (1.00, 4.20),
 )
+_OCV_SOC = tuple(soc for soc, _ in _OCV_TABLE)
 
 
 def cell_ocv(soc: float) -> float:
@@ -49,10 +50,9 @@ def cell_ocv(soc: float) -> float:
         return table[0][1]
     if soc >= table[-1][0]:
         return table[-1][1]
-    for (s0, v0), (s1, v1) in pairwise(table):
-        if soc <= s1:
-            return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
-    return table[-1][1]  # pragma: no cover
+    i = bisect_left(_OCV_SOC, soc)  # the first breakpoint at or above soc (i >= 1)
+    (s0, v0), (s1, v1) = table[i - 1], table[i]
+    return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
 
 
 class Battery:

@@ -111,9 +111,9 @@ class Carrot:
         vz_lim = v_dn if dd > 0 else v_up
         wd = math.copysign(min(vz_lim, math.sqrt(2.0 * acc * 0.8 * abs(dd))), dd)
         dv = acc * dt
-        for attr, want in (("vn", wn), ("ve", we), ("vd", wd)):
-            v = getattr(self, attr)
-            setattr(self, attr, v + max(-dv, min(dv, want - v)))
+        self.vn += max(-dv, min(dv, wn - self.vn))
+        self.ve += max(-dv, min(dv, we - self.ve))
+        self.vd += max(-dv, min(dv, wd - self.vd))
         self.n += self.vn * dt
         self.e += self.ve * dt
         self.d += self.vd * dt

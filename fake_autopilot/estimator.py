@@ -88,6 +88,12 @@ class Estimator:
     _eph_at_loss: float = 0.5
     _state: str = "init"  # init, fusing, lost, invalid
     _reject_reason: str = ""
+    _dt: float = math.nan  # the dt of the constants below (_step_constants)
+    _sqrt_dt: float = 0.0
+    _baro_a: float = 0.0
+    _baro_k: float = 0.0
+    _att_a: float = 0.0
+    _att_k: float = 0.0
 
     def reset_to(self, n: float, e: float, d: float) -> None:
         self.pn, self.pe, self.pd = n, e, d
@@ -135,15 +141,18 @@ class Estimator:
     # -- propagation ---------------------------------------------------------------------------
     def predict(self, t: float, dt: float, acc_ned: tuple[float, float, float], truth_d: float):
         """Integrate one step of measured acceleration; fuse the barometer."""
-        c, rng = self.config, self.rng
-        sq = math.sqrt(dt)
+        c, gauss = self.config, self.rng.gauss
+        if dt != self._dt:
+            self._step_constants(dt)
+        sq = self._sqrt_dt
         b = self._bias
-        for i in range(3):
-            b[i] += c.acc_bias_rw * sq * rng.gauss(0.0, 1.0)
+        b[0] += c.acc_bias_rw * sq * gauss(0.0, 1.0)
+        b[1] += c.acc_bias_rw * sq * gauss(0.0, 1.0)
+        b[2] += c.acc_bias_rw * sq * gauss(0.0, 1.0)
         be = self._bias_est
-        an = acc_ned[0] + b[0] - be[0] + c.acc_noise * rng.gauss(0.0, 1.0)
-        ae = acc_ned[1] + b[1] - be[1] + c.acc_noise * rng.gauss(0.0, 1.0)
-        ad = acc_ned[2] + b[2] + c.acc_noise * rng.gauss(0.0, 1.0)
+        an = acc_ned[0] + b[0] - be[0] + c.acc_noise * gauss(0.0, 1.0)
+        ae = acc_ned[1] + b[1] - be[1] + c.acc_noise * gauss(0.0, 1.0)
+        ad = acc_ned[2] + b[2] + c.acc_noise * gauss(0.0, 1.0)
         self.pn += self.vn * dt + 0.5 * an * dt * dt
         self.pe += self.ve * dt + 0.5 * ae * dt * dt
         self.pd += self.vd * dt + 0.5 * ad * dt * dt
@@ -151,8 +160,7 @@ class Estimator:
         self.ve += ae * dt
         self.vd += ad * dt
         # Barometer: slow Gauss-Markov error (tau 20 s) on the true height.
-        a = math.exp(-dt / 20.0)
-        self._baro_err = a * self._baro_err + math.sqrt(1 - a * a) * c.baro_noise_m * rng.gauss(
+        self._baro_err = self._baro_a * self._baro_err + self._baro_k * c.baro_noise_m * gauss(
             0.0, 1.0
         )
         innov = truth_d + self._baro_err - self.pd
@@ -274,9 +282,22 @@ class Estimator:
 
     def attitude_error(self, dt: float) -> tuple[float, float, float]:
         """Small correlated roll/pitch/yaw estimate errors (rad), Gauss-Markov, tau 5 s."""
-        a = math.exp(-dt / 5.0)
-        k = math.sqrt(1 - a * a) * self.config.att_noise_rad
-        e = self._att_err
-        for i in range(3):
-            e[i] = a * e[i] + k * self.rng.gauss(0.0, 1.0)
+        if dt != self._dt:
+            self._step_constants(dt)
+        a = self._att_a
+        k = self._att_k * self.config.att_noise_rad
+        e, gauss = self._att_err, self.rng.gauss
+        e[0] = a * e[0] + k * gauss(0.0, 1.0)
+        e[1] = a * e[1] + k * gauss(0.0, 1.0)
+        e[2] = a * e[2] + k * gauss(0.0, 1.0)
         return e[0], e[1], e[2]
+
+    def _step_constants(self, dt: float) -> None:
+        """What ``predict`` and ``attitude_error`` compute from ``dt`` alone (the same every
+        step): sqrt(dt) and the Gauss-Markov factors of the baro (tau 20 s) and attitude (5 s)
+        errors."""
+        self._dt, self._sqrt_dt = dt, math.sqrt(dt)
+        a = math.exp(-dt / 20.0)
+        self._baro_a, self._baro_k = a, math.sqrt(1 - a * a)
+        a = math.exp(-dt / 5.0)
+        self._att_a, self._att_k = a, math.sqrt(1 - a * a)
