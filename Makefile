@@ -3,6 +3,8 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 SPEED ?= max
+# pytest-xdist workers for make test: one per core (JOBS=0 runs the suite in this process)
+JOBS ?= auto
 
 .PHONY: paper test lint bench clean
 
@@ -26,7 +28,7 @@ test: $(BIN)/sitl-harness
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(JOBS) --dist worksteal
 
 bench: $(BIN)/sitl-harness
 	$(BIN)/python bench/bench_physics.py

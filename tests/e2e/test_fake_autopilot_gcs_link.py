@@ -111,17 +111,30 @@ async def test_gcs_link_sees_the_flight_and_is_answered_alone(tmp_path):
         await drone.wait_until_ready()
         await drone.arm()
         await drone.takeoff(3.0)
-        # The GCS saw the flight: armed in Takeoff, and the climb.
+        # The GCS saw the flight: armed in Takeoff, and the climb. (Its thread may still be
+        # reading what the vehicle sent before MAVSDK saw the takeoff end: wait, in wall time.)
+        await gcs.wait_for(
+            "armed Takeoff heartbeat",
+            lambda: any(
+                b.custom_mode == TAKEOFF_MODE and b.base_mode & 128 for b in gcs.of("HEARTBEAT")
+            ),
+        )
+        await gcs.wait_for(
+            "climb above 2.7 m",
+            lambda: max((p.relative_alt for p in gcs.of("GLOBAL_POSITION_INT")), default=0) > 2_700,
+        )
+        await gcs.wait_for(
+            "'Takeoff complete'",
+            lambda: any("Takeoff complete" in s.text for s in gcs.of("STATUSTEXT")),
+        )
         beats = gcs.of("HEARTBEAT")
         assert all(b.get_srcSystem() == 1 and b.get_srcComponent() == 1 for b in beats)
-        assert any(b.custom_mode == TAKEOFF_MODE and b.base_mode & 128 for b in beats)
-        assert max(p.relative_alt for p in gcs.of("GLOBAL_POSITION_INT")) > 2_700
-        assert any("Takeoff complete" in s.text for s in gcs.of("STATUSTEXT"))
         # A command from the GCS: HIGHRES_IMU at 50 Hz. ACKed to the GCS, on its link only, and
         # the stream it asks for is the GCS link's (PX4 keeps a schedule per link).
         gcs.command(511, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 20_000)
         await gcs.wait_for("ACK", lambda: [a for a in gcs.of("COMMAND_ACK") if a.command == 511])
-        await drone.clock.sleep(1.0)
+        await drone.clock.sleep(1.0)  # 50 messages for the GCS; the API's rate is unchanged
+        await gcs.wait_for("45 HIGHRES_IMU", lambda: len(gcs.of("HIGHRES_IMU")) >= 45)
         for t in tasks:
             t.cancel()
     finally:
