@@ -1,0 +1,54 @@
+"""What one lockstep grant costs the harness: a vehicle on the ground granted ``--sim-seconds``
+with the grant forced to each size; harness CPU per sim second against grants per sim second.
+
+    .venv/bin/python bench/bench_grant_cost.py [--sim-seconds 120] [--grants 0.05 0.2 1.0]
+
+The runner's 20 Hz consumers (sampler, law, wait polls) set the real grant at 0.05 s; the
+slope between sizes is the cost of a grant round trip (MAVSDK's send, the marker's way back).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import time
+
+from fake_autopilot.launcher import LaunchOptions, launch
+from sitl_harness import lockstep
+from sitl_harness.drone import Drone
+
+
+async def run(sim_s: float, grant_s: float) -> tuple[float, float]:
+    """(achieved speed, harness CPU ms per sim second) with grants of ``grant_s``."""
+    lockstep.MAX_GRANT_S = lockstep.IDLE_GRANT_S = grant_s
+    ap = launch(LaunchOptions(lockstep=True, seed=1))
+    d = Drone(math.inf, lockstep=True)
+    try:
+        await d.connect(ap.mavsdk_url)
+        await d.wait_until_ready()
+        c0, w0 = time.process_time(), time.monotonic()
+        await d.clock.sleep(sim_s)
+        cpu, wall = time.process_time() - c0, time.monotonic() - w0
+    finally:
+        await d.close()
+        ap.stop()
+    return sim_s / wall, cpu / sim_s * 1000.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sim-seconds", type=float, default=120.0)
+    ap.add_argument("--grants", type=float, nargs="+", default=[0.05, 0.2, 1.0])
+    args = ap.parse_args()
+    rows = [(g, *asyncio.run(run(args.sim_seconds, g))) for g in args.grants]
+    print(f"{'grant s':>8} {'grants/sim s':>13} {'speed':>7} {'harness ms/sim s':>17}")
+    for g, speed, ms in rows:
+        print(f"{g:8.2f} {1 / g:13.1f} {speed:6.0f}x {ms:17.2f}")
+    (g0, _, m0), (g1, _, m1) = rows[0], rows[-1]
+    if g0 != g1:
+        print(f"harness CPU per grant: {(m0 - m1) / (1 / g0 - 1 / g1):.3f} ms")
+
+
+if __name__ == "__main__":
+    main()
