@@ -1,5 +1,6 @@
-"""What one lockstep grant costs the harness: a vehicle on the ground granted ``--sim-seconds``
-with the grant forced to each size; harness CPU per sim second against grants per sim second.
+"""What one lockstep grant costs: a vehicle on the ground granted ``--sim-seconds`` with the
+grant forced to each size; CPU per sim second of the harness and of the fake against grants per
+sim second.
 
     .venv/bin/python bench/bench_grant_cost.py [--sim-seconds 120] [--grants 0.05 0.2 1.0]
 
@@ -12,28 +13,36 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import time
+from pathlib import Path
 
 from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness import lockstep
 from sitl_harness.drone import Drone
 
 
-async def run(sim_s: float, grant_s: float) -> tuple[float, float]:
-    """(achieved speed, harness CPU ms per sim second) with grants of ``grant_s``."""
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a process (``/proc/PID/stat``), s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def run(sim_s: float, grant_s: float) -> tuple[float, float, float]:
+    """(achieved speed, harness and fake CPU ms per sim second) with grants of ``grant_s``."""
     lockstep.MAX_GRANT_S = lockstep.IDLE_GRANT_S = grant_s
     ap = launch(LaunchOptions(lockstep=True, seed=1))
     d = Drone(math.inf, lockstep=True)
     try:
         await d.connect(ap.mavsdk_url)
         await d.wait_until_ready()
-        c0, w0 = time.process_time(), time.monotonic()
+        c0, f0, w0 = time.process_time(), _cpu_s(ap.pid), time.monotonic()
         await d.clock.sleep(sim_s)
-        cpu, wall = time.process_time() - c0, time.monotonic() - w0
+        cpu, fake, wall = time.process_time() - c0, _cpu_s(ap.pid) - f0, time.monotonic() - w0
     finally:
         await d.close()
         ap.stop()
-    return sim_s / wall, cpu / sim_s * 1000.0
+    return sim_s / wall, cpu / sim_s * 1000.0, fake / sim_s * 1000.0
 
 
 def main() -> None:
@@ -42,12 +51,13 @@ def main() -> None:
     ap.add_argument("--grants", type=float, nargs="+", default=[0.05, 0.2, 1.0])
     args = ap.parse_args()
     rows = [(g, *asyncio.run(run(args.sim_seconds, g))) for g in args.grants]
-    print(f"{'grant s':>8} {'grants/sim s':>13} {'speed':>7} {'harness ms/sim s':>17}")
-    for g, speed, ms in rows:
-        print(f"{g:8.2f} {1 / g:13.1f} {speed:6.0f}x {ms:17.2f}")
-    (g0, _, m0), (g1, _, m1) = rows[0], rows[-1]
+    print(f"{'grant s':>8} {'grants/sim s':>13} {'speed':>7} {'harness ms/sim s':>17} {'fake':>6}")
+    for g, speed, ms, fake in rows:
+        print(f"{g:8.2f} {1 / g:13.1f} {speed:6.0f}x {ms:17.2f} {fake:6.2f}")
+    (g0, _, h0, f0), (g1, _, h1, f1) = rows[0], rows[-1]
     if g0 != g1:
-        print(f"harness CPU per grant: {(m0 - m1) / (1 / g0 - 1 / g1):.3f} ms")
+        per = 1 / g0 - 1 / g1
+        print(f"CPU per grant: harness {(h0 - h1) / per:.3f} ms, fake {(f0 - f1) / per:.3f} ms")
 
 
 if __name__ == "__main__":

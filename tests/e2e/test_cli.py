@@ -251,7 +251,7 @@ def test_geojson_is_valid_and_ends_at_a2(flown):
 def test_scenario_run_all_prints_table_i_and_report_reads_the_runs(tmp_path: Path):
     names = list(find_scenarios())
     assert {f"flight_test_{i}" for i in range(1, 6)} <= set(names)
-    proc = run_cli("scenario", "run", "--all", "--sim-speed", "10", "--out", "runs/paper",
+    proc = run_cli("scenario", "run", "--all", "--out", "runs/paper",
                    cwd=tmp_path, timeout=300)  # fmt: skip
     summaries = {n: json.loads((tmp_path / "runs/paper" / n / "summary.json").read_text())
                  for n in names}  # fmt: skip
@@ -304,7 +304,7 @@ def test_fly_south_of_the_equator(tmp_path: Path):
     used to pass ``--home -33.86,...`` as two words: 'expected one argument' at connect)."""
     a1, a2 = (-33.86, 151.21), (-33.86015, 151.21)
     proc = run_cli("fly", "--from", f"{a1[0]},{a1[1]}", "--to", f"{a2[0]},{a2[1]}",
-                   "--sim-speed", "10", "--seed", "2", "--out", "south", "--json",
+                   "--seed", "2", "--out", "south", "--json",
                    cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
@@ -327,7 +327,7 @@ def test_fly_1_km_from_the_north_pole(tmp_path: Path):
     BAD_INPUTS): a 19 m line 1.1 km from the pole, where 1 deg of longitude is 19 m."""
     a1, a2 = (89.99, 0.0), (89.99, 1.0)
     proc = run_cli("fly", "--from", f"{a1[0]},{a1[1]}", "--to", f"{a2[0]},{a2[1]}",
-                   "--sim-speed", "10", "--out", "polar", "--json", "--no-plots",
+                   "--out", "polar", "--json", "--no-plots",
                    cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
@@ -354,7 +354,7 @@ def test_scenario_file_across_the_antimeridian_flies_and_scores_right(tmp_path: 
     text = re.sub(r"(?m)^a2 = .*$", f"a2 = [{a2[0]}, {a2[1]}]", text)
     text = text.replace('name = "flight_test_2"', 'name = "fiji"')
     (tmp_path / "fiji.toml").write_text(text)
-    proc = run_cli("scenario", "run", "fiji.toml", "--sim-speed", "10", "--out", "runs",
+    proc = run_cli("scenario", "run", "fiji.toml", "--out", "runs",
                    "--json", "--no-plots", cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)["runs"][0]
@@ -532,7 +532,7 @@ def test_a_failed_mission_exits_1_naming_stage_and_reason(tmp_path: Path):
     good = (Path(__file__).resolve().parents[2] / "scenarios" / "flight_test_3.toml").read_text()
     assert "track_s = 0.0" in good
     (tmp_path / "short.toml").write_text(good.replace("track_s = 0.0", "track_s = 1.0"))
-    proc = run_cli("scenario", "run", "short.toml", "--sim-speed", "10", "--out", "runs",
+    proc = run_cli("scenario", "run", "short.toml", "--out", "runs",
                    "--quiet", "--no-plots", cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 1 and proc.stdout == ""
     assert proc.stderr.splitlines() == [
