@@ -175,6 +175,15 @@ class Commander:
     def _log(self, text: str) -> None:
         self.events.append((self.t, text))
 
+    def failsafe_to(self, mode: Mode, restart: bool = False) -> None:
+        """A failsafe's switch to ``mode`` (the geofence's GF_ACTION): none of ``set_mode``'s
+        checks. ``restart``: in ``mode`` already, enter it again (Hold brakes and holds where
+        the vehicle is, also out of a Hold flying to a target)."""
+        if restart and mode == self.mode:
+            self._enter(mode)
+        else:
+            self._set_mode(mode)
+
     def _set_mode(self, mode: Mode) -> None:
         if mode != self.mode:
             self._log(f"mode {modes.name(self.mode)} -> {modes.name(mode)}")

@@ -161,13 +161,10 @@ class Geofence:
         severity = WARNING if action == WARN else CRITICAL
         c.status(severity, f"Geofence breached ({why}){words.get(action, '')}")
         if action == HOLD:  # brake and hold here (also out of a Hold flying to a target)
-            if c.mode == modes.HOLD:
-                c._enter(modes.HOLD)
-            else:
-                c._set_mode(modes.HOLD)
+            c.failsafe_to(modes.HOLD, restart=True)
         elif action == RTL:
-            c._set_mode(modes.RTL)
+            c.failsafe_to(modes.RTL)
         elif action == LAND:
-            c._set_mode(modes.LAND)
+            c.failsafe_to(modes.LAND)
         elif action == TERMINATE:
             c.disarm(True, "flight termination (geofence)")
