@@ -21,22 +21,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from fake_autopilot import forkserver, launcher, simspeed
+from fake_autopilot import forkserver, launcher, proc, simspeed
 from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.scenario import find_scenarios, load_scenario
-
-
-def _proc_cpu(pid: int | None, own: bool) -> float:
-    """CPU seconds of ``pid`` itself (``own``) or of the children it has reaped."""
-    if pid is None:
-        return 0.0
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    i = 11 if own else 13  # utime, stime / cutime, cstime
-    return (int(f[i]) + int(f[i + 1])) / os.sysconf("SC_CLK_TCK")
 
 
 def _children_cpu() -> float:
@@ -44,7 +32,7 @@ def _children_cpu() -> float:
     server (its children, reaped by it before it reports their exit)."""
     t = os.times()
     server = forkserver.shared(launcher.FAKE_PRELOAD).pid
-    return t.children_user + t.children_system + _proc_cpu(server, own=False)
+    return t.children_user + t.children_system + proc.cpu_seconds(server, reaped_children=True)
 
 
 def fake_startup_cpu() -> float:
@@ -93,7 +81,7 @@ async def run(free_speed: float, rounds: int) -> None:
     print(f"fake autopilot start-up and stop alone: {fake_startup_cpu():.2f} s CPU")
     server = forkserver.shared(launcher.FAKE_PRELOAD).pid
     print(f"its fork server (started by the first launch, once a process): "
-          f"{_proc_cpu(server, own=True):.2f} s CPU")  # fmt: skip
+          f"{proc.cpu_seconds(server):.2f} s CPU")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(rounds):
             locked = [await flight(n, Path(tmp) / f"l{k}", True, simspeed.MAX) for n in names]

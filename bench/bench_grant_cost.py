@@ -13,19 +13,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
-import os
 import time
-from pathlib import Path
 
+from fake_autopilot import proc
 from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness import lockstep
 from sitl_harness.drone import Drone
-
-
-def _cpu_s(pid: int) -> float:
-    """utime + stime of a process (``/proc/PID/stat``), s."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 async def run(sim_s: float, grant_s: float) -> tuple[float, float, float]:
@@ -36,9 +29,10 @@ async def run(sim_s: float, grant_s: float) -> tuple[float, float, float]:
     try:
         await d.connect(ap.mavsdk_url)
         await d.wait_until_ready()
-        c0, f0, w0 = time.process_time(), _cpu_s(ap.pid), time.monotonic()
+        c0, f0, w0 = time.process_time(), proc.cpu_seconds(ap.pid), time.monotonic()
         await d.clock.sleep(sim_s)
-        cpu, fake, wall = time.process_time() - c0, _cpu_s(ap.pid) - f0, time.monotonic() - w0
+        cpu, fake = time.process_time() - c0, proc.cpu_seconds(ap.pid) - f0
+        wall = time.monotonic() - w0
     finally:
         await d.close()
         ap.stop()

@@ -176,6 +176,16 @@ def alive(pid: int) -> bool:
     return bool(f and f[0] != "Z")
 
 
+def cpu_seconds(pid: int | None, reaped_children: bool = False) -> float:
+    """CPU seconds (user + system) of ``pid`` itself, or of the children it has reaped; 0 if
+    it is gone (or None)."""
+    f = _stat_fields(pid) if pid is not None else None
+    if not f:
+        return 0.0
+    i = 13 if reaped_children else 11  # cutime, cstime / utime, stime
+    return (int(f[i]) + int(f[i + 1])) / os.sysconf("SC_CLK_TCK")
+
+
 def cmdline(pid: int | str) -> str:
     """The command line of ``pid`` (arguments joined by spaces; "" if it is gone)."""
     return _cmdline(pid)
