@@ -95,7 +95,7 @@ async def test_battery_drains_and_status_text_streams(card, drone: Drone):
 async def test_speed_factor_as_mavsdk_measures_it(drone: Drone, sitl_config):
     """MAVSDK's own estimate (ATTITUDE stamps against its wall clock) sees the pace the
     harness grants: a lockstep flight capped at 5x real time runs at 5x. (The cap is well below
-    what lockstep reaches here, ~17x with nothing else running, so that a loaded machine still
+    what lockstep reaches here, 17-31x with nothing else running, so that a loaded machine still
     holds it: at a 20x cap a loaded CI machine gave 12.4x, the machine's pace, not the cap.)"""
     if sitl_config.connect:
         pytest.skip("the pace of an external vehicle is its own")
