@@ -1,6 +1,7 @@
 """The soak process's leak check (``campaign_report.resource_summary``) on synthetic samples:
 warm-up ends after 10 % of the runs and after every worker's first result, however late that
-comes; what grows after warm-up is a leak."""
+comes; a count that still grows over the second half of the warmed-up samples is a leak (a
+pool that grows once and stays is not)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,22 @@ def test_sockets_growing_after_warm_up_are_a_leak(tmp_path):
     seen = [1, 1, 1, 2] + [2] * 16
     res = _samples(tmp_path, sockets, seen)
     assert not res["ok"] and res["sockets"] == [22, 25]
+
+
+def test_a_pool_that_grows_once_after_warm_up_and_stays_is_not_a_leak(tmp_path):
+    # Seen in a 20-run CI soak on the embedded cluster: two more sockets at run 5, then
+    # nothing changed for 15 runs.
+    sockets = [20, 20, 20, 20, 22] + [22] * 15
+    seen = [1, 2] + [2] * 18
+    res = _samples(tmp_path, sockets, seen)
+    assert res["ok"] and res["sockets"] == [20, 22] and res["settled"]["sockets"] == 22
+
+
+def test_a_count_growing_only_at_the_end_is_a_leak(tmp_path):
+    sockets = [20] * 19 + [21]
+    seen = [1, 2] + [2] * 18
+    res = _samples(tmp_path, sockets, seen)
+    assert not res["ok"] and res["sockets"] == [20, 21]
 
 
 def test_without_worker_counts_the_old_rule_holds(tmp_path):

@@ -195,7 +195,8 @@ def build_report(
 
 def resource_summary(out: Path, res_end: dict[str, int] | None) -> dict[str, Any]:
     """The soak process's resources over its last session (``resources.jsonl``): RSS growth,
-    threads, fds and sockets after warm-up, and ``ok`` if nothing grew."""
+    threads, fds and sockets after warm-up, and ``ok`` if RSS grew less than 8 MB after warm-up
+    and no count grew over the second half of it."""
     resources: dict[str, Any] = {}
     rpath = out / RESOURCES_NAME
     if rpath.exists():
@@ -222,6 +223,11 @@ def resource_summary(out: Path, res_end: dict[str, int] | None) -> dict[str, Any
             warm = max(warm, seen_all)
             after = [s for s in samples if s["runs"] >= warm]
             ref = after[0] if after else first
+            # A leak grows with the runs; a pool grows to its high-water mark and stays (Dask's
+            # connection pools open another connection when theirs are busy, and the embedded
+            # scheduler's connections are this process's). Counts are judged over the second
+            # half of the warmed-up samples.
+            settled = after[len(after) // 2] if after else first
             resources = {
                 "samples": len(samples),
                 "rss_kb_first": first["rss_kb"],
@@ -232,18 +238,33 @@ def resource_summary(out: Path, res_end: dict[str, int] | None) -> dict[str, Any
                 "threads": [ref["threads"], last["threads"]],
                 "fds": [ref["fds"], last["fds"]],
                 "sockets": [ref["sockets"], last["sockets"]],
+                "settled": {k: settled[k] for k in ("runs", "threads", "fds", "sockets")},
             }
             growth = last["rss_kb"] - ref["rss_kb"]
             resources["rss_growth_kb"] = growth
             resources["ok"] = (
                 growth < 8 * 1024
-                and last["threads"] <= ref["threads"]
-                and last["fds"] <= ref["fds"]
-                and last["sockets"] <= ref["sockets"]
+                and last["threads"] <= settled["threads"]
+                and last["fds"] <= settled["fds"]
+                and last["sockets"] <= settled["sockets"]
             )
     if res_end:
         resources["end"] = res_end
     return resources
+
+
+def _settled(res: dict[str, Any]) -> str:
+    """The counts the leak check compares with the last sample, where they differ from the
+    first warmed-up sample's (older reports have none)."""
+    st = res.get("settled")
+    if not st or [st[k] for k in ("threads", "fds", "sockets")] == [
+        res[k][0] for k in ("threads", "fds", "sockets")
+    ]:
+        return ""
+    return (
+        f" (from run {st['runs']}, the second half: threads {st['threads']}, fds {st['fds']}, "
+        f"sockets {st['sockets']})"
+    )
 
 
 def _by_kind(
@@ -346,7 +367,7 @@ def render_report(rep: dict[str, Any], fmt: str = "text") -> str:
             f"{res['hwm_kb'] / 1024:.1f} MB); after the first 10 %: threads {res['threads'][0]} "
             f"-> {res['threads'][1]}, "
             f"fds {res['fds'][0]} -> {res['fds'][1]}, sockets {res['sockets'][0]} -> "
-            f"{res['sockets'][1]}: {'no leak' if res['ok'] else 'LEAK?'}"
+            f"{res['sockets'][1]}{_settled(res)}: {'no leak' if res['ok'] else 'LEAK?'}"
         )
     w = rep["worker"]
     if w["wall_s"]["n"]:
