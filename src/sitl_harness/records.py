@@ -178,34 +178,58 @@ def read_csv_columns(
     or bytes that are not UTF-8 are skipped. ``{}`` for a file with no header."""
     with open(path, encoding="utf-8", errors="replace", newline="") as f:
         lines = [line for line in f if "\0" not in line and "\ufffd" not in line]
-    parsed: list[list[str]] = []
-    for line in lines:
-        try:
-            parsed.extend(csv.reader([line]))
-        except csv.Error:  # e.g. a field over the csv module's size limit
-            continue
+    parsed = _csv_rows(lines)
     if not parsed or not parsed[0]:
         return {}
-    header, rows = parsed[0], [r for r in parsed[1:] if len(r) == len(parsed[0])]
-    values: list[list[float | None]] = []
-    for i in range(len(header)):
-        col: list[float | None] = []
-        for r in rows:
-            x = r[i]
-            try:
-                col.append(math.nan if x == "" else float(x))
-            except ValueError:
-                col.append(None)
-        values.append(col)
+    header = parsed[0]
+    width = len(header)
     numeric = [i for i, k in enumerate(header) if k not in text_columns]
-    keep = [j for j in range(len(rows)) if all(values[i][j] is not None for i in numeric)]
+    text = [i for i, k in enumerate(header) if k in text_columns]
+    numbers: list[list[float]] = []
+    texts: list[list[str]] = []
+    for r in parsed[1:]:
+        if len(r) != width:
+            continue
+        try:
+            row = list(map(float, [r[i] or "nan" for i in numeric]))  # empty = NaN
+        except ValueError:  # junk in a number column: the row is skipped
+            continue
+        numbers.append(row)
+        texts.append([r[i] for i in text])
+    by_column = np.array(numbers, dtype=float).reshape(len(numbers), len(numeric)).T.copy()
+    number_at = {i: n for n, i in enumerate(numeric)}
+    text_at = {i: n for n, i in enumerate(text)}
     out: dict[str, np.ndarray] = {}
     for i, key in enumerate(header):
-        if key in text_columns:
-            out[key] = np.array([rows[j][i] for j in keep], dtype=object)
+        if i in text_at:
+            out[key] = np.array([t[text_at[i]] for t in texts], dtype=object)
         else:
-            out[key] = np.array([values[i][j] for j in keep], dtype=float)
+            out[key] = by_column[number_at[i]]
     return out
+
+
+def _csv_rows(lines: list[str]) -> list[list[str]]:
+    """Each line parsed on its own, a line the csv module refuses left out. One reader over
+    all lines is the same whenever no row spans two lines and none is refused (each row then
+    came from one line), and several times faster; otherwise the lines are read one by one."""
+    reader = csv.reader(lines)
+    rows: list[list[str]] = []
+    try:
+        for row in reader:
+            if reader.line_num != len(rows) + 1:  # a quoted field ran into the next line
+                break
+            rows.append(row)
+        else:
+            return rows
+    except csv.Error:
+        pass
+    rows = []
+    for line in lines:
+        try:
+            rows.extend(csv.reader([line]))
+        except csv.Error:  # e.g. a field over the csv module's size limit
+            continue
+    return rows
 
 
 def clear_run_files(run_dir: Path) -> None:

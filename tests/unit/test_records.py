@@ -297,6 +297,65 @@ def test_read_csv_skips_a_line_cut_short_by_a_kill(tmp_path: Path):
     assert cols["x"][0] == 1.0 and math.isnan(cols["x"][1])
 
 
+def _read_line_by_line(path: Path) -> dict[str, list]:
+    """The reference: every line parsed on its own (what ``read_csv_columns`` promises)."""
+    with open(path, encoding="utf-8", errors="replace", newline="") as f:
+        lines = [x for x in f if "\0" not in x and "\ufffd" not in x]
+    rows = []
+    for line in lines:
+        try:
+            rows.extend(csv.reader([line]))
+        except csv.Error:
+            continue
+    if not rows or not rows[0]:
+        return {}
+    header = rows[0]
+    kept = []
+    for r in rows[1:]:
+        if len(r) != len(header):
+            continue
+        try:
+            kept.append([
+                x if k in {"stage", "mode", "gps_fault", "link_fault"}
+                else (math.nan if x == "" else float(x))
+                for k, x in zip(header, r, strict=True)
+            ])  # fmt: skip
+        except ValueError:
+            continue
+    return {k: [r[i] for r in kept] for i, k in enumerate(header)}
+
+
+def test_read_csv_is_line_by_line_parsing_on_any_junk(tmp_path: Path):
+    """One reader over the whole file (fast) must give what parsing each line alone gives:
+    quotes that run into the next line, stray carriage returns, empty cells, junk."""
+    rng = np.random.default_rng(7)
+    pieces = ["0", "1.5", "", "nan", '"', ",", "\n", "\r", "x", " ", '"a,b"', "\r\n", "-2e3",
+              "track", "\x00", "\ufffd"]  # fmt: skip
+    p = tmp_path / "t.csv"
+    rows_seen = 0
+    for _ in range(1500):
+        head = ["t,stage,x,gps_fault\n", "a,b\n", "t,x,y,mode\n", ""][rng.integers(4)]
+        body = "".join(pieces[i] for i in rng.integers(len(pieces), size=rng.integers(60)))
+        p.write_text(head + body, encoding="utf-8")
+        got, want = read_csv_columns(p), _read_line_by_line(p)
+        assert list(got) == list(want)
+        for k, col in got.items():
+            assert len(col) == len(want[k])
+            if col.dtype == object:
+                assert list(col) == want[k]
+            else:
+                assert np.array_equal(col, np.array(want[k], dtype=float), equal_nan=True)
+        rows_seen += len(next(iter(got.values()), []))
+    assert rows_seen > 100  # the cases parse rows, not only refusals (136 with this seed)
+
+
+def test_read_csv_keeps_a_quoted_comma(tmp_path: Path):
+    p = tmp_path / "t.csv"
+    p.write_text('t,link_fault,x\n0.0,"loss 10%, latency",1\n0.1,,2\n')
+    cols = read_csv_columns(p)
+    assert list(cols["link_fault"]) == ["loss 10%, latency", ""] and cols["x"].tolist() == [1, 2]
+
+
 def _synthetic_run(tmp_path: Path):
     """A run dir with telemetry at 20 Hz and truth at 50 Hz, offsets known."""
     sc = line_scenario(A1, A2, "synthetic", faults=[{"kind": "off", "at_s": 2.0,
