@@ -69,6 +69,14 @@ TRUTH_COLUMNS = (
     "gps_fix", "gps_sats", "eph", "pos_valid", "armed", "mode", "landed_state",
     "wind_n", "wind_e", "battery_pct", "gps_fault", "link_fault",
 )  # fmt: skip
+_TRUTH_ROW = (
+    "%.3f,%.9f,%.9f,%.3f," "%.4f,%.4f,%.4f," "%.4f,%.4f,%.4f," "%.5f,%.5f,%.5f,"
+    "%.4f,%.4f,%.4f," "%.4f,%.4f,%.4f," "%.9f,%.9f,"
+    "%d,%d,%.3f," "%d,%d,%s,%d," "%.3f,%.3f,%.2f," "%s,%s\r\n"
+)  # fmt: skip
+"""A ``TRUTH_COLUMNS`` row as ``csv.writer`` writes it (excel dialect) when no text field
+needs quoting: one format instead of 33 (``_write_truth``)."""
+_NEEDS_QUOTES = frozenset(',"\r\n')
 
 
 _EKF_SEVERITY = {"lost": cmdr.WARNING, "invalid": cmdr.CRITICAL, "reset": cmdr.WARNING}
@@ -371,19 +379,22 @@ class FakeAutopilot:
         elat, elon, _ = self.origin.to_geodetic(e.pn, e.pe, e.pd)
         roll, pitch, yaw = quat_to_euler(s.qw, s.qx, s.qy, s.qz)
         fix = sim.gps.last_output
-        self._truth_w.writerow((
-            f"{sim.t:.3f}", f"{lat:.9f}", f"{lon:.9f}", f"{alt:.3f}",
-            f"{s.pn:.4f}", f"{s.pe:.4f}", f"{s.pd:.4f}",
-            f"{s.vn:.4f}", f"{s.ve:.4f}", f"{s.vd:.4f}",
-            f"{roll:.5f}", f"{pitch:.5f}", f"{yaw:.5f}",
-            f"{e.pn:.4f}", f"{e.pe:.4f}", f"{e.pd:.4f}",
-            f"{e.vn:.4f}", f"{e.ve:.4f}", f"{e.vd:.4f}",
-            f"{elat:.9f}", f"{elon:.9f}",
-            fix.fix_type if fix else 0, fix.satellites if fix else 0, f"{e.eph:.3f}",
-            int(e.global_valid(sim.t)), int(c.armed), modes.name(c.mode), c.landed_state,
-            f"{sim.wind_ned[0]:.3f}", f"{sim.wind_ned[1]:.3f}", f"{sim.battery.remaining_pct:.2f}",
-            sim.gps.fault.kind.value if sim.gps.fault else "", self.link.faults.describe(sim.t),
-        ))  # fmt: skip
+        mode = modes.name(c.mode)
+        gps_fault = sim.gps.fault.kind.value if sim.gps.fault else ""
+        link_fault = self.link.faults.describe(sim.t)
+        row = (
+            sim.t, lat, lon, alt, s.pn, s.pe, s.pd, s.vn, s.ve, s.vd, roll, pitch, yaw,
+            e.pn, e.pe, e.pd, e.vn, e.ve, e.vd, elat, elon,
+            fix.fix_type if fix else 0, fix.satellites if fix else 0, e.eph,
+            int(e.global_valid(sim.t)), int(c.armed), mode, c.landed_state,
+            sim.wind_ned[0], sim.wind_ned[1], sim.battery.remaining_pct, gps_fault, link_fault,
+        )  # fmt: skip
+        if _NEEDS_QUOTES.isdisjoint(mode + gps_fault + link_fault):
+            self._truth_f.write(_TRUTH_ROW % row)  # type: ignore[union-attr]
+        else:  # text the csv module must quote: the numbers as above, the text quoted
+            fields = (_TRUTH_ROW % (*row[:26], "", *row[27:31], "", "")).rstrip().split(",")
+            fields[26], fields[31], fields[32] = mode, gps_fault, link_fault
+            self._truth_w.writerow(fields)
 
     def _gcs_gone(self) -> bool:
         """``exit_after_gcs_loss_s`` wall seconds since the last GCS heartbeat, or since the

@@ -537,3 +537,28 @@ def test_truth_log_names_the_faults(tmp_path):
     by_t = {round(float(r["t"]), 2): (r["gps_fault"], r["link_fault"]) for r in rows}
     assert by_t[0.4] == ("", "") and by_t[0.6] == ("off", "") and by_t[0.9] == ("off", "outage")
     assert by_t[1.1] == ("", "outage") and by_t[1.4] == ("", "")
+
+
+def test_truth_rows_needing_quotes_are_quoted_and_keep_their_numbers(tmp_path, monkeypatch):
+    """The truth log's one-format row and its csv-module fallback (text that needs quoting)
+    write the same numbers."""
+    path = tmp_path / "truth.csv"
+    ap = FakeAutopilot(AutopilotConfig(connect="udpin:127.0.0.1:0", truth_log=path))
+    plain = ap.link.faults.describe
+    monkeypatch.setattr(
+        ap.link.faults, "describe", lambda t: 'degraded, "50%"' if 0.5 < t < 0.7 else plain(t)
+    )
+    try:
+        _step_until(ap, 1.0)
+    finally:
+        ap.close()
+    data = path.read_bytes()
+    assert data.count(b"\r\n") == data.count(b"\n") > 20  # the excel dialect's line ends
+    rows = list(csv.reader(path.open(newline="")))
+    assert all(len(r) == 33 for r in rows)
+    header, body = rows[0], rows[1:]
+    quoted = [r for r in body if r[32] == 'degraded, "50%"']
+    assert quoted and len(quoted) < len(body)
+    for r in body:
+        assert len(r[0].split(".")[1]) == 3 and len(r[1].split(".")[1]) == 9  # t, lat
+        assert r[header.index("mode")] and r[header.index("gps_fix")].isdigit()
