@@ -117,6 +117,8 @@ def test_report_html_renders_in_a_headless_browser(tmp_path):
     shot = tmp_path / "shot.png"
     subprocess.run(
         [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+         "--no-first-run", "--disable-background-networking", "--disable-component-update",
+         "--disable-sync", "--disable-quic", f"--user-data-dir={tmp_path / 'profile'}",
          f"--screenshot={shot}", "--window-size=1400,1800",
          (tmp_path / "report.html").as_uri()],
         check=True, capture_output=True, timeout=120,
