@@ -76,6 +76,8 @@ _TRUTH_ROW = (
 )  # fmt: skip
 """A ``TRUTH_COLUMNS`` row as ``csv.writer`` writes it (excel dialect) when no text field
 needs quoting: one format instead of 33 (``_write_truth``)."""
+assert _TRUTH_ROW.count("%") == len(TRUTH_COLUMNS)
+_TRUTH_TEXT = tuple(TRUTH_COLUMNS.index(k) for k in ("mode", "gps_fault", "link_fault"))
 _NEEDS_QUOTES = frozenset(',"\r\n')
 
 
@@ -392,8 +394,10 @@ class FakeAutopilot:
         if _NEEDS_QUOTES.isdisjoint(mode + gps_fault + link_fault):
             self._truth_f.write(_TRUTH_ROW % row)  # type: ignore[union-attr]
         else:  # text the csv module must quote: the numbers as above, the text quoted
-            fields = (_TRUTH_ROW % (*row[:26], "", *row[27:31], "", "")).rstrip().split(",")
-            fields[26], fields[31], fields[32] = mode, gps_fault, link_fault
+            blank = tuple("" if i in _TRUTH_TEXT else v for i, v in enumerate(row))
+            fields = (_TRUTH_ROW % blank).rstrip("\r\n").split(",")
+            for i in _TRUTH_TEXT:
+                fields[i] = str(row[i])
             self._truth_w.writerow(fields)
 
     def _gcs_gone(self) -> bool:
