@@ -193,6 +193,10 @@ def build_report(
     }
 
 
+_COUNTS = ("threads", "fds", "sockets")
+"""What the leak check counts in the soak process besides its RSS."""
+
+
 def resource_summary(out: Path, res_end: dict[str, int] | None) -> dict[str, Any]:
     """The soak process's resources over its last session (``resources.jsonl``): RSS growth,
     threads, fds and sockets after warm-up, and ``ok`` if RSS grew less than 8 MB after warm-up
@@ -235,19 +239,12 @@ def resource_summary(out: Path, res_end: dict[str, int] | None) -> dict[str, Any
                 "rss_kb_last": last["rss_kb"],
                 "rss_kb_max": max(s["rss_kb"] for s in samples),
                 "hwm_kb": max(s.get("hwm_kb", 0) for s in samples),
-                "threads": [ref["threads"], last["threads"]],
-                "fds": [ref["fds"], last["fds"]],
-                "sockets": [ref["sockets"], last["sockets"]],
-                "settled": {k: settled[k] for k in ("runs", "threads", "fds", "sockets")},
+                **{k: [ref[k], last[k]] for k in _COUNTS},
+                "settled": {k: settled[k] for k in ("runs", *_COUNTS)},
             }
             growth = last["rss_kb"] - ref["rss_kb"]
             resources["rss_growth_kb"] = growth
-            resources["ok"] = (
-                growth < 8 * 1024
-                and last["threads"] <= settled["threads"]
-                and last["fds"] <= settled["fds"]
-                and last["sockets"] <= settled["sockets"]
-            )
+            resources["ok"] = growth < 8 * 1024 and all(last[k] <= settled[k] for k in _COUNTS)
     if res_end:
         resources["end"] = res_end
     return resources
@@ -257,9 +254,7 @@ def _settled(res: dict[str, Any]) -> str:
     """The counts the leak check compares with the last sample, where they differ from the
     first warmed-up sample's (older reports have none)."""
     st = res.get("settled")
-    if not st or [st[k] for k in ("threads", "fds", "sockets")] == [
-        res[k][0] for k in ("threads", "fds", "sockets")
-    ]:
+    if not st or all(st[k] == res[k][0] for k in _COUNTS):
         return ""
     return (
         f" (from run {st['runs']}, the second half: threads {st['threads']}, fds {st['fds']}, "
