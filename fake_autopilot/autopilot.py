@@ -41,6 +41,10 @@ from .simulation import Simulation, quat_to_euler
 from .telemetry import HEARTBEAT_MIN_WALL_HZ, Telemetry
 
 NAN = float("nan")
+CATCH_UP_STEPS_PER_RECEIVE = 5
+"""Free-running and behind the wall clock, the link is read once every this many steps (20 ms
+sim): a flood then costs one bounded receive per 5 steps instead of one per step, so physics
+keeps pace with a quarter of a core; commands still wait at most 5 steps."""
 log = logging.getLogger(__name__)
 PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
 
@@ -214,8 +218,8 @@ class FakeAutopilot:
             self._run_free()
 
     def _run_free(self) -> None:
-        """Steps owed by the clock are run; the socket is drained between steps so commands are
-        handled with at most one step of delay."""
+        """Steps owed by the clock are run; the socket is read before them, and every
+        ``CATCH_UP_STEPS_PER_RECEIVE`` steps of a catch-up, so commands wait at most 5 steps."""
         self.ready.set()
         clock, sim, link = self.clock, self.sim, self.link
         try:
@@ -228,9 +232,9 @@ class FakeAutopilot:
                 if self.gcs:
                     self.gcs.poll()
                 steps = min(clock.due_steps(), 50)
-                for _ in range(steps):
+                for i in range(1, steps + 1):
                     self.step()
-                    if steps > 5:
+                    if steps > 5 and i % CATCH_UP_STEPS_PER_RECEIVE == 0:
                         for msg in link.receive(sim.t):
                             self.handle(msg)
                 if steps:
