@@ -25,6 +25,8 @@ import threading
 import time
 from pathlib import Path
 
+from sitl_harness.soak.dask_pool import dask_env
+
 REPO = Path(__file__).resolve().parents[1]
 DASK = str(Path(sys.executable).with_name("dask"))
 
@@ -122,7 +124,8 @@ def _summary(name: str, out: Path, wall: float, rc: int, workers: int, peaks: di
 
 def _external(args: argparse.Namespace, out: Path, tmp: Path) -> None:
     sfile = tmp / "scheduler.json"
-    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    env = {**os.environ, **dask_env()}  # the soak's Dask settings, as a user would set them
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
     sched = [DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard"]
     worker = [DASK, "worker", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
     procs = [subprocess.Popen([*sched, "--scheduler-file", str(sfile)], **quiet)]

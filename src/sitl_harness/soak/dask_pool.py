@@ -40,6 +40,26 @@ ARTIFACTS = "artifacts_tgz"  # the key of a run directory shipped back with its 
 KEEP_PASSING = ("none", "worker", "client")
 """Where a passing run's files go: deleted on the worker, kept there, or shipped back."""
 KEPT_ROOT = "sitl-soak-kept"
+QUIET_DASK = {
+    "distributed.admin.tick.interval": "200ms",
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "2s",
+}
+"""Dask settings for tasks that each wait seconds on a mission process: the event-loop tick
+(blocked-loop detection, default 20 ms), the statistical profiler (it samples every thread
+every 10 ms, here only a wait on a subprocess) and the system monitor (500 ms) wake the client,
+the scheduler and every worker all the time. Measured on an idle 2-worker ``LocalCluster``:
+1.3 s of CPU per 10 s wall with Dask's defaults, 0.5 s with these. The soak applies them to its
+client and embedded cluster; for external processes ``dask_env()`` gives them as variables."""
+
+
+def dask_env() -> dict[str, str]:
+    """``QUIET_DASK`` as Dask's environment variables (``DASK_DISTRIBUTED__ADMIN__...``), for
+    an external ``dask scheduler`` / ``dask worker`` started for the soak."""
+    return {
+        "DASK_" + k.upper().replace(".", "__").replace("-", "_"): str(v)
+        for k, v in QUIET_DASK.items()
+    }
 
 
 def _probe(address: str) -> None:
@@ -141,9 +161,11 @@ class DaskPool:
         ``LocalCluster`` of ``workers`` single-threaded worker processes, one mission each at a
         time, whose runs fly in ``work_dir`` and which hold ``out``'s workers' lock."""
         try:
+            import dask
             from distributed import Client, LocalCluster
         except ImportError:
             raise SoakError("the soak needs Dask: pip install 'dask[distributed]'") from None
+        dask.config.set(QUIET_DASK)  # before the cluster: its nannies hand it to the workers
         self.cluster = None
         self.work_dir = work_dir
         self._threads: dict[str, int] = {}
