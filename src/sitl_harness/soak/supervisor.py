@@ -29,8 +29,15 @@ RESULT_PREFIX = "SOAK-RESULT "
 """The worker's one line of result on stdout: this prefix, then JSON."""
 
 
-PRELOAD = ("sitl_harness.soak.mission", "sitl_harness.mission", "fake_autopilot.__main__")
-"""What the fork server imports once, so a mission process starts with it loaded."""
+PRELOAD = (
+    "sitl_harness.soak.mission",
+    "sitl_harness.mission",
+    "fake_autopilot.__main__",
+    "numpy.ma",  # numpy's percentile imports it on first use: 20 ms a mission
+    "concurrent.futures.thread",  # asyncio's default executor: 10 ms a mission
+)
+"""What the fork server imports once, so a mission process starts with it loaded (every module
+a flight, its metrics and its outcome import, as listed by flying one after these)."""
 
 PYTHON_HELPERS = (
     "multiprocessing.resource_tracker",
