@@ -143,3 +143,73 @@ def test_the_out_lock_waits_for_a_killed_soaks_workers(tmp_path):
         worker.stdin.close()
         worker.wait(10)
     os.close(lock_out(tmp_path, wait_s=0.5))
+
+
+def _read_truth_by_dict(path: Path) -> dict:
+    """The reference: truth.csv read with csv.DictReader, a row skipped when it has missing
+    or extra fields or a number that does not parse (what read_truth must match)."""
+    import csv
+
+    import numpy as np
+
+    from sitl_harness.soak.outcome import TRUTH_NUMBERS, TRUTH_TEXTS
+
+    lines = path.read_bytes().decode(errors="replace").split("\n")
+    lines.pop()
+    reader = csv.DictReader(lines)
+    if not reader.fieldnames or not set(TRUTH_NUMBERS) <= set(reader.fieldnames):
+        return {}
+    cols: dict = {k: [] for k in (*TRUTH_NUMBERS, *TRUTH_TEXTS)}
+    for r in reader:
+        if None in r or None in r.values():
+            continue
+        try:
+            nums = [float(r[k]) for k in TRUTH_NUMBERS]
+        except ValueError:
+            continue
+        for k, v in zip(TRUTH_NUMBERS, nums, strict=True):
+            cols[k].append(v)
+        for k in TRUTH_TEXTS:
+            cols[k].append(r.get(k, ""))
+    return {k: np.array(v) for k, v in cols.items()} if cols["t"] else {}
+
+
+def test_read_truth_matches_a_dictreader_on_junk(tmp_path):
+    """1,000 seeded files of good rows, torn, short, long, quoted, blank and non-numeric ones,
+    headers reordered, repeated or without the text columns: the same columns as DictReader."""
+    import random
+
+    from sitl_harness.soak.outcome import TRUTH_NUMBERS, TRUTH_TEXTS
+
+    rng = random.Random(7)
+    p = tmp_path / "truth.csv"
+    rows = 0
+    for _ in range(1000):
+        names = [*TRUTH_NUMBERS, *rng.sample(TRUTH_TEXTS, rng.randint(0, 3)), "wind_n"]
+        rng.shuffle(names)
+        if rng.random() < 0.1:
+            names.append(rng.choice(names))  # a repeated column
+        if rng.random() < 0.05:
+            names.remove(rng.choice(TRUTH_NUMBERS))  # a number column missing
+        lines = [",".join(names)]
+        for _ in range(rng.randint(0, 30)):
+            cells = [rng.choice(["", '"Auto, hold"', "Offboard"]) if n in TRUTH_TEXTS
+                     else rng.choice(["1.5", "-2", "nan", "1e3"]) for n in names]  # fmt: skip
+            kind = rng.random()
+            if kind < 0.15:  # one cell of junk
+                cells[rng.randrange(len(cells))] = rng.choice(["x", "", '"3,4"', "1..2"])
+            elif kind < 0.25:
+                cells = cells[: rng.randint(0, len(cells))]
+            elif kind < 0.35:
+                cells.append("extra")
+            lines.append(",".join(cells))
+        text = "\n".join(lines) + rng.choice(["\n", "", "\n0.1,2"])
+        p.write_text(text)
+        got, want = read_truth(p), _read_truth_by_dict(p)
+        rows += len(want.get("t", []))
+        assert got.keys() == want.keys(), text
+        for k in want:
+            assert got[k].tolist() == want[k].tolist() or (
+                k in TRUTH_NUMBERS and str(got[k].tolist()) == str(want[k].tolist())
+            ), (k, text)
+    assert rows > 5000  # most files have rows that are read

@@ -28,21 +28,27 @@ def read_truth(path: Path) -> dict[str, Any]:
         data = f.read()
     lines = data.decode(errors="replace").split("\n")
     lines.pop()  # after the last newline: empty, or a torn row
-    reader = csv.DictReader(lines)
-    if not reader.fieldnames or not set(TRUTH_NUMBERS) <= set(reader.fieldnames):
+    rows = csv.reader(lines)
+    header = next(rows, [])
+    at = {name: i for i, name in enumerate(header)}  # a repeated name: its last column
+    if not set(TRUTH_NUMBERS) <= at.keys():
         return {}
+    width, numbers = len(header), [at[k] for k in TRUTH_NUMBERS]
+    texts = [at.get(k) for k in TRUTH_TEXTS]
     cols: dict[str, list[Any]] = {k: [] for k in (*TRUTH_NUMBERS, *TRUTH_TEXTS)}
-    for r in reader:
-        if None in r or None in r.values():
+    num_cols = [cols[k] for k in TRUTH_NUMBERS]
+    text_cols = [cols[k] for k in TRUTH_TEXTS]
+    for r in rows:
+        if len(r) != width:  # missing or extra fields (a blank line has none)
             continue
         try:
-            nums = [float(r[k]) for k in TRUTH_NUMBERS]
+            nums = [float(r[i]) for i in numbers]
         except ValueError:
             continue
-        for k, v in zip(TRUTH_NUMBERS, nums, strict=True):
-            cols[k].append(v)
-        for k in TRUTH_TEXTS:
-            cols[k].append(r.get(k, ""))
+        for col, v in zip(num_cols, nums, strict=True):
+            col.append(v)
+        for col, i in zip(text_cols, texts, strict=True):
+            col.append("" if i is None else r[i])
     if not cols["t"]:
         return {}
     return {k: np.array(v) for k, v in cols.items()}
