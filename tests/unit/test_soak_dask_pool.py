@@ -114,3 +114,16 @@ def test_a_passing_run_is_kept_on_its_worker(monkeypatch, tmp_path):
     (kept / "stale").write_text("x")
     _fly_remote(monkeypatch, tmp_path, "pass", "worker")
     assert sorted(p.name for p in kept.iterdir()) == ["summary.json"]
+
+
+def test_dask_env_gives_an_external_process_the_soaks_settings():
+    """The variables of ``dask_env`` (for an external scheduler and workers) read back, through
+    Dask's own parser, as ``QUIET_DASK``; and each setting is one Dask knows."""
+    import dask
+
+    from sitl_harness.soak.dask_pool import QUIET_DASK, dask_env
+
+    cfg = dask.config.collect_env(dask_env())
+    for key, value in QUIET_DASK.items():
+        assert dask.config.get(key, config=cfg) == value
+        assert dask.config.get(key) is not None  # a real key of Dask's defaults
