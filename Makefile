@@ -3,8 +3,11 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 SPEED ?= max
-# pytest-xdist workers for make test: one per core (JOBS=0 runs the suite in this process)
-JOBS ?= auto
+# pytest-xdist workers for make test: one more than the cores (JOBS=0 runs the suite in this
+# process). Lockstep flights stand still while they wait, but the free-running and timeout tests
+# wait on the wall clock; the extra worker fills those waits (2 cores: 244-274 s with 3 workers,
+# 270-328 s with 2, measured alternately on 2026-12-23).
+JOBS ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 
 .PHONY: paper test lint bench clean
 
