@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import random
 import subprocess
 import sys
@@ -104,11 +105,17 @@ iteration is bounded (an unbounded read loop stalls sim time entirely under a fl
 speed). At 10x the share of the wall clock the bounded work leaves depends on the machine's
 speed and load (on this 2-core machine, slowed down by its host, the flood thread and the
 fake's parsing took it from 9.9x to 2.1x), which is a benchmark's question, not a test's."""
+HOGS = 3
+"""Busy loops pinned to the fake's one CPU while it is flooded: the fake gets a quarter of a
+core or less, as on a loaded machine, and physics must keep pace even so. Measured: a fake that
+read the link before every catch-up step (485f8f9) fell to 0.75-0.89x here and fails; one that
+reads it every 5 steps holds 1.95x, also with two more busy loops unpinned."""
 
 
 def test_a_flood_does_not_starve_the_physics():
-    """The peer itself floods junk and valid frames: sim time keeps running (the receive
-    work per loop iteration is bounded) and the link keeps answering."""
+    """The peer itself floods junk and valid frames while the fake shares its CPU with busy
+    loops: sim time keeps running (the receive work per step is bounded) and the link keeps
+    answering."""
     with launch(LaunchOptions(sim_speed=FLOOD_SPEED, seed=13)) as ap:
         gcs = Gcs(ap.port)
         rng = random.Random(13)
@@ -131,14 +138,24 @@ def test_a_flood_does_not_starve_the_physics():
             t1_sim = latest_sim_ms(gcs)
             return (t1_sim - t0_sim) / 1000.0 / (time.monotonic() - t0_wall)
 
+        hogs: list[subprocess.Popen] = []
         try:
             gcs.recv(3.0, "HEARTBEAT")
             calm = sim_rate(1.0)
+            cpu = min(os.sched_getaffinity(0))
+            os.sched_setaffinity(ap.pid, {cpu})
+            hog = (  # spins on the fake's CPU until killed, or until this process is gone
+                f"import os\nos.sched_setaffinity(0, {{{cpu}}})\nparent = os.getppid()\n"
+                "while os.getppid() == parent:\n    for _ in range(100000): pass"
+            )
+            hogs = [subprocess.Popen([sys.executable, "-c", hog]) for _ in range(HOGS)]
             thread = threading.Thread(target=flood, daemon=True)
             thread.start()
             flooded = sim_rate(2.0)
             stop.set()
             thread.join()
+            for h in hogs:
+                h.kill()
             print(f"sim rate {calm:.2f}x calm, {flooded:.2f}x flooded")
             assert flooded > 0.5 * calm, f"sim at {calm:.1f}x calm, {flooded:.1f}x flooded"
             t_end = time.monotonic()  # the flood's backlog drains at <= 64 messages a pass
@@ -147,6 +164,9 @@ def test_a_flood_does_not_starve_the_physics():
             print(f"answered {time.monotonic() - t_end:.1f} s after the flood")
         finally:
             stop.set()
+            for h in hogs:
+                h.kill()
+                h.wait()
             gcs.close()
 
 
