@@ -40,8 +40,12 @@ async def _fly(run_dir: Path, speed: float, seed: int | None = None, progress=No
 
 @contextlib.contextmanager
 def _busy_loop_per_core():
-    """One spinning process per core, for the duration of the block."""
-    spin = "while True: pass"
+    """One spinning process per core, for the duration of the block (or until this process is
+    gone: a killed pytest leaves none spinning)."""
+    spin = (
+        "import os\nparent = os.getppid()\n"
+        "while os.getppid() == parent:\n    for _ in range(100000): pass"
+    )
     procs = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(os.cpu_count() or 2)]
     try:
         time.sleep(0.2)
