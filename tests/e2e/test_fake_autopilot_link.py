@@ -12,6 +12,7 @@ import threading
 import time
 
 import pytest
+from busy_loops import busy_loops
 from pymavlink_gcs import Gcs, mav
 
 from fake_autopilot.launcher import LaunchOptions, launch
@@ -138,24 +139,17 @@ def test_a_flood_does_not_starve_the_physics():
             t1_sim = latest_sim_ms(gcs)
             return (t1_sim - t0_sim) / 1000.0 / (time.monotonic() - t0_wall)
 
-        hogs: list[subprocess.Popen] = []
         try:
             gcs.recv(3.0, "HEARTBEAT")
             calm = sim_rate(1.0)
             cpu = min(os.sched_getaffinity(0))
             os.sched_setaffinity(ap.pid, {cpu})
-            hog = (  # spins on the fake's CPU until killed, or until this process is gone
-                f"import os\nos.sched_setaffinity(0, {{{cpu}}})\nparent = os.getppid()\n"
-                "while os.getppid() == parent:\n    for _ in range(100000): pass"
-            )
-            hogs = [subprocess.Popen([sys.executable, "-c", hog]) for _ in range(HOGS)]
-            thread = threading.Thread(target=flood, daemon=True)
-            thread.start()
-            flooded = sim_rate(2.0)
-            stop.set()
-            thread.join()
-            for h in hogs:
-                h.kill()
+            with busy_loops(HOGS, cpu):
+                thread = threading.Thread(target=flood, daemon=True)
+                thread.start()
+                flooded = sim_rate(2.0)
+                stop.set()
+                thread.join()
             print(f"sim rate {calm:.2f}x calm, {flooded:.2f}x flooded")
             assert flooded > 0.5 * calm, f"sim at {calm:.1f}x calm, {flooded:.1f}x flooded"
             t_end = time.monotonic()  # the flood's backlog drains at <= 64 messages a pass
@@ -164,9 +158,6 @@ def test_a_flood_does_not_starve_the_physics():
             print(f"answered {time.monotonic() - t_end:.1f} s after the flood")
         finally:
             stop.set()
-            for h in hogs:
-                h.kill()
-                h.wait()
             gcs.close()
 
 

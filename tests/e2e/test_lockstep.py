@@ -7,15 +7,13 @@ Real parts throughout: the fake-autopilot process in lockstep, UDP, MAVSDK.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from busy_loops import busy_loops
 
 from fake_autopilot import simspeed
 from sitl_harness.export import export_run
@@ -36,24 +34,6 @@ async def _fly(run_dir: Path, speed: float, seed: int | None = None, progress=No
     assert out.ok, f"{out.result.stage}: {out.result.reason}"
     export_run(run_dir, plots=False)
     return {name: (run_dir / name).read_bytes() for name in FILES}
-
-
-@contextlib.contextmanager
-def _busy_loop_per_core():
-    """One spinning process per core, for the duration of the block (or until this process is
-    gone: a killed pytest leaves none spinning)."""
-    spin = (
-        "import os\nparent = os.getppid()\n"
-        "while os.getppid() == parent:\n    for _ in range(100000): pass"
-    )
-    procs = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(os.cpu_count() or 2)]
-    try:
-        time.sleep(0.2)
-        yield
-    finally:
-        for p in procs:
-            p.kill()
-            p.wait()
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +61,7 @@ async def test_another_seed_flies_differently(reference, tmp_path):
 
 
 async def test_same_files_with_a_busy_loop_on_every_core(reference, tmp_path):
-    with _busy_loop_per_core():
+    with busy_loops(os.cpu_count() or 2):
         files = await _fly(tmp_path, simspeed.MAX)
     _assert_same(files, reference)
 
