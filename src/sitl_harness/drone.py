@@ -204,14 +204,17 @@ class Drone:
         self.direct = MavlinkDirectAsync(system)
         self._direct = self.direct._plugin  # the binding's synchronous plugin behind it
 
+        inbox = self._inbox
+        assert inbox is not None
+
         def on_marker(m: Any) -> None:
+            inbox.deferring = False  # first: what arrives from now on wakes the loop again
             with contextlib.suppress(ValueError, KeyError, TypeError):
                 f = json.loads(m.fields_json)
                 if f.get("name") == "LOCKSTEP":
                     clock.on_marker(int(f["value"]), int(f["time_boot_ms"]))
 
-        assert self._inbox is not None
-        self._direct.subscribe_message("NAMED_VALUE_INT", self._inbox.subscriber(on_marker))
+        self._direct.subscribe_message("NAMED_VALUE_INT", inbox.subscriber(on_marker, wakes=True))
         try:
             await asyncio.wait_for(clock.attach(self._send_grant), 10.0)
         except (TimeoutError, SimTimeout):
@@ -224,6 +227,8 @@ class Drone:
         """Sent from the loop's own thread: MAVSDK only queues it for its io thread (no
         executor hop), behind the setpoint this thread sent before it."""
         fields = json.dumps({"time_boot_ms": target_ms, "name": "LOCKSTEP", "value": k})
+        if self._inbox is not None:
+            self._inbox.deferring = True  # until the marker, only the marker wakes the loop
         self._direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
 
     async def set_rates(self, rates: StreamRates) -> None:
@@ -244,7 +249,7 @@ class Drone:
         callbacks (its one callback thread, arrival order) are applied on the loop in order."""
         c = self.tel
         clock = self.clock
-        self._inbox = Inbox(asyncio.get_running_loop(), clock.heard)
+        self._inbox = Inbox(asyncio.get_running_loop(), clock.heard, on_deferred=clock.heard)
         # The binding's synchronous plugin behind ``TelemetryAsync`` (no second C++ plugin).
         t = self.telemetry._plugin
 

@@ -6,6 +6,13 @@ applies the whole queue in that order, woken once per batch rather than once per
 ``call_soon_threadsafe``, not one per message and stream as ``mavsdk.asyncio``'s generators
 do). So when a lockstep marker is applied, everything the vehicle sent before it has been
 applied too, by construction rather than by counting loop turns.
+
+While a lockstep grant is out (``deferring``), only the marker wakes the loop: what the
+vehicle sends during the grant is queued and applied, in order, when its marker is, since no
+task runs before the marker anyway. That saves a wake-up (a self-pipe write, an epoll return,
+two reads, a loop turn) for each datagram MAVSDK hands over apart. A deferred item still counts
+as the vehicle heard (``on_deferred``, on MAVSDK's thread), so the stall rule sees a vehicle that
+heartbeats while its marker is late.
 """
 
 from __future__ import annotations
@@ -22,27 +29,45 @@ log = logging.getLogger(__name__)
 class Inbox:
     """A FIFO of ``(apply, item)`` posted from MAVSDK's thread, drained on ``loop``."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, on_batch: Callable[[], None]) -> None:
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        on_batch: Callable[[], None],
+        on_deferred: Callable[[], None] | None = None,
+    ) -> None:
         self._loop = loop
         self._on_batch = on_batch  # once per drain: something arrived from the vehicle
+        self._on_deferred = on_deferred or (lambda: None)  # thread-safe: MAVSDK's thread
         self._queue: deque[tuple[Callable[[Any], None], Any]] = deque()
         self._scheduled = False
         self.closed = False
+        self.deferring = False
+        """Set by the loop when it sends a grant, cleared by the marker's ``apply`` (on the
+        loop, inside the drain): meanwhile only ``wakes`` subscribers wake the loop."""
 
-    def subscriber(self, apply: Callable[[Any], None]) -> Callable[[Any, Any], None]:
-        """A MAVSDK callback ``(data, user_data)`` that posts ``data`` for ``apply``."""
+    def subscriber(
+        self, apply: Callable[[Any], None], wakes: bool = False
+    ) -> Callable[[Any, Any], None]:
+        """A MAVSDK callback ``(data, user_data)`` that posts ``data`` for ``apply``;
+        ``wakes``: it wakes the loop even while ``deferring`` (the lockstep marker)."""
 
         def callback(data: Any, _user_data: Any = None) -> None:
-            self.post(apply, data)
+            self.post(apply, data, wakes)
 
         return callback
 
-    def post(self, apply: Callable[[Any], None], item: Any) -> None:
-        """On MAVSDK's callback thread: queue ``item``; wake the loop if it is not yet woken.
-        (A post racing a drain at worst wakes the loop once more for an empty queue.)"""
+    def post(self, apply: Callable[[Any], None], item: Any, wakes: bool = False) -> None:
+        """On MAVSDK's callback thread: queue ``item``; wake the loop if it is not yet woken
+        and not ``deferring`` (or if this item ``wakes``). A post racing a drain at worst
+        wakes the loop once more for an empty queue; none is left behind: the item is queued
+        before ``deferring`` is read, and the drain clears ``deferring`` before it looks at
+        the queue for the last time."""
         if self.closed:
             return
         self._queue.append((apply, item))
+        if self.deferring and not wakes:
+            self._on_deferred()
+            return
         if not self._scheduled:
             self._scheduled = True
             try:

@@ -101,7 +101,8 @@ class LockstepClock:
             self._marker[1].set_result(t_ms * 1e-3)
 
     def heard(self) -> None:
-        """Anything arrived from the vehicle (its heartbeats arrive while time stands)."""
+        """Anything arrived from the vehicle (its heartbeats arrive while time stands). One
+        attribute store: safe from MAVSDK's thread too (``Inbox.on_deferred``)."""
         self._heard_wall = time.monotonic()
 
     def observe(self, sim_s: float, wall_s: float | None = None) -> None:
