@@ -259,8 +259,8 @@ class RunRecorder:
         if run_dir is not None:
             run_dir.mkdir(parents=True, exist_ok=True)
             self._csv = open(run_dir / "telemetry.csv", "w", newline="")  # noqa: SIM115
-            self._writer = csv.DictWriter(self._csv, TELEMETRY_COLUMNS, extrasaction="ignore")
-            self._writer.writeheader()
+            self._writer = csv.writer(self._csv)  # rows in TELEMETRY_COLUMNS' order
+            self._writer.writerow(TELEMETRY_COLUMNS)
             self._csv.flush()
             self._events = open(run_dir / "events.jsonl", "w")  # noqa: SIM115
 
@@ -283,10 +283,13 @@ class RunRecorder:
         return "could not write " + "; ".join(f"{n} ({e})" for n, e in self.errors.items())
 
     def sample(self, row: dict[str, Any]) -> None:
+        """One telemetry.csv row: the ``TELEMETRY_COLUMNS`` of ``row`` (others ignored, a
+        missing one empty), flushed, so a killed run keeps every row up to its death."""
         self.rows += 1
         if self._csv:
             try:
-                self._writer.writerow({k: _clean(v) for k, v in row.items()})
+                get = row.get
+                self._writer.writerow([_clean(get(k, "")) for k in TELEMETRY_COLUMNS])
                 self._csv.flush()
             except OSError as e:
                 self.failed("telemetry.csv", e)

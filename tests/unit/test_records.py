@@ -131,6 +131,7 @@ def test_recorder_rows_and_events_are_on_disk_before_close(tmp_path: Path):
     assert list(rows[0]) == list(TELEMETRY_COLUMNS)
     assert [r["t"] for r in rows] == ["1", "1.05"]
     assert rows[0]["l"] == "" and rows[0]["lat"] == "10.25"
+    assert rows[1]["alt"] == "" and len(rows[1]) == len(TELEMETRY_COLUMNS)  # missing: empty
     events = (tmp_path / "run" / "events.jsonl").read_text().splitlines()
     assert json.loads(events[0]) == {"t": 1.0, "kind": "stage", "stage": "track"}
     rec.write_summary({"outcome": "running"})
