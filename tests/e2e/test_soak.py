@@ -171,17 +171,66 @@ run_timeout_s = 90.0
 seeds = 2
 
 [matrix]
-scenario = ["soak/lines/line40_velocity"]
+scenario = ["line20_velocity"]  # SHORT_LINE, beside the matrix
 fault = ["none", "off"]
 onset = ["along:0.3"]
 duration_s = [3.0]
 policy = ["continue", "hover"]
 """
 
+# The soak's machinery (resume, kills, locks, shipping records back) does not need the 40 m
+# line of the real campaigns: the same mission on a 20 m line at 3 m flies about half the sim
+# time (track 8 s instead of 16, takeoff and landing shorter), and the fault (along:0.3, 3 s)
+# still starts and ends on the line.
+SHORT_LINE = """
+[scenario]
+name = "line20_velocity"
+description = "20 m line to the north-east at 2.5 m/s, velocity control (soak tests)"
+
+[paper]
+a1 = [47.397742, 8.545594]
+a2 = [47.397869192, 8.545781326]  # 20.0 m at a bearing of 45 deg
+
+[mission]
+altitude_m = 3.0
+speed_m_s = 2.5
+control = "velocity"
+acceptance_radius_m = 0.3
+control_rate_hz = 20.0
+hold_s = 1.0
+
+[guidance]
+variant = "soft_landing"
+omega_rad_s = 0.5
+delta_rad_s = 0.6
+phi_rad = 0.2
+eps_m = 1.0
+tilt_max_deg = 30.0
+
+[environment]
+gps_noise_m = 0.05
+gps_noise_tau_s = 5.0
+gps_rate_hz = 10.0
+seed = 0
+
+[timeouts]
+hold_s = 20.0
+
+[gps_loss]
+policy = "continue"
+"""
+
+
+def small_matrix(tmp_path: Path, text: str = SMALL, name: str = "small.toml") -> Path:
+    """The small soak matrix (``text``) at ``tmp_path/name``, its short line beside it."""
+    (tmp_path / "line20_velocity.toml").write_text(SHORT_LINE)
+    matrix = tmp_path / name
+    matrix.write_text(text)
+    return matrix
+
 
 def test_interrupted_soak_resumes_without_redoing_or_losing_runs(tmp_path):
-    matrix = tmp_path / "small.toml"
-    matrix.write_text(SMALL)
+    matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
     p = _soak(str(matrix), "--out", str(out), "--seed", "5")
     try:
@@ -240,8 +289,7 @@ def _wait_for(cond, what: str, p: subprocess.Popen | None = None, timeout: float
 def test_sigkilled_soak_leaves_nothing_flying_and_resumes_each_run_once(tmp_path):
     """SIGKILL of the soak process: its workers and their fake autopilots die with it (no
     orphan re-parented to init keeps flying), and --resume flies every run id exactly once."""
-    matrix = tmp_path / "small.toml"
-    matrix.write_text(SMALL)
+    matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
     p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--quiet")
     try:
@@ -276,8 +324,7 @@ def test_sigkilled_soak_leaves_nothing_flying_and_resumes_each_run_once(tmp_path
 def test_a_second_soak_on_the_same_out_is_refused_in_one_line(tmp_path):
     """While a soak runs on --out DIR, another soak on DIR (fresh or --resume) gets one line
     and exit 2, and the first one's records are untouched by it."""
-    matrix = tmp_path / "small.toml"
-    matrix.write_text(SMALL)
+    matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
     p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--runs", "3", "--quiet")
     try:
@@ -302,8 +349,7 @@ def test_a_second_soak_on_the_same_out_is_refused_in_one_line(tmp_path):
 def test_a_corrupt_line_in_the_middle_is_skipped_not_truncating(tmp_path):
     """A corrupt line in the middle of results.jsonl is skipped and reported; the records
     after it still count (nothing is flown again, nothing deleted)."""
-    matrix = tmp_path / "small.toml"
-    matrix.write_text(SMALL)
+    matrix = small_matrix(tmp_path)
     m = load_matrix(matrix)
     out = tmp_path / "out"
     out.mkdir()
@@ -330,8 +376,7 @@ def test_a_corrupt_line_in_the_middle_is_skipped_not_truncating(tmp_path):
 def test_passing_runs_shipped_back_on_the_embedded_cluster(tmp_path):
     """--keep-passing client: each passing run's whole directory comes back to --out/passed,
     named in its record; the HTML report stands beside report.md."""
-    matrix = tmp_path / "small.toml"
-    matrix.write_text(SMALL)
+    matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
     p = _soak(str(matrix), "--out", str(out), "--runs", "2", "--keep-passing", "client",
               "--quiet")  # fmt: skip

@@ -22,6 +22,7 @@ from test_soak import (  # tests/e2e
     _soak,
     _wait_for,
     check_html,
+    small_matrix,
 )
 
 from sitl_harness.soak import load_matrix, plan
@@ -75,8 +76,7 @@ def _flying(worker: subprocess.Popen) -> dict[int, str]:
 
 def test_a_worker_killed_mid_mission_has_it_flown_again_and_recorded_once(tmp_path, cluster):
     address, workers = cluster
-    matrix = tmp_path / "small.toml"
-    matrix.write_text(SMALL)
+    matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
     p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--scheduler", address)
     try:
@@ -112,11 +112,12 @@ def test_a_worker_killed_mid_mission_has_it_flown_again_and_recorded_once(tmp_pa
 def test_failed_runs_come_back_with_their_records(tmp_path, cluster):
     """A run that fails on a worker returns its whole run directory to the client's --out."""
     address, _ = cluster
-    matrix = tmp_path / "strict.toml"
     # A cross-track bound no flight can hold: every faulted run fails, on the workers.
-    matrix.write_text(
+    matrix = small_matrix(
+        tmp_path,
         SMALL.replace("seeds = 2", "seeds = 1")
-        + "\n[criteria]\ncross_track = { continue = [0.0, 0.0], hover = [0.0, 0.0] }\n"
+        + "\n[criteria]\ncross_track = { continue = [0.0, 0.0], hover = [0.0, 0.0] }\n",
+        "strict.toml",
     )
     out = tmp_path / "out"
     p = _soak(str(matrix), "--out", str(out), "--scheduler", address, "--runs", "4", "--quiet")
@@ -162,8 +163,7 @@ def test_a_client_killed_mid_campaign_resumes_to_the_same_campaign(tmp_path, clu
     """SIGKILL of the client in mid-campaign, then --resume on the same cluster: every run of
     the plan (the uninterrupted campaign's run ids, cells and seeds) exactly once."""
     address, _ = cluster
-    matrix = tmp_path / "small.toml"
-    matrix.write_text(SMALL)
+    matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
     args = (str(matrix), "--out", str(out), "--seed", "5", "--scheduler", address, "--quiet")
     p = _soak(*args)
