@@ -208,7 +208,6 @@ class Drone:
         assert inbox is not None
 
         def on_marker(m: Any) -> None:
-            inbox.deferring = False  # first: what arrives from now on wakes the loop again
             with contextlib.suppress(ValueError, KeyError, TypeError):
                 f = json.loads(m.fields_json)
                 if f.get("name") == "LOCKSTEP":
@@ -227,8 +226,8 @@ class Drone:
         """Sent from the loop's own thread: MAVSDK only queues it for its io thread (no
         executor hop), behind the setpoint this thread sent before it."""
         fields = json.dumps({"time_boot_ms": target_ms, "name": "LOCKSTEP", "value": k})
-        if self._inbox is not None:
-            self._inbox.deferring = True  # until the marker, only the marker wakes the loop
+        assert self._inbox is not None  # set before the first grant (_start_streams)
+        self._inbox.deferring = True  # until the marker, only the marker wakes the loop
         self._direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
 
     async def set_rates(self, rates: StreamRates) -> None:

@@ -42,19 +42,29 @@ class Inbox:
         self._scheduled = False
         self.closed = False
         self.deferring = False
-        """Set by the loop when it sends a grant, cleared by the marker's ``apply`` (on the
-        loop, inside the drain): meanwhile only ``wakes`` subscribers wake the loop."""
+        """Set by the loop when it sends a grant, cleared when a ``wakes`` item is applied (on
+        the loop, inside the drain): meanwhile only ``wakes`` subscribers wake the loop."""
 
     def subscriber(
         self, apply: Callable[[Any], None], wakes: bool = False
     ) -> Callable[[Any, Any], None]:
         """A MAVSDK callback ``(data, user_data)`` that posts ``data`` for ``apply``;
-        ``wakes``: it wakes the loop even while ``deferring`` (the lockstep marker)."""
+        ``wakes``: it wakes the loop even while ``deferring`` and, applied, ends the
+        deferring (the lockstep marker)."""
+        if wakes:
+            apply = self._ending_deferral(apply)
 
         def callback(data: Any, _user_data: Any = None) -> None:
             self.post(apply, data, wakes)
 
         return callback
+
+    def _ending_deferral(self, apply: Callable[[Any], None]) -> Callable[[Any], None]:
+        def first_end_deferral(item: Any) -> None:
+            self.deferring = False  # first: what is posted from now on wakes the loop again
+            apply(item)
+
+        return first_end_deferral
 
     def post(self, apply: Callable[[Any], None], item: Any, wakes: bool = False) -> None:
         """On MAVSDK's callback thread: queue ``item``; wake the loop if it is not yet woken

@@ -40,7 +40,6 @@ def test_while_deferring_only_the_marker_wakes_and_everything_before_it_is_appli
         got: list[object] = []
 
         def on_marker(m: object) -> None:
-            inbox.deferring = False
             got.append(m)
 
         tel = inbox.subscriber(got.append)
@@ -79,7 +78,7 @@ def test_no_item_is_left_behind_when_posts_race_the_markers():
         got: list[int] = []
 
         def on_marker(i: int) -> None:
-            inbox.deferring = False
+            assert not inbox.deferring  # the inbox ended it before applying the marker
             got.append(i)
             loop.call_soon(setattr, inbox, "deferring", True)  # the next grant goes out
 
