@@ -21,23 +21,31 @@ $(BIN)/sitl-harness: pyproject.toml
 # (set on this machine) every fake autopilot and mission process would compile them again:
 # ~0.1 s of CPU each. Up to date, this is a stat per file.
 COMPILE := $(BIN)/python -m compileall -q src fake_autopilot
+# The fake's step modules compiled to C by mypyc (fake_autopilot/native.py): the same flight,
+# bit for bit, at about half the fake's CPU. Built once per change of those modules (~45 s; a
+# no-op while fresh); NATIVE=0 skips the build, SITL_NATIVE=0 at run time ignores a build.
+NATIVE ?= 1
+NATIVE_BUILD := $(if $(filter 1,$(NATIVE)),$(BIN)/python -m fake_autopilot.native_build build,true)
 
 paper: $(BIN)/sitl-harness
 	$(COMPILE)
+	$(NATIVE_BUILD)
 	$(BIN)/sitl-harness scenario run --all --sim-speed $(SPEED) --out runs/paper
 
 test: $(BIN)/sitl-harness
 	$(COMPILE)
+	$(NATIVE_BUILD)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 	$(BIN)/pytest -n $(JOBS) --dist worksteal
 
 bench: $(BIN)/sitl-harness
+	$(NATIVE_BUILD)
 	$(BIN)/python bench/bench_physics.py
 	$(BIN)/python bench/bench_speed.py
 	$(BIN)/python bench/bench_five_flights.py
 	$(BIN)/python bench/bench_soak.py --runs 240 --workers 3
 
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) runs fake_autopilot/_native

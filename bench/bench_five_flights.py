@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from fake_autopilot import forkserver, launcher, proc, simspeed
+from fake_autopilot import forkserver, launcher, native, proc, simspeed
 from fake_autopilot.launcher import LaunchOptions, launch
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.scenario import find_scenarios, load_scenario
@@ -78,6 +78,7 @@ def show(label: str, rows: list[dict]) -> None:
 
 async def run(free_speed: float, rounds: int) -> None:
     names = sorted(n for n in find_scenarios() if n.startswith("flight_test_"))
+    print(f"fake autopilot: {native.status()}")
     print(f"fake autopilot start-up and stop alone: {fake_startup_cpu():.2f} s CPU")
     server = forkserver.shared(launcher.FAKE_PRELOAD).pid
     print(f"its fork server (started by the first launch, once a process): "

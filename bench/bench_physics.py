@@ -13,6 +13,7 @@ import argparse
 import math
 import time
 
+from fake_autopilot import native
 from fake_autopilot.control import (
     AttitudeSetpoint,
     ControlCascade,
@@ -88,7 +89,7 @@ def main() -> None:
     traj = TrajectorySetpoint(position=(30.0, 10.0, -25.0), yaw=0.5)
     att = AttitudeSetpoint.from_euler(0.05, -0.03, 0.2, 0.5)
     rate = RateSetpoint(0.1, -0.1, 0.05, 0.5)
-    print(f"steps per measurement: {n}")
+    print(f"steps per measurement: {n}; {native.status()}")
     print(f"dynamics.step                      : {bench_dynamics(n):7.2f} µs")
     print(f"cascade.update (trajectory, 250 Hz): {bench_cascade(n, traj):7.2f} µs")
     print(f"cascade.update (attitude)          : {bench_cascade(n, att):7.2f} µs")

@@ -25,6 +25,7 @@ import threading
 import time
 from pathlib import Path
 
+from fake_autopilot import native
 from sitl_harness.soak.dask_pool import dask_env
 
 REPO = Path(__file__).resolve().parents[1]
@@ -170,6 +171,7 @@ def main() -> int:
     ap.add_argument("--report-results", type=int, default=100_000)
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} CPUs, load average before {os.getloadavg()}", flush=True)
+    print(f"fake autopilot: {native.status()}", flush=True)
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp_:
         tmp = Path(tmp_)
         if args.only in (None, "embedded"):

@@ -199,8 +199,8 @@ class ControlGains:
 class Estimate(VehicleState):
     """What the controller sees (estimator output, not truth): a ``VehicleState``.
 
-    Any object with these attributes works (e.g. a ``RigidBodyState`` for
-    perfect-state control).
+    The cascade reads any ``VehicleState`` (e.g. the truth, a ``RigidBodyState``, for
+    perfect-state control); its annotations say so, as the compiled build enforces them.
     """
 
     @classmethod
@@ -395,7 +395,7 @@ class PositionController:
         """Last (position, velocity, acceleration) reference given to the core."""
 
     def _shape(
-        self, dt: float, est: Estimate, sp: TrajectorySetpoint, up_max: float
+        self, dt: float, est: VehicleState, sp: TrajectorySetpoint, up_max: float
     ) -> tuple[float, float, float, float, float, float, float, float, float]:
         """Reference shaping; returns (pos, vel_ff, acc_ff) per axis, NaN = not controlled.
 
@@ -530,7 +530,7 @@ class PositionController:
         self.reference = ((rpn, rpe, rpd), (rvn, rve, rvd), (an, ae, ad))
         return rpn, rpe, rpd, rvn, rve, rvd, an, ae, ad
 
-    def update(self, dt: float, est: Estimate, sp: TrajectorySetpoint) -> AttitudeSetpoint:
+    def update(self, dt: float, est: VehicleState, sp: TrajectorySetpoint) -> AttitudeSetpoint:
         """Run one position/velocity step and return the attitude + thrust setpoint."""
         lim = self.limits
         g = self.gains
@@ -718,7 +718,7 @@ class AttitudeController:
         self.limits = limits
         self.gains = gains
 
-    def update(self, est: Estimate, att_sp: AttitudeSetpoint) -> tuple[float, float, float]:
+    def update(self, est: VehicleState, att_sp: AttitudeSetpoint) -> tuple[float, float, float]:
         """Body-rate setpoint (p, q, r), rad/s, for the attitude setpoint."""
         g = self.gains
         lim = self.limits
@@ -827,7 +827,7 @@ class RateController:
         self._dp = self._dq = self._dr = 0.0
 
     def update(
-        self, dt: float, est: Estimate, rate_sp: RateSetpoint, landed: bool = False
+        self, dt: float, est: VehicleState, rate_sp: RateSetpoint, landed: bool = False
     ) -> tuple[float, float, float]:
         """Normalized (roll, pitch, yaw) torque demand for the rate setpoint."""
         g = self.gains
@@ -981,7 +981,7 @@ class ControlCascade:
 
     # ------------------------------------------------------------ update
     @staticmethod
-    def _wants_takeoff(est: Estimate, sp: TrajectorySetpoint) -> bool:
+    def _wants_takeoff(est: VehicleState, sp: TrajectorySetpoint) -> bool:
         z = sp.position[2]
         if _isfinite(z) and z < est.pd - 0.2:
             return True
@@ -994,7 +994,7 @@ class ControlCascade:
     def update(
         self,
         dt: float,
-        est: Estimate,
+        est: VehicleState,
         setpoint: TrajectorySetpoint | AttitudeSetpoint | RateSetpoint,
         landed: bool = False,
     ) -> list[float]:
