@@ -2,6 +2,10 @@
 (its child, run under cProfile). Prints the top functions of each by own time.
 
     .venv/bin/python bench/profile_lockstep.py [SCENARIO] [--top N]
+
+cProfile sees no lines of the fake's compiled step modules (fake_autopilot/native.py): each is
+one entry such as ``{method 'step' of 'Simulation' objects}``. ``SITL_NATIVE=0`` profiles them
+as Python (and so at the Python source's cost).
 """
 
 from __future__ import annotations
