@@ -60,7 +60,12 @@ def build(jobs: int = 2) -> bool:
         staged = PACKAGE_DIR / f"_native.new-{os.getpid()}"
         shutil.copytree(out, staged)
         shutil.rmtree(BUILD_DIR, ignore_errors=True)
-        os.replace(staged, BUILD_DIR)
+        try:
+            os.replace(staged, BUILD_DIR)
+        except OSError:  # a build running beside this one got there first
+            shutil.rmtree(staged, ignore_errors=True)
+            if not fresh():
+                raise
     return True
 
 
@@ -76,7 +81,11 @@ def main(argv: list[str] | None = None) -> int:
             print("fake_autopilot: native build up to date")
         else:
             print("fake_autopilot: compiling its step modules with mypyc (once per change, ~45 s)")
-            build()
+            try:
+                build()
+            except (Exception, SystemExit) as e:  # setuptools reports a compiler error by exit
+                print(f"fake_autopilot: the native build failed ({e}); the fake runs as Python, "
+                      "the same flights, only slower", file=sys.stderr)  # fmt: skip
     elif command == "clean":
         clean()
     elif command == "status":
