@@ -21,7 +21,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, ClassVar, TextIO
+from typing import Any, TextIO
 
 from . import commander as cmdr
 from . import modes, orbit, px4_messages
@@ -522,7 +522,7 @@ class FakeAutopilot:
             self._transfer_outbox = self._outbox  # its timers answer on the link it came from
             self._mission_messages(self.sim.t)
             return
-        handler = self._handlers.get(mid)
+        handler = _HANDLERS.get(mid)
         if handler:
             handler(self, msg)
 
@@ -886,15 +886,16 @@ class FakeAutopilot:
     def _on_set_mode(self, msg: Any) -> None:
         px4_messages.on_set_mode(self.commander, msg)
 
-    _handlers: ClassVar[dict[int, Any]] = {
-        mav.MAVLINK_MSG_ID_COMMAND_LONG: _on_command,
-        mav.MAVLINK_MSG_ID_COMMAND_INT: _on_command,
-        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _on_position_target_local,
-        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: _on_position_target_global,
-        mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: _on_attitude_target,
-        mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: _on_param_request_list,
-        mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
-        mav.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
-        mav.MAVLINK_MSG_ID_PING: _on_ping,
-        mav.MAVLINK_MSG_ID_SET_MODE: _on_set_mode,
-    }
+
+_HANDLERS: dict[int, Any] = {  # by message id (a table after the class: mypyc compiles this)
+    mav.MAVLINK_MSG_ID_COMMAND_LONG: FakeAutopilot._on_command,
+    mav.MAVLINK_MSG_ID_COMMAND_INT: FakeAutopilot._on_command,
+    mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: FakeAutopilot._on_position_target_local,
+    mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: FakeAutopilot._on_position_target_global,
+    mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: FakeAutopilot._on_attitude_target,
+    mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: FakeAutopilot._on_param_request_list,
+    mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: FakeAutopilot._on_param_request_read,
+    mav.MAVLINK_MSG_ID_PARAM_SET: FakeAutopilot._on_param_set,
+    mav.MAVLINK_MSG_ID_PING: FakeAutopilot._on_ping,
+    mav.MAVLINK_MSG_ID_SET_MODE: FakeAutopilot._on_set_mode,
+}

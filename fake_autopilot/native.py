@@ -6,7 +6,7 @@ instead of ~62 µs (``bench/bench_physics.py``). The arithmetic is the same IEEE
 same order and ``random`` is still CPython's, so a flight is bit-identical either way
 (``tests/e2e/test_native.py`` flies one both ways and compares the files).
 
-    python -m fake_autopilot.native_build [build|status|clean]   # build: ~45 s, once per change
+    python -m fake_autopilot.native_build [build|status|clean]   # build: ~75 s, once per change
 
 ``fake_autopilot/__init__.py`` calls :func:`activate`: the build is used only when its stamp
 names the digest of the very sources it was compiled from and this interpreter's ABI, so an
@@ -27,6 +27,7 @@ from pathlib import Path
 COMPILED = (
     "state", "vehicle", "rotation", "geodesy", "dynamics", "mixer", "control", "estimator",
     "sensors", "imu", "battery", "wind", "simulation", "navigator", "commander",
+    "lockstep", "telemetry", "autopilot",
 )  # fmt: skip
 """Modules of one step (``autopilot.step``), compiled together: calls between them are C calls."""
 

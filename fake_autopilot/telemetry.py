@@ -293,7 +293,7 @@ class Telemetry:
         est = s.est
         gs = math.hypot(est.vn, est.ve)
         hdg = int(math.degrees(s.yaw_est) % 360.0)
-        thr = int(100 * sum(s.motor_cmd) / 4.0)
+        thr = int(100 * sum(s.motor_cmd, 0.0) / 4.0)  # a float sum, also compiled
         alt = s.origin.alt_m - est.pd
         return mav.MAVLink_vfr_hud_message(gs, gs, hdg, thr, alt, -est.vd)
 
