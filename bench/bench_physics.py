@@ -2,9 +2,12 @@
 
 Prints µs per ``QuadrotorDynamics.step`` and per ``ControlCascade.update`` (250 Hz
 calls; the position loop runs on every 5th call), measured with
-``time.perf_counter`` over ``--steps`` calls (default 100 000)::
+``time.perf_counter`` over ``--steps`` calls (default 100 000), and per whole
+``FakeAutopilot.step`` of a vehicle hovering at 5 m (commander, simulation, telemetry, truth
+log off)::
 
     python bench/bench_physics.py [--steps N]
+    SITL_NATIVE=0 python bench/bench_physics.py   # the step modules as Python, not compiled
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import math
 import time
 
 from fake_autopilot import native
+from fake_autopilot.autopilot import AutopilotConfig, FakeAutopilot
 from fake_autopilot.control import (
     AttitudeSetpoint,
     ControlCascade,
@@ -82,6 +86,25 @@ def bench_mixer(n: int) -> float:
     return (time.perf_counter() - t0) / n * 1e6
 
 
+def bench_autopilot_step(n: int) -> float:
+    """µs per whole fake step, hovering at 5 m (8 s on the ground, 10 s of takeoff first)."""
+    ap = FakeAutopilot(AutopilotConfig(connect="udpin:127.0.0.1:0"))
+    try:
+        step = ap.step
+        for _ in range(2000):  # 8 s on the ground: estimator settled, ready to arm
+            step()
+        ap.commander.arm(False)
+        ap.commander.takeoff(ap.sim.origin.alt_m + 5.0)
+        for _ in range(2500):  # 10 s: climbed and holding
+            step()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            step()
+        return (time.perf_counter() - t0) / n * 1e6
+    finally:
+        ap.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100_000)
@@ -95,6 +118,7 @@ def main() -> None:
     print(f"cascade.update (attitude)          : {bench_cascade(n, att):7.2f} µs")
     print(f"cascade.update (rate)              : {bench_cascade(n, rate):7.2f} µs")
     print(f"mixer.mix                          : {bench_mixer(n):7.2f} µs")
+    print(f"FakeAutopilot.step (hovering)      : {bench_autopilot_step(n // 5):7.2f} µs")
 
 
 if __name__ == "__main__":

@@ -1,10 +1,11 @@
 """The fake's hot modules compiled to C by mypyc: the same source, the same floats, half the CPU.
 
 Physics, control, estimator and commander stay plain Python (they read, debug and test as
-Python); mypyc (part of mypy) compiles those very files, and a 250 Hz step then costs ~27 µs
-instead of ~62 µs (``bench/bench_physics.py``). The arithmetic is the same IEEE doubles in the
-same order and ``random`` is still CPython's, so a flight is bit-identical either way
-(``tests/e2e/test_native.py`` flies one both ways and compares the files).
+Python); mypyc (part of mypy) compiles those very files, and a 250 Hz step then costs ~24 µs
+instead of ~65-69 µs (``FakeAutopilot.step`` in ``bench/bench_physics.py``). The arithmetic
+is the same IEEE doubles in the same order and ``random`` is still CPython's, so a flight is
+bit-identical either way (``tests/e2e/test_native.py`` flies one both ways and compares the
+files).
 
     python -m fake_autopilot.native_build [build|status|clean]   # build: ~75 s, once per change
 
