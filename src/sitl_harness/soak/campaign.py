@@ -89,7 +89,8 @@ class SoakRunner:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.supervisor = Supervisor()
-        self._results: queue.Queue[dict[str, Any]] = queue.Queue()
+        # (record, this process's resources when the feeder had it): see ``_dask_thread``
+        self._results: queue.Queue[tuple[dict[str, Any], dict[str, int]]] = queue.Queue()
         self.done_ids: set[str] = set()
         self.passed = self.failed = self.crashed = self.hung = 0
         self.kept_failures = 0
@@ -260,7 +261,11 @@ class SoakRunner:
                         unpack(data, run_dir)
                     except Exception as e:  # the verdict stands without its files
                         rec.setdefault("reasons", []).append(f"soak: records not unpacked: {e}")
-                self._results.put(self._record(spec, rec, run_dir))
+                # The resources are sampled here, with the cluster's results generator held at
+                # its yield: the same point of every run's cycle. Sampled by the main thread
+                # instead, the last run's sample could catch the generator winding down.
+                record = self._record(spec, rec, run_dir)
+                self._results.put((record, proc_status()))
         except Exception as e:  # the client lost its scheduler: the soak stops, resumable
             if not self._stop.is_set():
                 self.lost_cluster = f"{type(e).__name__}: {e}"
@@ -322,7 +327,7 @@ class SoakRunner:
                 w.start()
             while any(w.is_alive() for w in workers) or not self._results.empty():
                 try:
-                    rec = self._results.get(timeout=0.2)
+                    rec, status = self._results.get(timeout=0.2)
                 except queue.Empty:
                     continue
                 self.store.append(rec)
@@ -330,7 +335,7 @@ class SoakRunner:
                 self.session_done += 1
                 self._workers_seen.add(str(rec.get("worker_address") or rec.get("worker_pid")))
                 seen = len(self._workers_seen)
-                self._log_resources(self.session_done, proc_status(), workers_seen=seen)
+                self._log_resources(self.session_done, status, workers_seen=seen)
                 self._progress(t0, total, deadline)
                 if self.session_done % 10 == 0:
                     self._save_elapsed(t0)
