@@ -368,6 +368,9 @@ def test_a_corrupt_line_in_the_middle_is_skipped_not_truncating(tmp_path):
     stdout, stderr = p.communicate(timeout=120)
     assert p.returncode == 0, stderr[-2000:]
     assert (out / "results.jsonl").read_bytes() == data  # not truncated, nothing re-flown
+    # Nothing to fly: no cluster session (it would log a sample at runs 0), only the report's.
+    samples = [json.loads(x) for x in (out / "resources.jsonl").read_text().splitlines()]
+    assert [x["runs"] for x in samples] == [-1]
     assert "skipped 1 unreadable line(s) (line 3)" in stderr
     assert "Soak small: 4/4 passed" in stdout
     assert "1 unreadable line(s) skipped (line 3)" in stdout

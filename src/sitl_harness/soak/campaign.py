@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -291,17 +292,24 @@ class SoakRunner:
 
     def _campaign(self) -> int:
         self.prepare()
+        total = self.o.runs
+        remaining = None
+        if self.o.duration_s is not None:
+            remaining = max(0.0, self.o.duration_s - self.elapsed_before)
+        todo = (s for s in plan(self.m, self.o.seed, total) if s.run_id not in self.done_ids)
+        first = next(todo, None) if remaining != 0.0 else None
+        if first is None:  # a finished campaign resumed: no cluster, only the report
+            if self.pool is not None:
+                self.pool.close()
+                self.pool = None
+            return self._finish(proc_status())
+        pending = itertools.chain([first], todo)
         if self.o.subreaper:  # before the cluster starts: its orphans come back to us
             self.supervisor.become_subreaper()
         if self.pool is None:  # no --scheduler: a cluster of W worker processes here
             from .dask_pool import DaskPool
 
             self.pool = DaskPool(None, max(1, self.o.workers), self.work, self.out)
-        total = self.o.runs
-        pending = (s for s in plan(self.m, self.o.seed, total) if s.run_id not in self.done_ids)
-        remaining = None
-        if self.o.duration_s is not None:
-            remaining = max(0.0, self.o.duration_s - self.elapsed_before)
         t0 = time.monotonic()
         deadline = t0 + remaining if remaining is not None else None
         base = proc_status()
@@ -375,6 +383,10 @@ class SoakRunner:
             self.pool.close()
             self.pool = None
         self.supervisor.wait_descendants_gone()
+        return self._finish(base)
+
+    def _finish(self, base: dict[str, int]) -> int:
+        """The report (markdown, plots, HTML) of every run on record, and the exit code."""
         with contextlib.suppress(OSError):
             shutil.rmtree(self.work)
         end = proc_status()
