@@ -114,7 +114,7 @@ def _track_plot(path: Path, sc: Scenario, cols, stage_times) -> Path:
     ax_xt.set_title(f"tracking detail, |A1A2| = {fr.length_m:.3f} m (cf. Fig. 6)")
     ax_xt.grid(True, alpha=0.4)
     ax_xt.legend(fontsize=8, loc="best")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.075, right=0.99, bottom=0.1, top=0.93, wspace=0.2)
     return _save(fig, path)
 
 
@@ -136,7 +136,7 @@ def _cross_track_plot(path: Path, sc: Scenario, cols, stage_times) -> Path:
     ax.set_title(f"{sc.name}: cross-track error")
     ax.grid(True, alpha=0.4)
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.99, bottom=0.12, top=0.92)
     return _save(fig, path)
 
 
@@ -163,7 +163,7 @@ def _attitude_plot(path: Path, sc: Scenario, cols, stage_times) -> Path:
         _stage_lines(ax, stage_times, t0, t1)
     ax_r.set_title(f"{sc.name}: roll and pitch (cf. Fig. 7)")
     ax_p.set_xlabel("sim time (s)")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.08, top=0.95, hspace=0.08)
     return _save(fig, path)
 
 
