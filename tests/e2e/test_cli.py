@@ -1,6 +1,8 @@
 """``sitl-harness`` end to end: the real console script, the real fake-autopilot process, real
-UDP, real MAVSDK (no mocks). Every flight runs at sim speed 10, the project's default: above
-it MAVSDK's wall-clock setpoint re-send can let the offboard-loss failsafe fire (see README).
+UDP, real MAVSDK (no mocks). Flights run in lockstep, as fast as the two processes compute
+(the default); those a test acts on mid-flight (a second ``fly`` on the same ``--out``, a junk
+row, SIGKILL and SIGTERM, the live progress) are capped at ``--sim-speed 10`` so that the test
+sees them in the air, and so is the flight at the paper's coordinates: the cap, flown end to end.
 
 What is checked: ``fly`` at the paper's coordinates and its run directory (tlog decoded with
 pymavlink, the merged table against the flight's duration and its own metrics, the PNGs decoded,
