@@ -20,6 +20,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from fake_autopilot import simspeed
+
 from . import argtypes
 from .geo import GeoPoint, TrackFrame
 from .guidance import GuidanceParams, LawVariant
@@ -386,7 +388,7 @@ _SCHEMA: dict[str, dict[str, _Key]] = {
         "gps_noise_m": _f(0.0, 10.0),
         "gps_noise_tau_s": _f(0.0, 3600.0, lo_open=True),
         "gps_rate_hz": _f(0.0, 100.0, lo_open=True),
-        "seed": _Key("int", lo=0, hi=2**63 - 1),
+        "seed": _Key("int", lo=0, hi=simspeed.SEED_LIMIT - 1),
     },
     "timeouts": {
         **{f"{s}_s": _f(0.0, 3600.0, lo_open=True) for s in STAGES if s != "track"},
@@ -421,6 +423,11 @@ def _show(value: Any) -> str:
     """``repr`` cut short: a value in an error line never makes it longer than a line (an
     integer of 400 digits, an array nested 3,000 deep)."""
     return _REPR.repr(value)
+
+
+def _bound(x: float) -> str:
+    """A schema bound as an error line shows it: an integer in full, a float short."""
+    return str(x) if isinstance(x, int) else f"{x:g}"
 
 
 def check_value(label: str, key: str, spec: _Key, value: Any) -> Any:
@@ -468,14 +475,14 @@ def _check(label: str, key: str, spec: _Key, value: Any) -> Any:
             raise err(f"must be finite, got {_show(value)}")
     if spec.lo is not None:
         if spec.lo_open and not num > spec.lo:
-            raise err(f"must be > {spec.lo:g}, got {_show(value)}")
+            raise err(f"must be > {_bound(spec.lo)}, got {_show(value)}")
         if not spec.lo_open and not num >= spec.lo:
-            raise err(f"must be >= {spec.lo:g}, got {_show(value)}")
+            raise err(f"must be >= {_bound(spec.lo)}, got {_show(value)}")
     if spec.hi is not None:
         if spec.hi_open and not num < spec.hi:
-            raise err(f"must be < {spec.hi:g}, got {_show(value)}")
+            raise err(f"must be < {_bound(spec.hi)}, got {_show(value)}")
         if not spec.hi_open and not num <= spec.hi:
-            raise err(f"must be <= {spec.hi:g}, got {_show(value)}")
+            raise err(f"must be <= {_bound(spec.hi)}, got {_show(value)}")
     return num
 
 

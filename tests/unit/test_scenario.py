@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from fake_autopilot import simspeed
 from sitl_harness.geo import GeoPoint, eq4_distance
 from sitl_harness.guidance import GuidanceParams, LawVariant
 from sitl_harness.scenario import (
@@ -237,6 +238,20 @@ def test_bad_values(tmp_path: Path, dotted: str, value: Any, problem: str) -> No
     msg = _error(tmp_path, _set(_base_raw(), dotted, value))
     assert msg.startswith(f"flight_test_1.toml: {dotted}: ")
     assert problem in msg
+
+
+def test_the_seed_bound_is_the_command_lines(tmp_path: Path) -> None:
+    """``environment.seed`` takes what ``--seed`` takes (``simspeed.parse_seed``), no more."""
+    top = simspeed.SEED_LIMIT - 1
+    assert simspeed.parse_seed(str(top)) == top
+    assert (
+        load_scenario(_write(tmp_path, _set(_base_raw(), "environment.seed", top))).environment.seed
+        == top
+    )
+    with pytest.raises(ValueError):
+        simspeed.parse_seed(str(top + 1))
+    msg = _error(tmp_path, _set(_base_raw(), "environment.seed", top + 1))
+    assert msg == f"flight_test_1.toml: environment.seed: must be <= {top}, got {top + 1}", msg
 
 
 @pytest.mark.parametrize(
