@@ -299,10 +299,7 @@ class SoakRunner:
         todo = (s for s in plan(self.m, self.o.seed, total) if s.run_id not in self.done_ids)
         first = next(todo, None) if remaining != 0.0 else None
         if first is None:  # a finished campaign resumed: no cluster, only the report
-            if self.pool is not None:
-                self.pool.close()
-                self.pool = None
-            return self._finish(proc_status())
+            return self._finish(proc_status())  # (an external scheduler's client: _run closes it)
         pending = itertools.chain([first], todo)
         if self.o.subreaper:  # before the cluster starts: its orphans come back to us
             self.supervisor.become_subreaper()
