@@ -8,12 +8,12 @@ start-up, measured alone and printed once; fakes are forked by this process's fo
 whose own start-up is printed once too).
 
     .venv/bin/python bench/bench_five_flights.py [--free-speed 10] [--rounds 1]
+    SITL_UVLOOP=0 .venv/bin/python bench/bench_five_flights.py   # on asyncio's own loop
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
 import math
 import os
 import statistics
@@ -23,6 +23,7 @@ from pathlib import Path
 
 from fake_autopilot import forkserver, launcher, native, proc, simspeed
 from fake_autopilot.launcher import LaunchOptions, launch
+from sitl_harness import event_loop
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.scenario import find_scenarios, load_scenario
 
@@ -79,6 +80,7 @@ def show(label: str, rows: list[dict]) -> None:
 async def run(free_speed: float, rounds: int) -> None:
     names = sorted(n for n in find_scenarios() if n.startswith("flight_test_"))
     print(f"fake autopilot: {native.status()}")
+    print(f"harness event loop: {event_loop.name()} (SITL_UVLOOP=0: asyncio's own)")
     print(f"fake autopilot start-up and stop alone: {fake_startup_cpu():.2f} s CPU")
     server = forkserver.shared(launcher.FAKE_PRELOAD).pid
     print(f"its fork server (started by the first launch, once a process): "
@@ -96,7 +98,7 @@ def main() -> None:
     p.add_argument("--free-speed", type=float, default=10.0)
     p.add_argument("--rounds", type=int, default=1)
     args = p.parse_args()
-    asyncio.run(run(args.free_speed, args.rounds))
+    event_loop.run(run(args.free_speed, args.rounds))
 
 
 if __name__ == "__main__":

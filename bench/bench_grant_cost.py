@@ -11,13 +11,12 @@ slope between sizes is the cost of a grant round trip (MAVSDK's send, the marker
 from __future__ import annotations
 
 import argparse
-import asyncio
 import math
 import time
 
 from fake_autopilot import proc
 from fake_autopilot.launcher import LaunchOptions, launch
-from sitl_harness import lockstep
+from sitl_harness import event_loop, lockstep
 from sitl_harness.drone import Drone
 
 
@@ -44,7 +43,7 @@ def main() -> None:
     ap.add_argument("--sim-seconds", type=float, default=120.0)
     ap.add_argument("--grants", type=float, nargs="+", default=[0.05, 0.2, 1.0])
     args = ap.parse_args()
-    rows = [(g, *asyncio.run(run(args.sim_seconds, g))) for g in args.grants]
+    rows = [(g, *event_loop.run(run(args.sim_seconds, g))) for g in args.grants]
     print(f"{'grant s':>8} {'grants/sim s':>13} {'speed':>7} {'harness ms/sim s':>17} {'fake':>6}")
     for g, speed, ms, fake in rows:
         print(f"{g:8.2f} {1 / g:13.1f} {speed:6.0f}x {ms:17.2f} {fake:6.2f}")

@@ -15,6 +15,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from sitl_harness import event_loop
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.scenario import load_scenario, resolve_scenario
 
@@ -58,7 +59,7 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--speed", type=float, default=10.0)
     a = p.parse_args()
-    asyncio.run(run(a.missions, a.workers, a.speed))
+    event_loop.run(run(a.missions, a.workers, a.speed))
 
 
 if __name__ == "__main__":

@@ -10,11 +10,11 @@ Sim time is read the way the harness reads it: ATTITUDE time_boot_ms through MAV
 from __future__ import annotations
 
 import argparse
-import asyncio
 import math
 import time
 
 from fake_autopilot.launcher import LaunchOptions, launch
+from sitl_harness import event_loop
 from sitl_harness.drone import Drone
 
 
@@ -63,7 +63,7 @@ def main() -> None:
     p.add_argument("--speed", type=float, default=20.0)
     p.add_argument("--sim-seconds", type=float, default=120.0)
     a = p.parse_args()
-    r = asyncio.run(run(a.speed, a.sim_seconds))
+    r = event_loop.run(run(a.speed, a.sim_seconds))
     for k, v in r.items():
         print(f"{k:24s} {v:10.3f}")
     print("PASS" if abs(r["deviation_pct"]) <= 5.0 else "MISS", "(target: within 5 %)")

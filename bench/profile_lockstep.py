@@ -11,7 +11,6 @@ as Python (and so at the Python source's cost).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import cProfile
 import pstats
 import sys
@@ -20,6 +19,7 @@ import time
 from pathlib import Path
 
 from fake_autopilot import launcher
+from sitl_harness import event_loop
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.scenario import find_scenarios, load_scenario
 
@@ -42,7 +42,7 @@ def main() -> None:
     prof = cProfile.Profile()
     t0 = time.monotonic()
     prof.enable()
-    out = asyncio.run(fly(sc, FlightOptions(run_dir=work / "run")))
+    out = event_loop.run(fly(sc, FlightOptions(run_dir=work / "run")))
     prof.disable()
     wall = time.monotonic() - t0
     sim = out.result.stage_times["disarm"][1] if out.ok else float("nan")

@@ -21,11 +21,14 @@ Fixtures:
   ``--sitl-runs``).
 
 An ``async def`` test that uses these fixtures runs on pytest-asyncio without any asyncio
-configuration of the user's (the plugin marks it ``asyncio``).
+configuration of the user's (the plugin marks it ``asyncio``), on the harness's event loop
+(uvloop, see :mod:`sitl_harness.event_loop`; pytest-asyncio >= 1.4 asks for it). Every other
+async test gets asyncio's own loop, as without the plugin.
 """
 
 from __future__ import annotations
 
+import asyncio
 import fnmatch
 import inspect
 import re
@@ -40,7 +43,7 @@ import pytest_asyncio
 from fake_autopilot import simspeed
 from fake_autopilot.launcher import LaunchOptions, launch
 
-from . import argtypes
+from . import argtypes, event_loop
 from .drone import Drone
 from .flightcard import FlightCard
 from .mission import FlightOptions, fly
@@ -125,6 +128,17 @@ def pytest_pycollect_makeitem(collector: Any, name: str, obj: object) -> Generat
             and item.get_closest_marker("asyncio") is None
         ):
             item.add_marker(pytest.mark.asyncio)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_asyncio_loop_factories(
+    config: pytest.Config, item: pytest.Item
+) -> dict[str, Callable[[], asyncio.AbstractEventLoop]]:
+    """pytest-asyncio's loop for ``item``: the harness's for a test of a vehicle, asyncio's own
+    (under whatever policy is set) for any other."""
+    if ASYNC_FIXTURES & set(getattr(item, "fixturenames", ())):
+        return {event_loop.name(): event_loop.loop_factory()}
+    return {"asyncio": asyncio.new_event_loop}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -7,6 +7,8 @@ Real parts throughout: the fake-autopilot process in lockstep, UDP, MAVSDK.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import json
 import os
 import time
@@ -16,6 +18,7 @@ import pytest
 from busy_loops import busy_loops
 
 from fake_autopilot import simspeed
+from sitl_harness import event_loop
 from sitl_harness.export import export_run
 from sitl_harness.mission import FlightOptions, fly
 from sitl_harness.runner import ExitStatus, Progress, Stage
@@ -39,9 +42,7 @@ async def _fly(run_dir: Path, speed: float, seed: int | None = None, progress=No
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> dict:
     """The flight at full speed: what every other run must reproduce."""
-    import asyncio
-
-    return asyncio.run(_fly(tmp_path_factory.mktemp("ref"), simspeed.MAX))
+    return event_loop.run(_fly(tmp_path_factory.mktemp("ref"), simspeed.MAX))
 
 
 def _assert_same(files: dict, reference: dict) -> None:
@@ -52,6 +53,22 @@ def _assert_same(files: dict, reference: dict) -> None:
 async def test_same_seed_same_files_at_another_speed(reference, tmp_path):
     """Asked for at most 40x instead of max: byte-identical truth, telemetry and table."""
     _assert_same(await _fly(tmp_path, 40.0), reference)
+
+
+def test_same_files_on_asyncio_own_event_loop(reference, tmp_path):
+    """The reference flew on the harness's loop (uvloop); asyncio's own loop runs the tasks in
+    its own way and its own time, and the files are the same: sim time is the vehicle's."""
+    loops: list[str] = []
+
+    async def on_asyncio() -> dict:
+        loops.append(type(asyncio.get_running_loop()).__module__)
+        return await _fly(tmp_path, simspeed.MAX)
+
+    files = asyncio.run(on_asyncio())  # the default policy: asyncio's own loop
+    assert loops == ["asyncio.unix_events"]
+    with contextlib.closing(event_loop.new_event_loop()) as harness_loop:
+        assert type(harness_loop).__module__.startswith("uvloop")  # a dependency (pyproject)
+    _assert_same(files, reference)
 
 
 async def test_another_seed_flies_differently(reference, tmp_path):

@@ -15,6 +15,7 @@ from typing import Any
 
 from fake_autopilot.simspeed import format_speed
 
+from .. import event_loop
 from ..export import export_run
 from ..mission import FlightOptions, fly, versions
 from ..records import RelayError, TlogRelay, clear_run_files, write_json_atomic
@@ -176,7 +177,7 @@ async def _fly_all(plan: Plan) -> tuple[list[RunResult], bool]:
     landed, the records are closed) and stop the batch."""
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
-    assert task is not None  # run by asyncio.run
+    assert task is not None  # run by event_loop.run
     with contextlib.suppress(NotImplementedError, RuntimeError):
         loop.add_signal_handler(signal.SIGTERM, task.cancel)
     mlog = MavsdkLog()
@@ -207,7 +208,7 @@ async def _fly_all(plan: Plan) -> tuple[list[RunResult], bool]:
 
 
 def _mark_interrupted(plan: Plan, results: list[RunResult]) -> None:
-    """After a second Ctrl-C (asyncio.run raised KeyboardInterrupt): a run whose summary still
+    """After a second Ctrl-C (event_loop.run raised KeyboardInterrupt): a run whose summary still
     says ``running`` is marked cancelled."""
 
     done = {r.run.run_dir for r in results}
@@ -229,7 +230,7 @@ def execute(plan: Plan) -> tuple[list[RunResult], int]:
     lock_run_dirs(plan.runs)
     old_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        results, interrupted = asyncio.run(_fly_all(plan))
+        results, interrupted = event_loop.run(_fly_all(plan))
     except KeyboardInterrupt:
         _mark_interrupted(plan, [])
         return [], EXIT_INTERRUPTED

@@ -123,9 +123,10 @@ class MissionTask:
 
 def main() -> int:
     """The worker: payload on stdin, one ``SOAK-RESULT`` line on stdout (see the module)."""
-    import asyncio
     import resource
     import traceback
+
+    from .. import event_loop
 
     if len(sys.argv) > 1 and int(sys.argv[1]) > 0:  # 0: forked, the fork server has set it
         proc.die_with_parent(signal.SIGKILL, parent_pid=int(sys.argv[1]))
@@ -143,7 +144,7 @@ def main() -> int:
             return True  # swallowed: the soak's terminal stays readable
 
         log_subscribe(_on_log)
-        result = asyncio.run(MissionTask(payload).fly())
+        result = event_loop.run(MissionTask(payload).fly())
     except BaseException as e:  # a harness error: report it, never hang or die silently
         tb = traceback.format_exception(type(e), e, e.__traceback__)
         result["reasons"] = [f"harness error: {type(e).__name__}: {e}"]

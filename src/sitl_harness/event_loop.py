@@ -1,0 +1,54 @@
+"""The event loop the harness runs on: uvloop (libuv, in C) where it is installed, else
+asyncio's own. ``SITL_UVLOOP=0`` picks asyncio's own loop (for a debugger, or to compare).
+
+In lockstep a sim second is some twenty grants, and each grant is a few loop turns: MAVSDK's
+callback thread waking the loop (``call_soon_threadsafe``), the marker's future, the tasks it
+wakes, the next grant. asyncio runs each turn in Python (``_run_once``, the selector, the
+self-pipe); uvloop runs them in C, which makes the paper flights' harness cheaper per sim
+second (figures in docs/lockstep.md). Which loop runs never changes a flight: sim time comes
+from the vehicle's markers, not from the loop's clock, so the files are byte-identical
+(``tests/e2e/test_lockstep.py``).
+
+Every entry point that flies (the CLI, the soak's mission processes, the pytest plugin's
+flights, the benchmarks) starts its loop here, with :func:`run` or :func:`new_event_loop`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+from collections.abc import Callable, Coroutine
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+ENV = "SITL_UVLOOP"
+
+
+def loop_factory() -> Callable[[], asyncio.AbstractEventLoop]:
+    """uvloop's ``new_event_loop`` unless ``SITL_UVLOOP=0`` or uvloop is not installed (it
+    does not exist on Windows), else asyncio's."""
+    if os.environ.get(ENV, "1") != "0":
+        try:
+            import uvloop
+        except ImportError:
+            pass
+        else:
+            return uvloop.new_event_loop
+    return asyncio.new_event_loop
+
+
+def new_event_loop() -> asyncio.AbstractEventLoop:
+    return loop_factory()()
+
+
+def name() -> str:
+    """``uvloop`` or ``asyncio``: which loop :func:`run` would start."""
+    return "asyncio" if loop_factory() is asyncio.new_event_loop else "uvloop"
+
+
+def run(main: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run(main)`` on :func:`new_event_loop`'s loop (the same Ctrl-C handling: the
+    first cancels ``main``, a second raises ``KeyboardInterrupt``)."""
+    with asyncio.Runner(loop_factory=loop_factory()) as runner:
+        return runner.run(main)

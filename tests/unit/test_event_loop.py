@@ -1,0 +1,26 @@
+"""Which event loop the harness runs on (sitl_harness/event_loop.py)."""
+
+from __future__ import annotations
+
+import asyncio
+
+from sitl_harness import event_loop
+
+
+def test_uvloop_by_default_and_asyncio_with_sitl_uvloop_0(monkeypatch):
+    monkeypatch.delenv(event_loop.ENV, raising=False)
+    assert event_loop.name() == "uvloop"
+    assert event_loop.run(_loop_module()).startswith("uvloop")
+    monkeypatch.setenv(event_loop.ENV, "0")
+    assert event_loop.name() == "asyncio"
+    assert event_loop.loop_factory() is asyncio.new_event_loop
+    assert event_loop.run(_loop_module()) == "asyncio.unix_events"
+
+
+async def test_the_suites_async_tests_run_on_the_harness_loop():
+    """tests/conftest.py gives pytest-asyncio the harness's loop for every test here."""
+    assert type(asyncio.get_running_loop()).__module__.startswith("uvloop")
+
+
+async def _loop_module() -> str:
+    return type(asyncio.get_running_loop()).__module__
