@@ -28,6 +28,7 @@ import random
 from collections import deque
 from dataclasses import dataclass, field
 
+from .noise import standard_normal
 from .sensors import GpsFix
 
 
@@ -141,18 +142,18 @@ class Estimator:
     # -- propagation ---------------------------------------------------------------------------
     def predict(self, t: float, dt: float, acc_ned: tuple[float, float, float], truth_d: float):
         """Integrate one step of measured acceleration; fuse the barometer."""
-        c, gauss = self.config, self.rng.gauss
+        c, rng = self.config, self.rng
         if dt != self._dt:
             self._step_constants(dt)
         sq = self._sqrt_dt
         b = self._bias
-        b[0] += c.acc_bias_rw * sq * gauss(0.0, 1.0)
-        b[1] += c.acc_bias_rw * sq * gauss(0.0, 1.0)
-        b[2] += c.acc_bias_rw * sq * gauss(0.0, 1.0)
+        b[0] += c.acc_bias_rw * sq * standard_normal(rng)
+        b[1] += c.acc_bias_rw * sq * standard_normal(rng)
+        b[2] += c.acc_bias_rw * sq * standard_normal(rng)
         be = self._bias_est
-        an = acc_ned[0] + b[0] - be[0] + c.acc_noise * gauss(0.0, 1.0)
-        ae = acc_ned[1] + b[1] - be[1] + c.acc_noise * gauss(0.0, 1.0)
-        ad = acc_ned[2] + b[2] + c.acc_noise * gauss(0.0, 1.0)
+        an = acc_ned[0] + b[0] - be[0] + c.acc_noise * standard_normal(rng)
+        ae = acc_ned[1] + b[1] - be[1] + c.acc_noise * standard_normal(rng)
+        ad = acc_ned[2] + b[2] + c.acc_noise * standard_normal(rng)
         self.pn += self.vn * dt + 0.5 * an * dt * dt
         self.pe += self.ve * dt + 0.5 * ae * dt * dt
         self.pd += self.vd * dt + 0.5 * ad * dt * dt
@@ -160,8 +161,8 @@ class Estimator:
         self.ve += ae * dt
         self.vd += ad * dt
         # Barometer: slow Gauss-Markov error (tau 20 s) on the true height.
-        self._baro_err = self._baro_a * self._baro_err + self._baro_k * c.baro_noise_m * gauss(
-            0.0, 1.0
+        self._baro_err = (
+            self._baro_a * self._baro_err + self._baro_k * c.baro_noise_m * standard_normal(rng)
         )
         innov = truth_d + self._baro_err - self.pd
         w = c.baro_bw_rad_s
@@ -286,10 +287,10 @@ class Estimator:
             self._step_constants(dt)
         a = self._att_a
         k = self._att_k * self.config.att_noise_rad
-        e, gauss = self._att_err, self.rng.gauss
-        e[0] = a * e[0] + k * gauss(0.0, 1.0)
-        e[1] = a * e[1] + k * gauss(0.0, 1.0)
-        e[2] = a * e[2] + k * gauss(0.0, 1.0)
+        e, rng = self._att_err, self.rng
+        e[0] = a * e[0] + k * standard_normal(rng)
+        e[1] = a * e[1] + k * standard_normal(rng)
+        e[2] = a * e[2] + k * standard_normal(rng)
         return e[0], e[1], e[2]
 
     def _step_constants(self, dt: float) -> None:

@@ -26,7 +26,7 @@ import sysconfig
 from pathlib import Path
 
 COMPILED = (
-    "state", "vehicle", "rotation", "geodesy", "dynamics", "mixer", "control", "estimator",
+    "state", "vehicle", "rotation", "geodesy", "noise", "dynamics", "mixer", "control", "estimator",
     "sensors", "imu", "battery", "wind", "simulation", "navigator", "commander",
     "lockstep", "telemetry", "autopilot",
 )  # fmt: skip

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field, fields, replace
 from enum import StrEnum
 from typing import Any
 
+from .noise import standard_normal
+
 
 class GpsFaultKind(StrEnum):
     OFF = "off"
@@ -159,7 +161,7 @@ class GpsSensor:
         k = math.sqrt(1.0 - a * a)
         sig = (c.noise_m, c.noise_m, 1.5 * c.noise_m)
         for i in range(3):
-            self._bias[i] = a * self._bias[i] + k * sig[i] * self.rng.gauss(0.0, 1.0)
+            self._bias[i] = a * self._bias[i] + k * sig[i] * standard_normal(self.rng)
         n, e, d, vn, ve, vd = truth
         vs = c.vel_noise_m_s
         eph = max(0.01, 1.5 * c.noise_m + 0.3)
@@ -168,9 +170,9 @@ class GpsSensor:
             n + self._bias[0],
             e + self._bias[1],
             d + self._bias[2],
-            vn + vs * self.rng.gauss(0.0, 1.0),
-            ve + vs * self.rng.gauss(0.0, 1.0),
-            vd + vs * self.rng.gauss(0.0, 1.0),
+            vn + vs * standard_normal(self.rng),
+            ve + vs * standard_normal(self.rng),
+            vd + vs * standard_normal(self.rng),
             3,
             c.satellites,
             eph,
@@ -239,8 +241,8 @@ class GpsSensor:
             extra = grow / 3.0
             fix = replace(
                 fix,
-                n=fix.n + extra * self.rng.gauss(0.0, 1.0),
-                e=fix.e + extra * self.rng.gauss(0.0, 1.0),
+                n=fix.n + extra * standard_normal(self.rng),
+                e=fix.e + extra * standard_normal(self.rng),
                 eph_m=fix.eph_m + grow,
                 epv_m=fix.epv_m + 2 * grow,
                 satellites=sats,

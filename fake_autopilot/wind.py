@@ -19,6 +19,8 @@ import math
 import random
 from dataclasses import dataclass
 
+from .noise import standard_normal
+
 
 @dataclass(slots=True)
 class WindConfig:
@@ -89,8 +91,8 @@ class WindModel:
                 self._tau = tau
             a = self._a
             bs = self._b * sigma
-            gauss = self.rng.gauss
-            self.gn = self.gn * a + bs * gauss(0.0, 1.0)
-            self.ge = self.ge * a + bs * gauss(0.0, 1.0)
-            self.gd = self.gd * a + bs * c.vertical_gust_ratio * gauss(0.0, 1.0)
+            rng = self.rng
+            self.gn = self.gn * a + bs * standard_normal(rng)
+            self.ge = self.ge * a + bs * standard_normal(rng)
+            self.gd = self.gd * a + bs * c.vertical_gust_ratio * standard_normal(rng)
         return (c.north_m_s + self.gn, c.east_m_s + self.ge, c.down_m_s + self.gd)
