@@ -13,17 +13,52 @@ task runs before the marker anyway. That saves a wake-up (a self-pipe write, an 
 two reads, a loop turn) for each datagram MAVSDK hands over apart. A deferred item still counts
 as the vehicle heard (``on_deferred``, on MAVSDK's thread), so the stall rule sees a vehicle that
 heartbeats while its marker is late.
+
+The first post from a thread keeps that thread's Python thread state (``_KeptState``): ctypes
+would otherwise make and delete one for every callback MAVSDK's thread runs.
 """
 
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import logging
+import threading
 from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 log = logging.getLogger(__name__)
+
+STATES_MADE: dict[int, int] = {}
+"""Python thread states made on each thread (by native thread id) that has posted to an inbox:
+with the state kept (:class:`_KeptState`), one per thread."""
+
+
+class _KeptState(threading.local):
+    """Keeps the Python thread state of a thread Python did not start (MAVSDK's callback
+    thread) from one callback to the next.
+
+    ctypes enters every callback with ``PyGILState_Ensure`` and leaves it with
+    ``PyGILState_Release``. On a foreign thread that pair creates and deletes a whole thread
+    state each time: an allocation, a frame stack mapped and unmapped (so a TLB shoot-down on
+    every core, the fake autopilot's too), a few futexes. :meth:`keep`, in a thread state
+    that is new (this object's attributes are per thread state), makes one more ``Ensure``,
+    never released, so the state stays: later callbacks only take and drop the GIL. A kept
+    state lives until the process ends, a few KiB for each MAVSDK connection it has made."""
+
+    def __init__(self) -> None:  # once in each thread state that touches this object
+        tid = threading.get_native_id()
+        STATES_MADE[tid] = STATES_MADE.get(tid, 0) + 1
+        self.kept = threading.get_ident() == threading.main_thread().ident
+
+    def keep(self) -> None:
+        if not self.kept:
+            self.kept = True
+            ctypes.pythonapi.PyGILState_Ensure()  # harmless on a Python thread: it stays anyway
+
+
+_kept = _KeptState()
 
 
 class Inbox:
@@ -74,6 +109,7 @@ class Inbox:
         the queue for the last time."""
         if self.closed:
             return
+        _kept.keep()
         self._queue.append((apply, item))
         if self.deferring and not wakes:
             self._on_deferred()
