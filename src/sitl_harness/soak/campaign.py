@@ -266,7 +266,7 @@ class SoakRunner:
                 # its yield: the same point of every run's cycle. Sampled by the main thread
                 # instead, the last run's sample could catch the generator winding down.
                 record = self._record(spec, rec, run_dir)
-                self._results.put((record, proc_status()))
+                self._results.put((record, self._status()))
         except Exception as e:  # the client lost its scheduler: the soak stops, resumable
             if not self._stop.is_set():
                 self.lost_cluster = f"{type(e).__name__}: {e}"
@@ -382,11 +382,17 @@ class SoakRunner:
         self.supervisor.wait_descendants_gone()
         return self._finish(base)
 
+    def _status(self) -> dict[str, int]:
+        """This process's resources, the embedded scheduler's connections from its workers
+        left out (``proc_status``)."""
+        port = self.pool.own_scheduler_port if self.pool is not None else None
+        return proc_status((port,) if port else ())
+
     def _finish(self, base: dict[str, int]) -> int:
         """The report (markdown, plots, HTML) of every run on record, and the exit code."""
         with contextlib.suppress(OSError):
             shutil.rmtree(self.work)
-        end = proc_status()
+        end = self._status()
         rep = build_report(self.out, self.m, self.o.seed, base, end)
         text = render_report(rep, "markdown")
         (self.out / "report.md").write_text(text)
@@ -400,7 +406,7 @@ class SoakRunner:
             write_html(rep, self.out)
         except OSError as e:
             print(f"{PROG}: warning: report.html not written: {e}", file=sys.stderr)
-        self._log_resources(-1, proc_status())  # after the report and plots (runs = -1)
+        self._log_resources(-1, self._status())  # after the report and plots (runs = -1)
         if not self.o.quiet:
             print(render_report(rep, self.o.fmt))
         return EXIT_OK if rep["totals"]["failed_runs"] == 0 else EXIT_FAILED

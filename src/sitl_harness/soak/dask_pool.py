@@ -194,6 +194,16 @@ class DaskPool:
             msg = f"--scheduler {address}: cannot reach the Dask scheduler ({why})"
             raise SoakError(msg) from None
 
+    @property
+    def own_scheduler_port(self) -> int | None:
+        """The embedded cluster's scheduler port (it listens in this process), else None."""
+        if self.cluster is None:
+            return None
+        try:
+            return int(str(self.cluster.scheduler_address).rsplit(":", 1)[1])
+        except (AttributeError, IndexError, ValueError):
+            return None
+
     def workers(self) -> int:
         """Workers connected, as of the last ``refresh``."""
         return len(self._threads)
