@@ -16,4 +16,4 @@ from sitl_harness import event_loop
 def pytest_asyncio_loop_factories(
     config: pytest.Config, item: pytest.Item
 ) -> dict[str, Callable[[], asyncio.AbstractEventLoop]]:
-    return {event_loop.name(): event_loop.loop_factory()}
+    return event_loop.named_factory()

@@ -10,7 +10,8 @@ from the vehicle's markers, not from the loop's clock, so the files are byte-ide
 (``tests/e2e/test_lockstep.py``).
 
 Every entry point that flies (the CLI, the soak's mission processes, the pytest plugin's
-flights, the benchmarks) starts its loop here, with :func:`run` or :func:`new_event_loop`.
+flights, the benchmarks) starts its loop here: :func:`run`, or :func:`named_factory` for
+pytest-asyncio.
 """
 
 from __future__ import annotations
@@ -38,13 +39,16 @@ def loop_factory() -> Callable[[], asyncio.AbstractEventLoop]:
     return asyncio.new_event_loop
 
 
-def new_event_loop() -> asyncio.AbstractEventLoop:
-    return loop_factory()()
-
-
 def name() -> str:
     """``uvloop`` or ``asyncio``: which loop :func:`run` would start."""
     return "asyncio" if loop_factory() is asyncio.new_event_loop else "uvloop"
+
+
+def named_factory() -> dict[str, Callable[[], asyncio.AbstractEventLoop]]:
+    """``{name(): loop_factory()}``, the form pytest-asyncio's ``pytest_asyncio_loop_factories``
+    hook returns (the plugin's and the suite's)."""
+    factory = loop_factory()
+    return {"asyncio" if factory is asyncio.new_event_loop else "uvloop": factory}
 
 
 def run(main: Coroutine[Any, Any, T]) -> T:

@@ -137,7 +137,7 @@ def pytest_asyncio_loop_factories(
     """pytest-asyncio's loop for ``item``: the harness's for a test of a vehicle, asyncio's own
     (under whatever policy is set) for any other."""
     if ASYNC_FIXTURES & set(getattr(item, "fixturenames", ())):
-        return {event_loop.name(): event_loop.loop_factory()}
+        return event_loop.named_factory()
     return {"asyncio": asyncio.new_event_loop}
 
 

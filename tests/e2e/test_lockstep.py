@@ -8,7 +8,6 @@ Real parts throughout: the fake-autopilot process in lockstep, UDP, MAVSDK.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import os
 import time
@@ -55,19 +54,23 @@ async def test_same_seed_same_files_at_another_speed(reference, tmp_path):
     _assert_same(await _fly(tmp_path, 40.0), reference)
 
 
-def test_same_files_on_asyncio_own_event_loop(reference, tmp_path):
-    """The reference flew on the harness's loop (uvloop); asyncio's own loop runs the tasks in
-    its own way and its own time, and the files are the same: sim time is the vehicle's."""
+def test_same_files_on_the_other_event_loop(reference, tmp_path):
+    """The reference flew on the harness's loop (uvloop; asyncio's own with SITL_UVLOOP=0). The
+    other loop runs the tasks in its own way and its own time, and the files are the same: sim
+    time is the vehicle's."""
+    import uvloop  # a dependency (pyproject)
+
+    on_uvloop = event_loop.name() == "uvloop"
     loops: list[str] = []
 
-    async def on_asyncio() -> dict:
+    async def fly_there() -> dict:
         loops.append(type(asyncio.get_running_loop()).__module__)
         return await _fly(tmp_path, simspeed.MAX)
 
-    files = asyncio.run(on_asyncio())  # the default policy: asyncio's own loop
-    assert loops == ["asyncio.unix_events"]
-    with contextlib.closing(event_loop.new_event_loop()) as harness_loop:
-        assert type(harness_loop).__module__.startswith("uvloop")  # a dependency (pyproject)
+    other = asyncio.new_event_loop if on_uvloop else uvloop.new_event_loop
+    with asyncio.Runner(loop_factory=other) as runner:
+        files = runner.run(fly_there())
+    assert len(loops) == 1 and loops[0].startswith("uvloop") != on_uvloop, loops
     _assert_same(files, reference)
 
 
