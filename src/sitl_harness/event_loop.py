@@ -52,7 +52,7 @@ def named_factory() -> dict[str, Callable[[], asyncio.AbstractEventLoop]]:
 
 
 def run(main: Coroutine[Any, Any, T]) -> T:
-    """``asyncio.run(main)`` on :func:`new_event_loop`'s loop (the same Ctrl-C handling: the
+    """``asyncio.run(main)`` on :func:`loop_factory`'s loop (the same Ctrl-C handling: the
     first cancels ``main``, a second raises ``KeyboardInterrupt``)."""
     with asyncio.Runner(loop_factory=loop_factory()) as runner:
         return runner.run(main)
