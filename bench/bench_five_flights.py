@@ -1,5 +1,6 @@
 """The five paper flights one after another in one process: in lockstep at full speed (the
-default) and, side by side in the same run, free-running at 10x (the pre-lockstep default).
+default, one grant ahead) and, side by side in the same run, in lockstep without the grant
+ahead (``--no-pipeline``) and free-running at 10x (the pre-lockstep default).
 
 Per flight: outcome, achieved speed factor (sim s per wall s from the first to the last clock
 reading of the flight), wall time of the whole flight (launch and connect included), and CPU
@@ -44,10 +45,11 @@ def fake_startup_cpu() -> float:
     return _children_cpu() - c0
 
 
-async def flight(name: str, tmp: Path, lockstep: bool, speed: float) -> dict:
+async def flight(name: str, tmp: Path, lockstep: bool, speed: float, pipeline: bool = True) -> dict:
     sc = load_scenario(find_scenarios()[name])
     c_fake, c_self, w0 = _children_cpu(), time.process_time(), time.monotonic()
-    opts = FlightOptions(sim_speed=speed, lockstep=lockstep, run_dir=tmp / name)
+    opts = FlightOptions(sim_speed=speed, lockstep=lockstep, run_dir=tmp / name,
+                         pipeline=pipeline)  # fmt: skip
     out = await fly(sc, opts)
     wall = time.monotonic() - w0
     sim = max(t1 for _, t1 in out.result.stage_times.values() if math.isfinite(t1))
@@ -88,8 +90,13 @@ async def run(free_speed: float, rounds: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(rounds):
             locked = [await flight(n, Path(tmp) / f"l{k}", True, simspeed.MAX) for n in names]
+            turns = [
+                await flight(n, Path(tmp) / f"t{k}", True, simspeed.MAX, pipeline=False)
+                for n in names
+            ]
             free = [await flight(n, Path(tmp) / f"f{k}", False, free_speed) for n in names]
-            show(f"round {k + 1}: lockstep, --sim-speed max", locked)
+            show(f"round {k + 1}: lockstep, --sim-speed max (one grant ahead)", locked)
+            show(f"round {k + 1}: lockstep, --sim-speed max --no-pipeline", turns)
             show(f"round {k + 1}: free-running at {free_speed:g}x", free)
 
 

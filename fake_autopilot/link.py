@@ -231,6 +231,7 @@ class MavlinkLink:
         self._delayed_out: list[tuple[float, int, bytes]] = []
         self._delayed_in: list[tuple[float, int, Any]] = []  # parsed messages
         self._backlog: deque[Any] = deque()  # parsed, beyond MAX_MESSAGES of a receive()
+        self._behind_grant: list[Any] = []  # parsed after a grant in the same datagram
         self._peer_heard_wall = -float("inf")
         self._ignored_from: set[Any] = set()
         self.ignored = 0  # datagrams from addresses other than the udpin peer
@@ -311,30 +312,42 @@ class MavlinkLink:
         from at most ``MAX_DATAGRAMS`` datagrams read now; what is left waits (``pending``).
 
         Messages for which ``bypass`` is true skip the link faults: they are the simulator's
-        own interface (lockstep grants), not radio traffic."""
+        own interface (lockstep grants), not radio traffic. Reading stops after one: what was
+        sent after a grant is received (tlog stamp, link faults) at the time the grant
+        reaches, whether it arrived while the grant ran or before."""
         out: list[Any] = []
+        behind, self._behind_grant = self._behind_grant, []
+        stopped = self._take(behind, t_sim, bypass, out)
         for _ in range(MAX_DATAGRAMS):
-            if len(self._backlog) + len(out) >= MAX_MESSAGES:
+            if stopped or len(self._backlog) + len(out) >= MAX_MESSAGES:
                 break
             try:
                 data, addr = self.sock.recvfrom(65535)
             except OSError:  # nothing more (BlockingIOError), or an ICMP error: stop for now
                 break
-            if not self._accepts(addr):
-                continue
-            for msg in self._parse(data, addr):
-                if bypass is not None and bypass(msg):
-                    out.append(self._delivered(msg, t_sim))
-                else:
-                    self._through_faults(msg, t_sim, out)
+            if self._accepts(addr):
+                stopped = self._take(self._parse(data, addr), t_sim, bypass, out)
         out.extend(self.release_due(t_sim))
         self._backlog.extend(out)
         return [self._backlog.popleft() for _ in range(min(MAX_MESSAGES, len(self._backlog)))]
 
+    def _take(
+        self, msgs: list[Any], t_sim: float, bypass: Callable[[Any], bool] | None, out: list[Any]
+    ) -> bool:
+        """Receive ``msgs`` at ``t_sim`` into ``out`` up to the first that ``bypass``es (kept
+        for the next ``receive`` after it); whether there was one."""
+        for i, msg in enumerate(msgs):
+            if bypass is not None and bypass(msg):
+                out.append(self._delivered(msg, t_sim))
+                self._behind_grant = msgs[i + 1 :]
+                return True
+            self._through_faults(msg, t_sim, out)
+        return False
+
     @property
     def pending(self) -> bool:
         """Messages received beyond the last ``receive()``'s share wait for the next one."""
-        return bool(self._backlog)
+        return bool(self._backlog or self._behind_grant)
 
     def _through_faults(self, msg: Any, t_sim: float, out: list[Any]) -> None:
         f = self.faults

@@ -138,14 +138,16 @@ class Drone:
         sim_speed: float = 1.0,
         on_status: Callable[[float, str], None] | None = None,
         lockstep: bool = False,
+        pipeline: bool = True,
     ):
         """``lockstep``: the vehicle is a lockstep fake autopilot and this drone its clock
         master, granting sim time at most ``sim_speed`` x real time (``math.inf``: as fast as
-        it computes); else ``sim_speed`` is the vehicle's own pace, a hint until measured."""
+        it computes), one grant ahead if ``pipeline``; else ``sim_speed`` is the vehicle's own
+        pace, a hint until measured."""
         self.sim_speed = sim_speed
         self.lockstep = lockstep
         self.clock: SimClockView | LockstepClock = (
-            LockstepClock(sim_speed) if lockstep else SimClockView(sim_speed)
+            LockstepClock(sim_speed, pipeline=pipeline) if lockstep else SimClockView(sim_speed)
         )
         # Lockstep: let sim time flow while a request waits for its answer. Only for a link that
         # may delay or drop messages (else requests are answered while time stands, which keeps
@@ -207,15 +209,18 @@ class Drone:
         inbox = self._inbox
         assert inbox is not None
 
-        def on_marker(m: Any) -> None:
+        def on_marker(m: Any) -> bool:
             with contextlib.suppress(ValueError, KeyError, TypeError):
                 f = json.loads(m.fields_json)
                 if f.get("name") == "LOCKSTEP":
-                    clock.on_marker(int(f["value"]), int(f["time_boot_ms"]))
+                    hold = clock.on_marker(int(f["value"]), int(f["time_boot_ms"]))
+                    inbox.deferring = clock.granted_ahead  # a grant ahead: its marker wakes
+                    return hold
+            return False
 
         self._direct.subscribe_message("NAMED_VALUE_INT", inbox.subscriber(on_marker, wakes=True))
         try:
-            await asyncio.wait_for(clock.attach(self._send_grant), 10.0)
+            await asyncio.wait_for(clock.attach(self._send_grant, inbox.release), 10.0)
         except (TimeoutError, SimTimeout):
             raise VehicleError(
                 f"connect: {self.url} answered no lockstep grant: is it a fake autopilot "

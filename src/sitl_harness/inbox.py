@@ -73,19 +73,22 @@ class Inbox:
         self._loop = loop
         self._on_batch = on_batch  # once per drain: something arrived from the vehicle
         self._on_deferred = on_deferred or (lambda: None)  # thread-safe: MAVSDK's thread
-        self._queue: deque[tuple[Callable[[Any], None], Any]] = deque()
+        self._queue: deque[tuple[Callable[[Any], Any], Any]] = deque()
         self._scheduled = False
         self.closed = False
         self.deferring = False
         """Set by the loop when it sends a grant, cleared when a ``wakes`` item is applied (on
         the loop, inside the drain): meanwhile only ``wakes`` subscribers wake the loop."""
+        self.held = False
+        """Set when a ``wakes`` item's apply returns True (a lockstep marker with a grant
+        ahead): the drain stops there and what follows waits for :meth:`release`."""
 
     def subscriber(
-        self, apply: Callable[[Any], None], wakes: bool = False
+        self, apply: Callable[[Any], Any], wakes: bool = False
     ) -> Callable[[Any, Any], None]:
         """A MAVSDK callback ``(data, user_data)`` that posts ``data`` for ``apply``;
         ``wakes``: it wakes the loop even while ``deferring`` and, applied, ends the
-        deferring (the lockstep marker)."""
+        deferring (the lockstep marker); if its ``apply`` returns True the inbox holds."""
         if wakes:
             apply = self._ending_deferral(apply)
 
@@ -94,14 +97,14 @@ class Inbox:
 
         return callback
 
-    def _ending_deferral(self, apply: Callable[[Any], None]) -> Callable[[Any], None]:
-        def first_end_deferral(item: Any) -> None:
+    def _ending_deferral(self, apply: Callable[[Any], Any]) -> Callable[[Any], bool]:
+        def first_end_deferral(item: Any) -> bool:
             self.deferring = False  # first: what is posted from now on wakes the loop again
-            apply(item)
+            return apply(item) is True
 
         return first_end_deferral
 
-    def post(self, apply: Callable[[Any], None], item: Any, wakes: bool = False) -> None:
+    def post(self, apply: Callable[[Any], Any], item: Any, wakes: bool = False) -> None:
         """On MAVSDK's callback thread: queue ``item``; wake the loop if it is not yet woken
         and not ``deferring`` (or if this item ``wakes``). A post racing a drain at worst
         wakes the loop once more for an empty queue; none is left behind: the item is queued
@@ -122,15 +125,22 @@ class Inbox:
                 self.closed = True
 
     def drain(self) -> None:
-        """On the loop: apply everything queued, in order."""
+        """On the loop: apply everything queued, in order (up to a marker that holds)."""
         self._scheduled = False
         queue = self._queue
-        if not queue:
+        if not queue or self.held:
             return
         while queue:
             apply, item = queue.popleft()
             try:
-                apply(item)
+                if apply(item) is True:
+                    self.held = True
+                    break
             except Exception:  # a bad message must not stop the others
                 log.exception("telemetry callback %s failed", getattr(apply, "__name__", apply))
         self._on_batch()
+
+    def release(self) -> None:
+        """On the loop: apply what a marker held, up to the next marker that holds."""
+        self.held = False
+        self.drain()

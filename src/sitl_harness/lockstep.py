@@ -5,8 +5,15 @@ sampler, fault timers) is waiting on it. Then the clock grants the vehicle the t
 earliest wake-up (``NAMED_VALUE_INT "LOCKSTEP"`` with the target in ``time_boot_ms``), waits for
 the vehicle's step-done marker, lets the telemetry sent before the marker reach the stream
 callbacks, and wakes the tasks that are due. A task busy with anything else (a MAVSDK request,
-sending a setpoint, its own computation) holds time still, so the setpoint for step k is always
-applied at step k and a stall of Python, MAVSDK or the machine stops time instead of bending it.
+sending a setpoint, its own computation) holds time still, so a stall of Python, MAVSDK or the
+machine stops time instead of bending it.
+
+With ``pipeline`` (the default) one grant is kept ahead: when the tasks wait, the vehicle has
+already been granted the next period, which it flies while the harness takes in the last
+marker and the tasks compute; a setpoint computed from the state at t applies from t plus one
+period. What the vehicle sends after a marker is held in the inbox until the tasks woken at
+it wait again, so they see the vehicle as it was at the marker. Without it, one grant is out at
+a time: the setpoint computed at t applies from t, and the two processes take turns.
 
 The interface is ``simclock.SimClockView``'s, so the runner is the same for both clocks.
 """
@@ -37,15 +44,66 @@ def grid_after(t: float, step: float) -> float:
     return (math.floor((t + EPS_S) / step) + 1) * step
 
 
+class _Grant:
+    """One grant out: its number, its end (ms), the future its marker resolves, and the
+    timer that re-sends it after ``GRANT_RESEND_WALL_S`` of wall time without the marker."""
+
+    def __init__(self, k: int, target_ms: int, fut: asyncio.Future) -> None:
+        self.k, self.target_ms, self.fut = k, target_ms, fut
+        self.target_s = target_ms * 1e-3
+        self._timer: asyncio.TimerHandle | None = None
+
+    def watch(self, clock: LockstepClock, send: Callable[[int, int], None]) -> None:
+        sent = time.monotonic()
+        loop = self.fut.get_loop()
+
+        def no_marker() -> None:  # no marker for GRANT_RESEND_WALL_S: re-send, or fail
+            if self.fut.done():
+                return
+            if clock.silent_for() > clock.stall_wall_s:
+                self.fail(
+                    ClockStalled(
+                        f"no timestamp from the vehicle for {time.monotonic() - sent:.0f} s "
+                        "(wall): the lockstep marker did not come"
+                    )
+                )
+                return
+            try:
+                send(self.k, self.target_ms)
+            except Exception as e:  # a timer callback must not raise: the grant fails
+                self.fail(ClockStalled(f"cannot re-send the lockstep grant: {e}"))
+                return
+            self._timer = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
+
+        self._timer = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
+
+    def fail(self, error: BaseException) -> None:
+        if not self.fut.done():
+            self.fut.set_exception(error)
+            self.fut.exception()  # a grant ahead may have nobody awaiting it: not an error
+        self.stop()
+
+    def stop(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+
 class LockstepClock:
     """Sim time granted step by step; ``max_speed`` caps it (``math.inf``: as fast as the two
     processes compute)."""
 
-    def __init__(self, max_speed: float = math.inf, stall_wall_s: float = 3.0) -> None:
+    def __init__(
+        self, max_speed: float = math.inf, stall_wall_s: float = 3.0, pipeline: bool = True
+    ) -> None:
         self._max_speed = max_speed
+        self.pipeline = pipeline
+        """One grant ahead: the vehicle flies the next period while the harness handles the
+        last one (what the harness sends in answer to time t applies from the next grant on)."""
         self._pace: tuple[float, float] | None = None  # (wall, sim) the cap counts from
         self.stall_wall_s = stall_wall_s  # no marker or heartbeat this long: the vehicle is gone
         self._send: Callable[[int, int], None] | None = None
+        self._release: Callable[[], None] = lambda: None
         self._t = 0.0
         self._k = 0
         self._synced = False
@@ -54,7 +112,8 @@ class LockstepClock:
         self._open_ended: set[asyncio.Task] = set()  # waiting on something that needs time
         self._delegating: set[asyncio.Task] = set()  # waiting on another participant
         self._driver: asyncio.Task | None = None
-        self._marker: tuple[int, asyncio.Future] | None = None
+        self._out: deque[_Grant] = deque()  # grants sent, their markers not yet applied
+        self._release_to = 0  # markers of grants before this one do not hold the inbox
         self._granting = asyncio.Lock()
         self._failure: BaseException | None = None
         self._heard_wall = time.monotonic()
@@ -72,12 +131,17 @@ class LockstepClock:
         self._pace = None  # the new cap counts from the next grant
 
     # -- the link ------------------------------------------------------------------------------
-    async def attach(self, send_grant: Callable[[int, int], None]) -> None:
+    async def attach(
+        self, send_grant: Callable[[int, int], None], release: Callable[[], None] | None = None
+    ) -> None:
         """Start granting through ``send_grant(k, target_ms)`` (it only queues the message):
         a grant of the time already reached answers with the vehicle's clock (and proves it
         is in lockstep). The marker must reach ``on_marker`` after every message the vehicle
-        sent before it (``inbox.Inbox``)."""
+        sent before it (``inbox.Inbox``); with ``pipeline``, what arrives after a marker is
+        held until ``release()`` (``Inbox.release``): then the next marker is awaited."""
         self._send = send_grant
+        if release is not None:
+            self._release = release
         await self._grant(0.0)
         self._synced = True
 
@@ -91,14 +155,25 @@ class LockstepClock:
             if not fut.done():
                 fut.set_exception(self._failure)
         self._sleepers.clear()
-        if self._marker is not None and not self._marker[1].done():
-            self._marker[1].set_exception(self._failure)  # its grant's re-send timer stops
+        for g in self._out:
+            g.fail(self._failure)  # its re-send timer stops
 
-    def on_marker(self, k: int, t_ms: int) -> None:
-        """The vehicle's step-done marker for grant ``k`` (from the MAVLink stream)."""
+    def on_marker(self, k: int, t_ms: int) -> bool:
+        """The vehicle's step-done marker for grant ``k`` (from the MAVLink stream). Returns
+        whether the inbox is to hold what arrived after it (``pipeline``: until the tasks
+        due have run and waited again, so they see the vehicle as it was at the marker)."""
         self.heard()
-        if self._marker is not None and self._marker[0] == k and not self._marker[1].done():
-            self._marker[1].set_result(t_ms * 1e-3)
+        for g in self._out:
+            if g.k == k:
+                if not g.fut.done():
+                    g.fut.set_result(t_ms * 1e-3)
+                return self.pipeline and k >= self._release_to
+        return False  # the marker of a grant re-sent and already answered
+
+    @property
+    def granted_ahead(self) -> bool:
+        """A grant is out whose marker has not been applied (the inbox defers meanwhile)."""
+        return any(not g.fut.done() for g in self._out)
 
     def heard(self) -> None:
         """Anything arrived from the vehicle (its heartbeats arrive while time stands). One
@@ -173,7 +248,9 @@ class LockstepClock:
         """Wait until ``predicate()`` holds, at most ``timeout_s`` sim seconds, checking it
         every ``poll_s`` of sim time (on the grid of its multiples). The first check comes
         after a ``sync``: what the vehicle sent in answer to the caller's last request (a
-        mode change's heartbeat) is then in the cache whatever the threads' timing."""
+        mode change's heartbeat) is then in the cache whatever the threads' timing. With the
+        pipeline the first check reads the vehicle as at the last marker (the inbox holds the
+        rest, whatever the threads' timing) and the answer comes with the next."""
         await self.sync()
         deadline = self._t + timeout_s
         while not predicate():
@@ -183,9 +260,10 @@ class LockstepClock:
 
     async def sync(self) -> None:
         """A grant of no time: when it returns, every message the vehicle sent before its
-        marker has reached the stream callbacks."""
+        marker has reached the stream callbacks. Nothing with the pipeline: behind the grant
+        ahead no grant is of no time, and the held inbox already makes reads reproducible."""
         self._raise_failure()
-        if self._send is not None:
+        if self._send is not None and not self.pipeline:
             await self._grant(self._t)
 
     async def while_waiting(self, aw: Awaitable[T]) -> T:
@@ -230,19 +308,26 @@ class LockstepClock:
         if self._driver is None and self._send is not None and self._all_waiting():
             self._driver = asyncio.get_running_loop().create_task(self._drive())
 
+    def _target(self, after: float) -> float:
+        """The next grant's end after sim time ``after``: the earliest wake-up beyond it, at
+        most ``MAX_GRANT_S`` on the grid (``IDLE_GRANT_S`` when no task sleeps)."""
+        wakes = [w for w, _ in self._sleepers.values() if w > after + EPS_S]
+        if not wakes and not self._sleepers:
+            return grid_after(after, IDLE_GRANT_S)
+        limit = grid_after(after, MAX_GRANT_S)
+        return min(min(wakes), limit) if wakes else limit
+
     async def _drive(self) -> None:
         try:
             while self._all_waiting():
-                wakes = [w for w, _ in self._sleepers.values()]
-                limit = grid_after(self._t, MAX_GRANT_S)
-                target = min(min(wakes), limit) if wakes else grid_after(self._t, IDLE_GRANT_S)
                 t0 = self._t
-                await self._grant(target)
-                due = [(tk, f) for tk, (w, f) in self._sleepers.items() if w <= self._t + EPS_S]
-                for task, fut in due:
-                    del self._sleepers[task]
-                    if not fut.done():
-                        fut.set_result(None)
+                async with self._granting:
+                    if not self._out:
+                        await self._send_grant(self._target(self._t))
+                    if self.pipeline and len(self._out) == 1:
+                        # The vehicle flies the next period while the tasks handle this one.
+                        await self._send_grant(self._target(self._out[0].target_s))
+                    due = await self._reach(self._out[0])
                 if due:
                     break  # the woken tasks run; the last to wait again kicks the next grant
                 if self._open_ended:
@@ -260,53 +345,51 @@ class LockstepClock:
             self._driver = None
 
     async def _grant(self, target_s: float) -> None:
-        """Grant up to ``target_s`` (whole ms, rounded up) and wait for the marker; one grant
-        is in flight at a time."""
+        """Grant up to ``target_s`` (whole ms, rounded up) and wait for its marker, and for
+        those of the grants out before it."""
         async with self._granting:
-            await self._grant_now(target_s)
+            await self._send_grant(target_s)
+            await self._reach(self._out[-1])
 
-    async def _grant_now(self, target_s: float) -> None:
+    async def _reach(self, last: _Grant) -> bool:
+        """Apply the markers of the grants out, up to ``last``, in order; after each, wake
+        the tasks due. Returns whether any were."""
+        woken = False
+        while self._out and self._out[0].k <= last.k:
+            g = self._out[0]
+            self._release_to = last.k
+            if not g.fut.done():
+                self._release()  # what the inbox held (pipeline), up to this marker
+            try:
+                t = await g.fut
+            finally:
+                g.stop()
+            self._out.popleft()
+            self._t = max(self._t, t)
+            wall = time.monotonic()
+            if self._first is None:
+                self._first = (wall, self._t)
+            self._recent.append((wall, self._t))
+            due = [(tk, f) for tk, (w, f) in self._sleepers.items() if w <= self._t + EPS_S]
+            for task, fut in due:
+                del self._sleepers[task]
+                if not fut.done():
+                    fut.set_result(None)
+            woken = woken or bool(due)
+        return woken
+
+    async def _send_grant(self, target_s: float) -> None:
+        """Send grant k+1 (whole ms, rounded up) and start its re-send timer."""
         send = self._send
-        assert send is not None
+        if send is None:
+            raise ClockStalled("the drone was closed")
         target_ms = max(0, math.ceil((target_s - EPS_S) * 1000.0))
         await self._throttle(target_ms * 1e-3)
         self._k += 1
-        k = self._k
-        loop = asyncio.get_running_loop()
-        fut = loop.create_future()
-        self._marker = (k, fut)
-        sent = time.monotonic()
-        resend: list[asyncio.TimerHandle] = []
-
-        def no_marker() -> None:  # GRANT_RESEND_WALL_S without the marker: re-send or fail
-            if fut.done():
-                return
-            if self.silent_for() > self.stall_wall_s:
-                fut.set_exception(
-                    ClockStalled(
-                        f"no timestamp from the vehicle for {time.monotonic() - sent:.0f} s "
-                        "(wall): the lockstep marker did not come"
-                    )
-                )
-                return
-            try:
-                send(k, target_ms)
-            except Exception as e:  # a timer callback must not raise: the grant fails
-                fut.set_exception(ClockStalled(f"cannot re-send the lockstep grant: {e}"))
-                return
-            resend[0] = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
-
-        send(k, target_ms)
-        resend.append(loop.call_later(GRANT_RESEND_WALL_S, no_marker))
-        try:
-            t = await fut
-        finally:
-            resend[0].cancel()
-        self._t = max(self._t, t)
-        wall = time.monotonic()
-        if self._first is None:
-            self._first = (wall, self._t)
-        self._recent.append((wall, self._t))
+        g = _Grant(self._k, target_ms, asyncio.get_running_loop().create_future())
+        self._out.append(g)
+        send(g.k, target_ms)
+        g.watch(self, send)
 
     async def _throttle(self, target_s: float) -> None:
         """At most ``max_speed`` x real time (sleeping between grants does not change a flight)."""

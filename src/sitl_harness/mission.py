@@ -38,6 +38,10 @@ class FlightOptions:
     # The bundled fake in lockstep with the harness (the default); False: free-running at
     # ``sim_speed`` as before lockstep (for comparisons: its results depend on machine load).
     lockstep: bool = True
+    # Lockstep one grant ahead (docs/lockstep.md): the vehicle flies the next control period
+    # while the harness handles the last, so a setpoint computed from the state at t applies
+    # from t + one period (the default); False: from t, the two processes taking turns.
+    pipeline: bool = True
     run_dir: Path | None = None
     progress: Callable[[Progress], None] | None = None
     extra_params: dict[str, float] = field(default_factory=dict)
@@ -123,6 +127,7 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
         opts.sim_speed if ap else 1.0,
         on_status=lambda t, text: rec.event(t, "status", text=text),
         lockstep=lockstep,
+        pipeline=opts.pipeline,
     )
     drone.requests_need_time = lockstep and link_may_delay(sc, opts)
     drone.on_command_retry = lambda t, what: rec.event(t, "command_retry", request=what)
@@ -208,6 +213,7 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
         "seed": sc.environment.seed if opts.seed is None else opts.seed,
         "sim_speed_requested": format_speed(opts.sim_speed) if opts.connect_url is None else None,
         "lockstep": ap is not None and opts.lockstep,
+        "pipeline": ap is not None and opts.lockstep and opts.pipeline,
         "connect_url": opts.connect_url,
         "versions": versions(),
         "outcome": result.status.value,

@@ -184,7 +184,7 @@ async def test_wrong_commands_are_refused(card, drone: Drone):
     with pytest.raises(ActionError) as err:
         await drone.action.takeoff()  # disarmed
     assert err.value.result == ActionResult.COMMAND_DENIED
-    assert drone.saw_status("Takeoff denied")
+    await drone.wait_until(lambda: drone.saw_status("Takeoff denied"), 2.0, "refusal text")
     await _airborne(card, drone)
     with pytest.raises(ActionError) as err:
         await drone.action.disarm()  # in the air

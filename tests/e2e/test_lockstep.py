@@ -8,8 +8,10 @@ Real parts throughout: the fake-autopilot process in lockstep, UDP, MAVSDK.
 from __future__ import annotations
 
 import asyncio
+import csv
 import json
 import os
+import statistics
 import time
 from pathlib import Path
 
@@ -29,19 +31,28 @@ SCENARIO = "flight_test_3"  # velocity interface, the paper's soft-landing law
 FILES = ("truth.csv", "telemetry.csv", "table.csv")
 
 
-async def _fly(run_dir: Path, speed: float, seed: int | None = None, progress=None) -> dict:
+async def _fly(
+    run_dir: Path, speed: float, seed: int | None = None, progress=None, pipeline: bool = True
+) -> dict:
     sc = load_scenario(find_scenarios()[SCENARIO])
     out = await fly(sc, FlightOptions(sim_speed=speed, seed=seed, run_dir=run_dir,
-                                      progress=progress))  # fmt: skip
+                                      progress=progress, pipeline=pipeline))  # fmt: skip
     assert out.ok, f"{out.result.stage}: {out.result.reason}"
     export_run(run_dir, plots=False)
-    return {name: (run_dir / name).read_bytes() for name in FILES}
+    return {"_dir": run_dir, **{name: (run_dir / name).read_bytes() for name in FILES}}
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> dict:
     """The flight at full speed: what every other run must reproduce."""
     return event_loop.run(_fly(tmp_path_factory.mktemp("ref"), simspeed.MAX))
+
+
+@pytest.fixture(scope="module")
+def unpipelined(tmp_path_factory) -> tuple[dict, Path]:
+    """The same flight at full speed without the grant ahead, and its run directory."""
+    run_dir = tmp_path_factory.mktemp("unpipelined")
+    return event_loop.run(_fly(run_dir, simspeed.MAX, pipeline=False)), run_dir
 
 
 def _assert_same(files: dict, reference: dict) -> None:
@@ -125,3 +136,54 @@ async def test_every_stage_timeout_is_sim_time_and_names_the_stage(stage, key, t
     # action (or, on the ground, the end) follows at once.
     t_fail = next(e["t"] for e in events if e["kind"] in ("safe", "end"))
     assert timeout_s - 1e-6 <= t_fail - t0 <= timeout_s + 0.06, (t0, t_fail)
+
+
+async def test_without_the_pipeline_same_files_at_another_speed(unpipelined, reference, tmp_path):
+    """The grant ahead is a choice of the flight (summary.json's ``pipeline``), not of the
+    speed: without it a flight is just as reproducible, and differs from the pipelined one."""
+    files, _ = unpipelined
+    _assert_same(await _fly(tmp_path, 40.0, pipeline=False), files)
+    assert files["truth.csv"] != reference["truth.csv"]
+
+
+def _setpoint_lags(run_dir: Path) -> list[float]:
+    """For each velocity setpoint the harness logged (telemetry.csv, track stage), how long
+    after its row's time it first reached the vehicle (flight.tlog: the fake stamps each
+    frame it receives with the sim time it is at, on the epoch its own frames' time_boot_ms
+    gives)."""
+    from pymavlink import mavutil
+
+    rows = {}
+    with open(run_dir / "telemetry.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            if r["stage"] == "track" and r["sp_vn"]:
+                key = tuple(round(float(r[c]), 5) for c in ("sp_vn", "sp_ve", "sp_vd"))
+                rows.setdefault(key, float(r["t"]))
+    tlog = mavutil.mavlink_connection(str(run_dir / "flight.tlog"), dialect="common")
+    epoch0, arrived = None, {}
+    while (m := tlog.recv_match()) is not None:
+        if epoch0 is None and m.get_type() == "ATTITUDE":
+            epoch0 = m._timestamp - m.time_boot_ms * 1e-3
+        elif m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and epoch0 is not None:
+            arrived.setdefault((round(m.vx, 5), round(m.vy, 5), round(m.vz, 5)),
+                               m._timestamp - epoch0)  # fmt: skip
+    return [arrived[k] - t for k, t in rows.items() if k in arrived]
+
+
+async def test_the_pipeline_applies_a_setpoint_one_control_period_later(reference, unpipelined):
+    """With the grant ahead, the vehicle flies period k+1 while the law computes from the state
+    at k, so that setpoint reaches it one control period (50 ms here) later than without."""
+    pipelined_dir = reference["_dir"]
+    lags = {
+        "pipeline": _setpoint_lags(pipelined_dir),
+        "none": _setpoint_lags(unpipelined[1]),
+    }
+    for name, lag in lags.items():
+        assert len(lag) > 150, (name, len(lag))  # ~200 setpoints in the track stage
+    med = {name: statistics.median(lag) for name, lag in lags.items()}
+    period = 1.0 / load_scenario(find_scenarios()[SCENARIO]).mission.control_rate_hz
+    assert med["pipeline"] - med["none"] == pytest.approx(period, abs=0.0045), med
+    for name, lag in lags.items():  # each as late as the others, to a 4 ms step (a setpoint
+        # repeated in two periods, as at the end of the line, is matched to the first)
+        near = [x for x in lag if abs(x - med[name]) < 0.0045]
+        assert len(near) >= 0.95 * len(lag), (name, sorted(lag)[:5], sorted(lag)[-5:])

@@ -127,7 +127,8 @@ async def test_mission_example_with_rtl_after_mission_flies_returns_and_disarms(
     # The return came from the plan's own RTL item (nobody commanded it): Mission, then Return.
     i = seen.modes.index(FlightMode.MISSION)
     assert FlightMode.RETURN_TO_LAUNCH in seen.modes[i:], seen.modes
-    assert not drone.tel.armed
+    # The example read MAVSDK's own stream; the harness's view follows within a period.
+    await drone.wait_until(lambda: not drone.tel.armed, 0.2, "disarmed, as the harness sees it")
     card.assert_home_within(1.5)
 
 
@@ -149,9 +150,11 @@ async def geofence_example(system: Any, lat0: float, lon0: float) -> tuple[Any, 
 async def test_geofence_upload_download_and_clear(card, drone):
     await card.wait_until_ready()
     t0 = drone.clock.now()
+    # Awaited by this participant itself, so time stands throughout: the fake answers every
+    # transfer message at once, as PX4 does, and needs no sim time for it.
     program = geofence_example(drone.system, drone.tel.home_lat, drone.tel.home_lon)
-    (polygon, circle, held), cleared = await _run_value(drone, program)
-    assert drone.clock.now() - t0 < 1.0, "the fence transfers cost under 1 s of sim time"
+    (polygon, circle, held), cleared = await asyncio.wait_for(program, 30.0)
+    assert drone.clock.now() == t0, "the fence transfers took sim time"
     (p,) = held.polygons
     (c,) = held.circles
     assert p.fence_type == FenceType.INCLUSION and len(p.points) == 4
@@ -161,13 +164,3 @@ async def test_geofence_upload_download_and_clear(card, drone):
     assert c.fence_type == FenceType.EXCLUSION and c.radius == pytest.approx(8.0)
     assert c.point.latitude_deg == pytest.approx(circle.point.latitude_deg, abs=1e-7)
     assert cleared.polygons == [] and cleared.circles == []
-
-
-async def _run_value(drone: Drone, program: Any) -> Any:
-    task = asyncio.create_task(program)
-    try:
-        await drone.wait_until(task.done, 30.0, "the geofence example")
-    finally:
-        if not task.done():
-            task.cancel()
-    return task.result()

@@ -106,3 +106,35 @@ def test_no_item_is_left_behind_when_posts_race_the_markers():
         assert got == list(range(n))
 
     asyncio.run(main())
+
+
+def test_a_marker_that_holds_stops_the_drain_until_release():
+    """With a grant ahead, what the vehicle sent after marker k (its next period) must not
+    reach the cache while the tasks woken at k run: a marker whose apply returns True holds
+    the rest, in order, until ``release``; the next holding marker stops it again."""
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        inbox, _, _ = _counting_inbox(loop)
+        got: list[object] = []
+
+        def on_marker(m: object) -> bool:
+            got.append(m)
+            return True
+
+        tel = inbox.subscriber(got.append)
+        marker = inbox.subscriber(on_marker, wakes=True)
+        for item in (1, "M1", 2, 3, "M2", 4):
+            (marker if isinstance(item, str) else tel)(item)
+        for _ in range(5):
+            await asyncio.sleep(0.01)
+        assert got == [1, "M1"] and inbox.held
+        tel(5)  # arrives while held: queued behind the rest
+        await asyncio.sleep(0.01)
+        assert got == [1, "M1"]
+        inbox.release()
+        assert got == [1, "M1", 2, 3, "M2"] and inbox.held
+        inbox.release()
+        assert got == [1, "M1", 2, 3, "M2", 4, 5] and not inbox.held
+
+    asyncio.run(main())

@@ -32,8 +32,9 @@ class Vehicle:
             asyncio.get_running_loop().call_soon(self.clock.on_marker, k, target_ms)
 
 
-async def _attached() -> tuple[LockstepClock, Vehicle]:
-    clock = LockstepClock()
+async def _attached(pipeline: bool = False) -> tuple[LockstepClock, Vehicle]:
+    """The grid rules, one grant at a time (the pipeline's grant ahead: at the end)."""
+    clock = LockstepClock(pipeline=pipeline)
     vehicle = Vehicle(clock)
     await clock.attach(vehicle.send)
     vehicle.grants.clear()
@@ -103,14 +104,16 @@ async def test_a_delegating_task_gives_time_away_and_holds_it_when_done():
     s.cancel()
 
 
-async def test_detach_fails_the_grant_in_flight_and_no_resend_fires_after(monkeypatch):
+@pytest.mark.parametrize("pipeline", [False, True])
+async def test_detach_fails_the_grant_in_flight_and_no_resend_fires_after(monkeypatch, pipeline):
     """The drone closes while a grant waits for its marker (the vehicle went quiet): the
-    waiter learns it at once and the re-send timer does not fire into a destroyed MAVSDK."""
+    waiter learns it at once and no re-send timer fires into a destroyed MAVSDK (with the
+    pipeline, that of the grant ahead neither, which nobody awaits)."""
     import sitl_harness.lockstep as lockstep
     from sitl_harness.simclock import ClockStalled
 
     monkeypatch.setattr(lockstep, "GRANT_RESEND_WALL_S", 0.01)
-    clock, vehicle = await _attached()
+    clock, vehicle = await _attached(pipeline)
     vehicle.quiet = True  # it stopped answering
     sleeper = asyncio.ensure_future(clock.sleep_until(0.05))
     await asyncio.sleep(0.03)
@@ -138,3 +141,83 @@ async def test_a_resend_that_raises_fails_the_grant_not_the_loop(monkeypatch):
     vehicle.broken = True  # by the time the grant is re-sent
     with pytest.raises(ClockStalled, match="cannot re-send the lockstep grant: plugin destroyed"):
         await asyncio.wait_for(sleeper, 2.0)
+
+
+class ManualVehicle(Vehicle):
+    """Notes each grant and answers only when told to (``answer``): the test sees what the
+    clock has sent before any marker comes back."""
+
+    def __init__(self, clock: LockstepClock) -> None:
+        super().__init__(clock)
+        self.out: list[tuple[int, int]] = []
+
+    def send(self, k: int, target_ms: int) -> None:
+        self.grants.append(target_ms)
+        self.out.append((k, target_ms))
+
+    def answer(self) -> bool:
+        k, target_ms = self.out.pop(0)
+        return self.clock.on_marker(k, target_ms)
+
+
+async def _settle() -> None:
+    for _ in range(10):
+        await asyncio.sleep(0)
+
+
+async def test_the_pipeline_keeps_one_grant_ahead_of_the_marker_awaited():
+    """The vehicle gets the next period before the marker of this one is in, so it flies
+    while the harness handles a marker; its marker holds the inbox (the tasks woken then
+    see the vehicle as it was at the marker), an earlier one does not."""
+    clock = LockstepClock(pipeline=True)
+    vehicle = ManualVehicle(clock)
+    attach = asyncio.ensure_future(clock.attach(vehicle.send))
+    await _settle()
+    assert vehicle.answer() is True  # the first grant (0 ms), answered: it holds
+    await attach
+    vehicle.grants.clear()
+    sleeper = asyncio.ensure_future(clock.sleep_until(0.12))
+    await _settle()
+    assert vehicle.grants == [50, 100], "no grant ahead of the one awaited"
+    assert vehicle.answer() is True and clock.granted_ahead
+    await _settle()
+    assert clock.now() == pytest.approx(0.05)
+    assert vehicle.grants == [50, 100, 120]  # the next one ahead, to the earliest wake-up
+    assert vehicle.answer() is True
+    await _settle()
+    assert vehicle.answer() is True
+    await sleeper
+    assert clock.now() == pytest.approx(0.12)
+
+
+async def test_without_the_pipeline_one_grant_is_out_at_a_time_and_nothing_holds():
+    clock = LockstepClock(pipeline=False)
+    vehicle = ManualVehicle(clock)
+    attach = asyncio.ensure_future(clock.attach(vehicle.send))
+    await _settle()
+    assert vehicle.answer() is False
+    await attach
+    vehicle.grants.clear()
+    sleeper = asyncio.ensure_future(clock.sleep_until(0.12))
+    await _settle()
+    assert vehicle.grants == [50]
+    assert vehicle.answer() is False
+    await _settle()
+    assert vehicle.grants == [50, 100]
+    vehicle.answer()
+    await _settle()
+    vehicle.answer()
+    await sleeper
+    assert vehicle.grants == [50, 100, 120]
+
+
+async def test_wait_for_in_the_pipeline_makes_no_grant_of_no_time():
+    """The inbox holds what follows a marker, so a wait's first check reads the vehicle as it
+    was then, whatever the threads' timing: the no-time grant is not needed (and behind a
+    grant ahead it could not be one)."""
+    clock = LockstepClock(pipeline=True)
+    vehicle = Vehicle(clock)
+    await clock.attach(vehicle.send)
+    vehicle.grants.clear()
+    await clock.wait_for(lambda: True, 1.0, "anything")
+    assert vehicle.grants == []

@@ -39,6 +39,7 @@ class Plan:
     argv: list[str]
     ui: Ui
     gcs: str | None = None  # the bundled fake's second link (fake-autopilot --gcs)
+    pipeline: bool = True  # lockstep one grant ahead (FlightOptions.pipeline)
 
 
 @dataclass
@@ -90,7 +91,7 @@ async def _fly_one(pr: PlannedRun, plan: Plan, mlog: MavsdkLog) -> RunResult:
     ui.name = sc.name
     opts = FlightOptions(
         sim_speed=plan.sim_speed, seed=plan.seed, connect_url=url, run_dir=run_dir,
-        progress=ui.progress, gcs_url=plan.gcs,
+        progress=ui.progress, gcs_url=plan.gcs, pipeline=plan.pipeline,
     )  # fmt: skip
     interrupted = False
     try:

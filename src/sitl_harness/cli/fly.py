@@ -101,6 +101,7 @@ def common_plan(
         connect=connect,
         relay=connect is not None and connect.udp and not args.no_relay,
         gcs=args.gcs,
+        pipeline=not args.no_pipeline,
         plots=not args.no_plots,
         argv=argv,
         ui=ui,

@@ -98,6 +98,13 @@ def _add_flight_options(p: argparse.ArgumentParser, fly_defaults: bool) -> None:
         "seed of every random source of the fake autopilot" + default("0"),
     )
     g.add_argument(
+        "--no-pipeline",
+        action="store_true",
+        help="lockstep without the grant ahead: each setpoint applies from the period it was "
+        "computed in, not the next, and the two processes take turns (slower; "
+        "docs/lockstep.md)",
+    )
+    g.add_argument(
         "--wind",
         type=argtypes.wind,
         metavar="VN,VE[,GUST]",
