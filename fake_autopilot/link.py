@@ -315,6 +315,10 @@ class MavlinkLink:
         own interface (lockstep grants), not radio traffic. Reading stops after one: what was
         sent after a grant is received (tlog stamp, link faults) at the time the grant
         reaches, whether it arrived while the grant ran or before."""
+        if bypass is not None and any(bypass(m) for m in self._backlog):
+            # A grant is still queued (a burst beyond MAX_MESSAGES): nothing after it is read
+            # before it has run.
+            return [self._backlog.popleft() for _ in range(min(MAX_MESSAGES, len(self._backlog)))]
         out: list[Any] = []
         behind, self._behind_grant = self._behind_grant, []
         stopped = self._take(behind, t_sim, bypass, out)

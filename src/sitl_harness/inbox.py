@@ -114,7 +114,7 @@ class Inbox:
             return
         _kept.keep()
         self._queue.append((apply, item))
-        if self.deferring and not wakes:
+        if (self.deferring and not wakes) or self.held:  # the marker, or release, drains it
             self._on_deferred()
             return
         if not self._scheduled:

@@ -60,6 +60,12 @@ class _Grant:
         def no_marker() -> None:  # no marker for GRANT_RESEND_WALL_S: re-send, or fail
             if self.fut.done():
                 return
+            if self.k > clock.awaited:
+                # A grant ahead while the tasks are busy: its marker may well be in, held in
+                # the inbox. A re-send would only make the vehicle repeat the marker at a time
+                # that depends on the wall clock: look again later.
+                self._timer = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
+                return
             if clock.silent_for() > clock.stall_wall_s:
                 self.fail(
                     ClockStalled(
@@ -169,6 +175,11 @@ class LockstepClock:
                     g.fut.set_result(t_ms * 1e-3)
                 return self.pipeline and k >= self._release_to
         return False  # the marker of a grant re-sent and already answered
+
+    @property
+    def awaited(self) -> int:
+        """The newest grant whose marker is awaited (the inbox is released up to it)."""
+        return self._release_to
 
     @property
     def granted_ahead(self) -> bool:
@@ -305,7 +316,12 @@ class LockstepClock:
         return not busy and bool(self._sleepers or self._open_ended)
 
     def _kick(self) -> None:
-        if self._driver is None and self._send is not None and self._all_waiting():
+        if (
+            self._driver is None
+            and self._send is not None
+            and self._failure is None
+            and self._all_waiting()
+        ):
             self._driver = asyncio.get_running_loop().create_task(self._drive())
 
     def _target(self, after: float) -> float:
@@ -341,6 +357,8 @@ class LockstepClock:
                 if not fut.done():
                     fut.set_exception(self._failure)
             self._sleepers.clear()
+            for g in self._out:
+                g.fail(self._failure)  # the grant ahead too: no re-send timer left running
         finally:
             self._driver = None
 
@@ -385,10 +403,10 @@ class LockstepClock:
             raise ClockStalled("the drone was closed")
         target_ms = max(0, math.ceil((target_s - EPS_S) * 1000.0))
         await self._throttle(target_ms * 1e-3)
-        self._k += 1
-        g = _Grant(self._k, target_ms, asyncio.get_running_loop().create_future())
+        g = _Grant(self._k + 1, target_ms, asyncio.get_running_loop().create_future())
+        send(g.k, target_ms)  # first: a grant that could not be sent is not out
+        self._k = g.k
         self._out.append(g)
-        send(g.k, target_ms)
         g.watch(self, send)
 
     async def _throttle(self, target_s: float) -> None:

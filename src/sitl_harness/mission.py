@@ -25,7 +25,7 @@ from .faults import LINK_KINDS, ScenarioFaults, plan_faults, timeline_entries
 from .metrics import FlightMetrics, compute_metrics
 from .records import RunRecorder, read_csv_columns
 from .runner import ExitStatus, MissionHooks, MissionResult, MissionRunner, Progress, Stage
-from .scenario import Scenario
+from .scenario import ControlMode, Scenario
 
 
 @dataclass
@@ -89,6 +89,14 @@ def link_may_delay(sc: Scenario, opts: FlightOptions) -> bool:
     return any(k.startswith("SIM_LINK") and v for k, v in opts.extra_params.items())
 
 
+def pipelined(sc: Scenario, opts: FlightOptions) -> bool:
+    """Whether the flight keeps a grant ahead: asked for, and not the mission baseline, whose
+    runner asks MAVSDK's Mission plugin whether the mission has finished. That answer is
+    MAVSDK's own state, updated as messages arrive, not the harness's inbox, so with the
+    vehicle a period ahead it would depend on the threads' timing."""
+    return opts.lockstep and opts.pipeline and sc.mission.control != ControlMode.MISSION
+
+
 def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> LaunchOptions:
     seed = sc.environment.seed if opts.seed is None else opts.seed
     timeline = timeline_entries(sc)  # the at_s faults; the fake runs them in sim time
@@ -127,7 +135,7 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
         opts.sim_speed if ap else 1.0,
         on_status=lambda t, text: rec.event(t, "status", text=text),
         lockstep=lockstep,
-        pipeline=opts.pipeline,
+        pipeline=pipelined(sc, opts),
     )
     drone.requests_need_time = lockstep and link_may_delay(sc, opts)
     drone.on_command_retry = lambda t, what: rec.event(t, "command_retry", request=what)
@@ -213,7 +221,7 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
         "seed": sc.environment.seed if opts.seed is None else opts.seed,
         "sim_speed_requested": format_speed(opts.sim_speed) if opts.connect_url is None else None,
         "lockstep": ap is not None and opts.lockstep,
-        "pipeline": ap is not None and opts.lockstep and opts.pipeline,
+        "pipeline": ap is not None and pipelined(sc, opts),
         "connect_url": opts.connect_url,
         "versions": versions(),
         "outcome": result.status.value,

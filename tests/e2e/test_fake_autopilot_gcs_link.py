@@ -257,7 +257,7 @@ async def test_a_transfer_from_the_gcs_is_re_requested_on_the_gcs_link_only():
     of sim time, granted by the API link) go to the GCS, none to the API link."""
     gcs = ThreadGcs().start()
     ap = launch(LaunchOptions(lockstep=True, gcs=gcs.url))
-    drone = Drone(math.inf, lockstep=True)
+    drone = Drone(math.inf, lockstep=True, pipeline=False)  # sync(): a no-time barrier
     api_requests: list = []
     try:
         await drone.connect(ap.mavsdk_url)

@@ -221,3 +221,36 @@ async def test_wait_for_in_the_pipeline_makes_no_grant_of_no_time():
     vehicle.grants.clear()
     await clock.wait_for(lambda: True, 1.0, "anything")
     assert vehicle.grants == []
+
+
+async def test_the_grant_ahead_is_not_re_sent_while_the_tasks_are_busy(monkeypatch):
+    """While the tasks woken at a marker are busy (a request, a stall), the grant ahead's
+    marker may be in and held: a re-send would only make the vehicle repeat it at a time the
+    wall clock picks. It is re-sent once its marker is awaited and still does not come."""
+    import sitl_harness.lockstep as lockstep
+
+    monkeypatch.setattr(lockstep, "GRANT_RESEND_WALL_S", 0.01)
+    clock = LockstepClock(pipeline=True)
+    vehicle = ManualVehicle(clock)
+    attach = asyncio.ensure_future(clock.attach(vehicle.send))
+    await _settle()
+    vehicle.answer()
+    await attach
+    vehicle.grants.clear()
+    go = asyncio.Event()
+
+    async def task() -> None:
+        await clock.sleep_until(0.05)
+        await go.wait()  # busy, holding time
+        await clock.sleep_until(0.1)
+
+    t = asyncio.ensure_future(task())
+    await _settle()
+    assert vehicle.grants == [50, 100]
+    vehicle.answer()  # 50: the task wakes and stays busy
+    await asyncio.sleep(0.05)
+    assert vehicle.grants == [50, 100], "the grant ahead was re-sent while the task was busy"
+    go.set()  # it waits again: the marker of 100 is awaited, and it does not come
+    await asyncio.sleep(0.05)
+    assert vehicle.grants.count(100) >= 2
+    t.cancel()

@@ -518,3 +518,14 @@ def test_waypoints_are_refused_on_a_law_flight(tmp_path: Path) -> None:
     sc = load_scenario(_write(tmp_path, _mission_raw([[10.25, 105.96]])))
     with pytest.raises(ScenarioError, match=r"mission\.waypoints: only a mission flight"):
         sc.with_overrides(**{"mission.control": "velocity"})
+
+
+def test_the_mission_baseline_flies_without_the_grant_ahead():
+    """Its runner asks MAVSDK's Mission plugin whether the mission is done: MAVSDK's own state,
+    outside the harness's held inbox, so only turn-taking keeps it reproducible."""
+    from sitl_harness.mission import FlightOptions, pipelined
+
+    sc = load_scenario(find_scenarios()["flight_test_3"])
+    assert pipelined(sc, FlightOptions())
+    assert not pipelined(sc, FlightOptions(pipeline=False))
+    assert not pipelined(sc.with_overrides(**{"mission.control": "mission"}), FlightOptions())
