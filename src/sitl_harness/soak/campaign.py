@@ -383,10 +383,9 @@ class SoakRunner:
         return self._finish(base)
 
     def _status(self) -> dict[str, int]:
-        """This process's resources, the embedded scheduler's connections from its workers
-        left out (``proc_status``)."""
-        port = self.pool.own_scheduler_port if self.pool is not None else None
-        return proc_status((port,) if port else ())
+        """This process's resources, Dask's own connections within the embedded cluster left
+        out (``proc_status``)."""
+        return proc_status(self.pool.own_cluster_ports if self.pool is not None else ())
 
     def _finish(self, base: dict[str, int]) -> int:
         """The report (markdown, plots, HTML) of every run on record, and the exit code."""

@@ -204,6 +204,21 @@ class DaskPool:
         except (AttributeError, IndexError, ValueError):
             return None
 
+    @property
+    def own_cluster_ports(self) -> tuple[int, ...]:
+        """The embedded cluster's scheduler port and its workers' and nannies' ports: the
+        ends of Dask's own connections between this process and them (else none)."""
+        port = self.own_scheduler_port
+        if port is None or self.client is None:
+            return ()
+        ports = {port}
+        with contextlib.suppress(Exception):  # a cluster going down: the scheduler's alone
+            for address, w in self.client.scheduler_info().get("workers", {}).items():
+                for a in (address, w.get("nanny")):
+                    if a:
+                        ports.add(int(str(a).rsplit(":", 1)[1]))
+        return tuple(sorted(ports))
+
     def workers(self) -> int:
         """Workers connected, as of the last ``refresh``."""
         return len(self._threads)

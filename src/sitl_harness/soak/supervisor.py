@@ -57,26 +57,29 @@ def _helper(pid: int) -> bool:
     return runs_helper(pid) and not runs_helper(proc.parent_of(pid))
 
 
-def _tcp_inodes(local_ports: Collection[int]) -> set[str]:
-    """Socket inodes of this process's TCP sockets bound to one of ``local_ports`` (Linux)."""
-    want = {f"{port:04X}" for port in local_ports}
+def _tcp_inodes(ports: Collection[int]) -> set[str]:
+    """Socket inodes of this process's TCP sockets on one of ``ports``, at either end (Linux)."""
+    want = {f"{port:04X}" for port in ports}
     inodes: set[str] = set()
     for table in ("/proc/self/net/tcp", "/proc/self/net/tcp6"):
         with contextlib.suppress(OSError):
             for line in Path(table).read_text().splitlines()[1:]:
                 f = line.split()
-                if len(f) > 9 and f[1].rsplit(":", 1)[-1] in want:
+                if len(f) > 9 and (
+                    f[1].rsplit(":", 1)[-1] in want or f[2].rsplit(":", 1)[-1] in want
+                ):
                     inodes.add(f[9])
     return inodes
 
 
-def proc_status(skip_local_ports: Collection[int] = ()) -> dict[str, int]:
+def proc_status(skip_ports: Collection[int] = ()) -> dict[str, int]:
     """This process's RSS and peak RSS (kB), threads, open fds and sockets (Linux /proc).
 
-    Sockets bound to ``skip_local_ports`` count in neither fds nor sockets: the soak passes the
-    embedded scheduler's port, whose accepted connections come from the worker processes
-    (Dask's worker-side connection pools open another when theirs are busy: a count that
-    follows the workers' concurrency, not the runs)."""
+    TCP sockets on ``skip_ports``, at either end, count in neither fds nor sockets: the soak
+    passes the embedded scheduler's port. Its connections, accepted from the worker processes
+    and made by this process's own client, come from Dask's connection pools, which open
+    another when theirs are busy: a count that follows the concurrency of Dask's messages, not
+    the runs."""
     out = {"rss_kb": 0, "hwm_kb": 0, "threads": 0, "fds": 0, "sockets": 0}
     with contextlib.suppress(OSError):
         for line in Path("/proc/self/status").read_text().splitlines():
@@ -86,7 +89,7 @@ def proc_status(skip_local_ports: Collection[int] = ()) -> dict[str, int]:
                 out["hwm_kb"] = int(line.split()[1])
             elif line.startswith("Threads:"):
                 out["threads"] = int(line.split()[1])
-    skip = _tcp_inodes(skip_local_ports) if skip_local_ports else set()
+    skip = _tcp_inodes(skip_ports) if skip_ports else set()
     with contextlib.suppress(OSError):
         fds = os.listdir("/proc/self/fd")
         n = socks = 0
