@@ -318,7 +318,7 @@ class MavlinkLink:
         if bypass is not None and any(bypass(m) for m in self._backlog):
             # A grant is still queued (a burst beyond MAX_MESSAGES): nothing after it is read
             # before it has run.
-            return [self._backlog.popleft() for _ in range(min(MAX_MESSAGES, len(self._backlog)))]
+            return self._share()
         out: list[Any] = []
         behind, self._behind_grant = self._behind_grant, []
         stopped = self._take(behind, t_sim, bypass, out)
@@ -333,6 +333,10 @@ class MavlinkLink:
                 stopped = self._take(self._parse(data, addr), t_sim, bypass, out)
         out.extend(self.release_due(t_sim))
         self._backlog.extend(out)
+        return self._share()
+
+    def _share(self) -> list[Any]:
+        """The next at most ``MAX_MESSAGES`` messages of the backlog, in order."""
         return [self._backlog.popleft() for _ in range(min(MAX_MESSAGES, len(self._backlog)))]
 
     def _take(

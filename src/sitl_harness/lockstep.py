@@ -155,14 +155,18 @@ class LockstepClock:
         """The link is going away (the drone closes): no more grants, no re-send timer left to
         fire on a destroyed MAVSDK; a wait from now on fails at once (``ClockStalled``)."""
         self._send = None
-        if self._failure is None:
-            self._failure = ClockStalled("the drone was closed")
+        self._fail_all(self._failure or ClockStalled("the drone was closed"))
+
+    def _fail_all(self, error: BaseException) -> None:
+        """From now on every wait fails with ``error``: the sleepers at once, and every grant
+        out (the one ahead too), whose re-send timers stop."""
+        self._failure = error
         for _, fut in list(self._sleepers.values()):
             if not fut.done():
-                fut.set_exception(self._failure)
+                fut.set_exception(error)
         self._sleepers.clear()
         for g in self._out:
-            g.fail(self._failure)  # its re-send timer stops
+            g.fail(error)
 
     def on_marker(self, k: int, t_ms: int) -> bool:
         """The vehicle's step-done marker for grant ``k`` (from the MAVLink stream). Returns
@@ -352,13 +356,7 @@ class LockstepClock:
                     # let whole stages of sim time pass before one ACK gets through.
                     await asyncio.sleep((self._t - t0) / REQUEST_FLOW_SPEED)
         except BaseException as e:  # the vehicle is gone: every waiter learns it
-            self._failure = e if isinstance(e, SimTimeout) else ClockStalled(str(e))
-            for _, fut in list(self._sleepers.values()):
-                if not fut.done():
-                    fut.set_exception(self._failure)
-            self._sleepers.clear()
-            for g in self._out:
-                g.fail(self._failure)  # the grant ahead too: no re-send timer left running
+            self._fail_all(e if isinstance(e, SimTimeout) else ClockStalled(str(e)))
         finally:
             self._driver = None
 
