@@ -42,6 +42,9 @@ async def test_every_stream_is_live_and_consistent(card, drone: Drone, sitl_conf
     bat = await first(t.subscribe_battery(), drone.clock)
     truth = await first(t.subscribe_ground_truth(), drone.clock)
     epoch = await first(t.subscribe_unix_epoch_time(), drone.clock)
+    # Taken as the epoch is read: sim time flows during the reads below by as much as the
+    # machine's load makes MAVSDK's streams lag, and the second reading is timed the same way.
+    t1 = drone.clock.now()
     health = await first(t.subscribe_health(), drone.clock)
     assert await first(t.subscribe_armed(), drone.clock) is False
     assert await first(t.subscribe_in_air(), drone.clock) is False
@@ -68,11 +71,12 @@ async def test_every_stream_is_live_and_consistent(card, drone: Drone, sitl_conf
     # Sim-time epoch: the launch's wall time plus sim seconds. It starts within seconds of
     # now, and advances with sim time, not wall time (lockstep runs far faster than real time).
     assert abs(epoch - time.time() * 1e6) < 30e6, epoch
-    t1 = drone.clock.now()
     await drone.clock.sleep(20.0)
     epoch2 = await first(t.subscribe_unix_epoch_time(), drone.clock)
+    t2 = drone.clock.now()
     ran = (epoch2 - epoch) * 1e-6
-    assert ran == pytest.approx(drone.clock.now() - t1, abs=1.5), ran
+    assert ran == pytest.approx(t2 - t1, abs=1.5), ran
+    assert t2 - t1 >= 20.0
 
 
 async def test_battery_drains_and_status_text_streams(card, drone: Drone):
