@@ -72,6 +72,25 @@ class LaunchedAutopilot:
     def alive(self) -> bool:
         return self.process.poll() is None
 
+    def exit_reason(self) -> str | None:
+        """None while the process runs; else how it ended, with its last line on stderr (a
+        traceback's last line names the error)."""
+        code = self.process.poll()
+        if code is None:
+            return None
+        if code < 0:
+            try:
+                how = f"killed by {signal.Signals(-code).name}"
+            except ValueError:
+                how = f"killed by signal {-code}"
+        else:
+            how = f"exit code {code}"
+        try:
+            lines = self.stderr_text().strip().splitlines()
+        except (OSError, ValueError):  # stopped: the file is closed
+            lines = []
+        return f"the fake autopilot exited ({how})" + (f": {lines[-1]}" if lines else "")
+
     def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, then SIGKILL after ``timeout``; always reaps. Returns the exit code."""
         p = self.process

@@ -39,6 +39,7 @@ NAN = float("nan")
 REQUEST_TIMEOUT_SIM_S = 0.5
 """MAVSDK's per-attempt timeout of a MAVLink request (DEFAULT_TIMEOUT_S), kept in sim seconds."""
 MIN_REQUEST_TIMEOUT_WALL_S = 0.05  # never shorter than this much wall time (a loaded machine)
+EXIT_POLL_WALL_S = 0.2  # how often a connect looks whether the vehicle's process is gone
 
 
 def set_request_timeout(mavsdk: Mavsdk, wall_s: float) -> bool:
@@ -162,6 +163,10 @@ class Drone:
         self.command_retries = 3  # repeats of a request that timed out (see ``request``)
         self.request_timeout_wall_s = 0.5  # MAVSDK's per attempt (see ``set_request_timeout``)
         self.on_command_retry: Callable[[float, str], None] | None = None
+        self.vehicle_exit: Callable[[], str | None] = lambda: None
+        """How the vehicle's process ended, None while it runs: the bundled fake's
+        ``LaunchedAutopilot.exit_reason`` (a launcher sets it before ``connect``). A vehicle
+        known to be gone fails the connect, a grant or a request at once, naming why."""
 
     # -- connection ----------------------------------------------------------------------------
     async def connect(self, url: str, timeout_s: float = 20.0) -> None:
@@ -182,7 +187,7 @@ class Drone:
             raise VehicleError(f"connect: cannot open {url}: {e}") from None
         pace = 1.0 if self.lockstep else self.sim_speed  # discovery runs on the wall clock
         wall = max(5.0, timeout_s / max(pace, 1e-3))
-        system = await self._mavsdk.first_autopilot(timeout_s=wall)
+        system = await self._first_autopilot(wall)
         if system is None:
             raise VehicleError(f"connect: no autopilot answered at {url} within {wall:.0f} s")
         self.system = system
@@ -199,6 +204,20 @@ class Drone:
             await self._start_lockstep(system, self.clock)
         else:
             await self._wait_wall(lambda: self.clock.synced, 5.0, "first attitude timestamp")
+
+    async def _first_autopilot(self, wall_s: float) -> Any:
+        """MAVSDK's discovery, given up as soon as the vehicle's process is known to be gone."""
+        assert self._mavsdk is not None
+        found = asyncio.ensure_future(self._mavsdk.first_autopilot(timeout_s=wall_s))
+        while not found.done():
+            await asyncio.wait({found}, timeout=EXIT_POLL_WALL_S)
+            exited = self.vehicle_exit()
+            if exited is not None and not found.done():
+                found.cancel()  # MAVSDK's wait is cancellable (it stops the search)
+                with contextlib.suppress(asyncio.CancelledError):
+                    await found
+                raise VehicleError(f"connect: {exited}")
+        return found.result()
 
     async def _start_lockstep(self, system: Any, clock: LockstepClock) -> None:
         """Read the step-done markers (MavlinkDirect, through the same inbox as telemetry, so
@@ -219,9 +238,13 @@ class Drone:
             return False
 
         self._direct.subscribe_message("NAMED_VALUE_INT", inbox.subscriber(on_marker, wakes=True))
+        clock.vehicle_exit = self.vehicle_exit
         try:
             await asyncio.wait_for(clock.attach(self._send_grant, inbox.release), 10.0)
         except (TimeoutError, SimTimeout):
+            exited = self.vehicle_exit()
+            if exited is not None:
+                raise VehicleError(f"connect: {exited}") from None
             raise VehicleError(
                 f"connect: {self.url} answered no lockstep grant: is it a fake autopilot "
                 "started with --lockstep?"
@@ -379,12 +402,18 @@ class Drone:
         armed, switch to the mode it is in, set a parameter to its value, inject the failure
         already in force), so a repeat of one whose acknowledgement was lost is harmless."""
         for attempt in range(self.command_retries + 1):
+            exited = self.vehicle_exit()
+            if exited is not None:  # nobody to answer: say so now, not after MAVSDK's retries
+                raise VehicleError(f"{what}: {exited}", "VEHICLE_EXITED")
             try:
                 if self.requests_need_time:
                     return await self.clock.while_waiting(request())
                 return await request()
             except Exception as e:
                 reason = getattr(getattr(e, "result", None), "name", None) or str(e)
+                exited = self.vehicle_exit()
+                if exited is not None:
+                    raise VehicleError(f"{what}: {exited}", "VEHICLE_EXITED") from None
                 heard = self.clock.silent_for() < self.clock.stall_wall_s
                 if reason != "TIMEOUT" or attempt == self.command_retries or not heard:
                     raise VehicleError(f"{what}: {reason}", reason) from None

@@ -66,6 +66,10 @@ class _Grant:
                 # that depends on the wall clock: look again later.
                 self._timer = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
                 return
+            exited = clock.vehicle_exit()
+            if exited is not None:  # the vehicle's process is gone: no marker will come
+                self.fail(ClockStalled(f"{exited}: the lockstep marker did not come"))
+                return
             if clock.silent_for() > clock.stall_wall_s:
                 self.fail(
                     ClockStalled(
@@ -108,6 +112,9 @@ class LockstepClock:
         last one (what the harness sends in answer to time t applies from the next grant on)."""
         self._pace: tuple[float, float] | None = None  # (wall, sim) the cap counts from
         self.stall_wall_s = stall_wall_s  # no marker or heartbeat this long: the vehicle is gone
+        self.vehicle_exit: Callable[[], str | None] = lambda: None
+        """How the vehicle's process ended, None while it runs (``LaunchedAutopilot.exit_reason``
+        for the bundled fake): a grant without a marker fails with it at its first re-send."""
         self._send: Callable[[int, int], None] | None = None
         self._release: Callable[[], None] = lambda: None
         self._t = 0.0

@@ -138,6 +138,8 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
         pipeline=pipelined(sc, opts),
     )
     drone.requests_need_time = lockstep and link_may_delay(sc, opts)
+    if ap is not None:
+        drone.vehicle_exit = ap.exit_reason
     drone.on_command_retry = lambda t, what: rec.event(t, "command_retry", request=what)
     if opts.hooks:
         hooks = opts.hooks(sc, drone, rec)

@@ -101,8 +101,34 @@ async def test_vehicle_gone_mid_track_is_a_stage_failure_not_a_hang(tmp_path, si
     assert len(mine) == 1, mine
     assert out.result.status == ExitStatus.STAGE_FAILED
     assert out.result.stage == Stage.TRACK
-    assert "no timestamp from the vehicle" in out.result.reason
+    # The runner knows its fake's process ended, and how; the make-safe path's requests say so
+    # at once instead of each waiting out MAVSDK's retries on a vehicle that cannot answer.
+    assert "the fake autopilot exited (killed by SIGKILL)" in out.result.reason
+    events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert not [e for e in events if e.get("kind") == "command_retry"], events
     assert json.loads((tmp_path / "summary.json").read_text())["outcome"] == "stage_failed"
+
+
+async def test_a_fake_gone_before_the_connect_fails_it_at_once_naming_how():
+    """Without the exit check, MAVSDK's discovery would wait out its 30 s of wall time."""
+    import math
+    import time
+
+    from sitl_harness.drone import VehicleError
+
+    ap = launch(LaunchOptions(lockstep=True))
+    try:
+        ap.process.kill()
+        ap.process.wait(5)
+        d = Drone(math.inf, lockstep=True)
+        d.vehicle_exit = ap.exit_reason
+        t0 = time.monotonic()
+        with pytest.raises(VehicleError, match=r"^connect: the fake autopilot exited \(killed by"):
+            await d.connect(ap.mavsdk_url, timeout_s=30.0)
+        assert time.monotonic() - t0 < 5.0
+        await d.close()
+    finally:
+        ap.stop()
 
 
 @pytest.fixture
