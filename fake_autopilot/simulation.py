@@ -100,7 +100,7 @@ class Simulation:
         if setpoint is None or not armed:
             self.motor_cmd = [0.0, 0.0, 0.0, 0.0]
             self.control.reset()
-        elif setpoint == "idle":
+        elif isinstance(setpoint, str):  # "idle" (not ==: a setpoint's dataclass __eq__ is Python)
             self.motor_cmd = self.control.idle()
         else:
             self.motor_cmd = self.control.update(dt, self.estimate(), setpoint, landed)
