@@ -180,6 +180,11 @@ def sitl_scenario(request: pytest.FixtureRequest) -> Scenario:
     return load_scenario(find_scenarios()[request.param])
 
 
+_LAUNCHED: dict[str, Any] = {}
+"""The fakes ``sitl_vehicle_factory`` launched, by URL: ``drone`` learns from them when its
+vehicle's process is gone (``Drone.vehicle_exit``)."""
+
+
 @pytest.fixture
 def sitl_vehicle_factory(sitl_config: SitlConfig) -> Generator[Callable[..., str]]:
     launched: list[Any] = []
@@ -202,12 +207,14 @@ def sitl_vehicle_factory(sitl_config: SitlConfig) -> Generator[Callable[..., str
         )
         ap = launch(opts)
         launched.append(ap)
+        _LAUNCHED[ap.mavsdk_url] = ap
         return ap.mavsdk_url
 
     try:
         yield make
     finally:
         for ap in launched:
+            _LAUNCHED.pop(ap.mavsdk_url, None)
             ap.stop()
 
 
@@ -220,6 +227,8 @@ def sitl_vehicle(request: pytest.FixtureRequest, sitl_vehicle_factory: Callable[
 @pytest_asyncio.fixture
 async def drone(sitl_vehicle: str, sitl_config: SitlConfig):
     d = Drone(1.0) if sitl_config.connect else Drone(sitl_config.sim_speed, lockstep=True)
+    if sitl_vehicle in _LAUNCHED:
+        d.vehicle_exit = _LAUNCHED[sitl_vehicle].exit_reason
     await d.connect(sitl_vehicle)
     try:
         yield d

@@ -237,3 +237,31 @@ async def test_a_start_550_m_away_within_the_limit_is_flown_to(tmp_path, sitl_co
     t0, t1 = result.stage_times["climb"]
     assert t1 - t0 > sc.timeouts.climb_s, "a 550 m transit in under 30 s?"
     _assert_landed_and_disarmed(truth)
+
+
+async def test_a_request_to_a_fake_gone_fails_at_once_naming_how(drone, sitl_config):
+    """The ``drone`` fixture knows the process of the fake it launched: a request to a fake
+    that has been killed fails at once with how it ended, not after MAVSDK's retries."""
+    import os
+    import signal
+    import time
+
+    from sitl_harness.drone import VehicleError
+
+    if sitl_config.connect:
+        pytest.skip("an external vehicle: not ours to kill")
+    await drone.wait_until_ready()
+    fakes = [
+        p for p in proc.descendants(os.getpid()) if "-m fake_autopilot --connect" in proc.cmdline(p)
+    ]
+    assert len(fakes) == 1, fakes
+    os.kill(fakes[0], signal.SIGKILL)
+    end = time.monotonic() + 5.0
+    while drone.vehicle_exit() is None and time.monotonic() < end:  # the fork server reaps it
+        await asyncio.sleep(0.01)
+    t0 = time.monotonic()
+    with pytest.raises(
+        VehicleError, match=r"^arm: the fake autopilot exited \(killed by SIGKILL\)"
+    ):
+        await drone.arm()
+    assert time.monotonic() - t0 < 0.5
