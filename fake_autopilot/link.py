@@ -255,6 +255,9 @@ class MavlinkLink:
         """Queue ``msg``; ``faulted=False`` skips the link faults (the simulator's own
         interface, e.g. lockstep markers, is not radio traffic)."""
         frame = msg.pack(self.mav)
+        # Each frame of the link numbered, as PX4 numbers each channel's: a receiver counts the
+        # gaps as lost packets (QGroundControl's and MAVProxy's link statistics, MAVSDK's).
+        self.mav.seq = (self.mav.seq + 1) % 256
         if self.tlog:
             self.tlog.write(t_sim, frame)
         if faulted:
