@@ -26,7 +26,8 @@ def main() -> None:
     ap_.add_argument("--grants", type=int, default=2000)
     ap_.add_argument("--sizes-ms", type=int, nargs="+", default=[0, 50])
     args = ap_.parse_args()
-    with launch(LaunchOptions(lockstep=True, seed=1)) as fake:
+    # One heartbeat only: the fake must not exit for want of more (exit_after_gcs_loss_s).
+    with launch(LaunchOptions(lockstep=True, seed=1, exit_after_gcs_loss_s=0.0)) as fake:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", 0))
         sock.settimeout(5.0)

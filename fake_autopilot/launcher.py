@@ -73,23 +73,23 @@ class LaunchedAutopilot:
         return self.process.poll() is None
 
     def exit_reason(self) -> str | None:
-        """None while the process runs; else how it ended, with its last line on stderr (a
-        traceback's last line names the error)."""
+        """None while the process runs; else how it ended. An exit it made itself comes with
+        its last line on stderr (a traceback's last line names the error); a signal's does
+        not (what the process last logged says nothing about who killed it)."""
         code = self.process.poll()
         if code is None:
             return None
         if code < 0:
             try:
-                how = f"killed by {signal.Signals(-code).name}"
+                return f"the fake autopilot exited (killed by {signal.Signals(-code).name})"
             except ValueError:
-                how = f"killed by signal {-code}"
-        else:
-            how = f"exit code {code}"
+                return f"the fake autopilot exited (killed by signal {-code})"
         try:
             lines = self.stderr_text().strip().splitlines()
         except (OSError, ValueError):  # stopped: the file is closed
             lines = []
-        return f"the fake autopilot exited ({how})" + (f": {lines[-1]}" if lines else "")
+        how = f"the fake autopilot exited (exit code {code})"
+        return how + (f": {lines[-1]}" if lines else "")
 
     def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, then SIGKILL after ``timeout``; always reaps. Returns the exit code."""

@@ -166,7 +166,8 @@ class Drone:
         self.vehicle_exit: Callable[[], str | None] = lambda: None
         """How the vehicle's process ended, None while it runs: the bundled fake's
         ``LaunchedAutopilot.exit_reason`` (a launcher sets it before ``connect``). A vehicle
-        known to be gone fails the connect, a grant or a request at once, naming why."""
+        known to be gone fails a connect or a request at once, and a lockstep grant at its
+        first re-send, naming why."""
 
     # -- connection ----------------------------------------------------------------------------
     async def connect(self, url: str, timeout_s: float = 20.0) -> None:
@@ -209,15 +210,18 @@ class Drone:
         """MAVSDK's discovery, given up as soon as the vehicle's process is known to be gone."""
         assert self._mavsdk is not None
         found = asyncio.ensure_future(self._mavsdk.first_autopilot(timeout_s=wall_s))
-        while not found.done():
-            await asyncio.wait({found}, timeout=EXIT_POLL_WALL_S)
-            exited = self.vehicle_exit()
-            if exited is not None and not found.done():
+        try:
+            while not found.done():
+                await asyncio.wait({found}, timeout=EXIT_POLL_WALL_S)
+                exited = self.vehicle_exit()
+                if exited is not None and not found.done():
+                    raise VehicleError(f"connect: {exited}")
+            return found.result()
+        finally:  # also when the connect itself is cancelled (SIGTERM, a caller's timeout)
+            if not found.done():
                 found.cancel()  # MAVSDK's wait is cancellable (it stops the search)
                 with contextlib.suppress(asyncio.CancelledError):
                     await found
-                raise VehicleError(f"connect: {exited}")
-        return found.result()
 
     async def _start_lockstep(self, system: Any, clock: LockstepClock) -> None:
         """Read the step-done markers (MavlinkDirect, through the same inbox as telemetry, so
@@ -396,7 +400,9 @@ class Drone:
         """Run one MAVSDK request; on TIMEOUT (MAVSDK's own retries all lost, as on a lossy
         link) send it again, up to ``command_retries`` times, unless the vehicle is gone (the
         clock's stall rule: nothing heard for ``stall_wall_s`` of wall time). A short outage
-        does not count as gone: the re-send is what gets the request through after it.
+        does not count as gone: the re-send is what gets the request through after it. A
+        vehicle whose process is known to have exited (``vehicle_exit``) gets no request: it
+        fails at once, naming how the process ended.
 
         Every request sent this way is idempotent on PX4 and on the fake autopilot (arm when
         armed, switch to the mode it is in, set a parameter to its value, inject the failure

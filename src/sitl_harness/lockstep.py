@@ -66,7 +66,10 @@ class _Grant:
                 # that depends on the wall clock: look again later.
                 self._timer = loop.call_later(GRANT_RESEND_WALL_S, no_marker)
                 return
-            exited = clock.vehicle_exit()
+            try:
+                exited = clock.vehicle_exit()
+            except Exception:  # a timer callback must not raise: not known to have exited
+                exited = None
             if exited is not None:  # the vehicle's process is gone: no marker will come
                 self.fail(ClockStalled(f"{exited}: the lockstep marker did not come"))
                 return

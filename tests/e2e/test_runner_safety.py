@@ -106,6 +106,8 @@ async def test_vehicle_gone_mid_track_is_a_stage_failure_not_a_hang(tmp_path, si
     assert "the fake autopilot exited (killed by SIGKILL)" in out.result.reason
     events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
     assert not [e for e in events if e.get("kind") == "command_retry"], events
+    failed = [e for e in events if e.get("kind") == "safe_failed"]
+    assert len(failed) == 1 and "the fake autopilot exited" in failed[0]["reason"], events
     assert json.loads((tmp_path / "summary.json").read_text())["outcome"] == "stage_failed"
 
 
@@ -123,10 +125,12 @@ async def test_a_fake_gone_before_the_connect_fails_it_at_once_naming_how():
         d = Drone(math.inf, lockstep=True)
         d.vehicle_exit = ap.exit_reason
         t0 = time.monotonic()
-        with pytest.raises(VehicleError, match=r"^connect: the fake autopilot exited \(killed by"):
-            await d.connect(ap.mavsdk_url, timeout_s=30.0)
-        assert time.monotonic() - t0 < 5.0
-        await d.close()
+        try:
+            with pytest.raises(VehicleError, match=r"^connect: the fake autopilot exited \(killed"):
+                await d.connect(ap.mavsdk_url, timeout_s=30.0)
+            assert time.monotonic() - t0 < 5.0
+        finally:
+            await d.close()
     finally:
         ap.stop()
 

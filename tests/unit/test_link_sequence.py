@@ -9,16 +9,17 @@ from fake_autopilot.link import Endpoint, LinkFaults, MavlinkLink
 from fake_autopilot.mavlink import mav
 
 
-def _received_seqs(sock: socket.socket) -> list[int]:
+def _received(sock: socket.socket) -> list[tuple[int, int]]:
+    """(sequence number, the frame's own count in its value) of every frame received."""
     parser = mav.MAVLink(None)
-    seqs = []
+    got = []
     sock.settimeout(0.2)
     try:
         while True:
             for m in parser.parse_buffer(sock.recv(65535)) or []:
-                seqs.append(m.get_seq())
+                got.append((m.get_seq(), m.value))
     except TimeoutError:
-        return seqs
+        return got
 
 
 def _link_to(sock: socket.socket, faults: LinkFaults | None = None) -> MavlinkLink:
@@ -36,7 +37,7 @@ def test_frames_count_up_and_wrap_at_256():
             link.flush()  # frames batched into a few datagrams: the receive buffer holds them
         finally:
             link.close()
-        assert _received_seqs(gcs) == [i % 256 for i in range(300)]
+        assert [seq for seq, _ in _received(gcs)] == [i % 256 for i in range(300)]
 
 
 def test_a_frame_lost_to_the_link_leaves_its_gap():
@@ -49,6 +50,7 @@ def test_a_frame_lost_to_the_link_leaves_its_gap():
             link.flush()  # frames batched into a few datagrams: the receive buffer holds them
         finally:
             link.close()
-        got = _received_seqs(gcs)
-        assert 20 < len(got) < 80 and got == sorted(got) and len(set(got)) == len(got)
-        assert got[-1] >= 90  # the numbers run on through the frames that were dropped
+        got = _received(gcs)
+        assert 20 < len(got) < 80  # about half lost
+        # Each frame keeps the number it was sent with: the dropped ones leave their gaps.
+        assert all(seq == count % 256 for seq, count in got), got
