@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import selectors
 import signal
@@ -25,6 +26,8 @@ from . import forkserver, standby
 from .forkserver import Forked
 from .proc import die_with_parent
 from .standby import ForkedProcess
+
+log = logging.getLogger(__name__)
 
 
 class LaunchError(RuntimeError):
@@ -43,6 +46,9 @@ class LaunchOptions:
     params: dict[str, float] = field(default_factory=dict)
     truth_log: Path | None = None
     tlog: Path | None = None
+    # Where the fake's stderr goes (appended as it is written, so a killed run keeps it); None:
+    # an unlinked temporary file, read only for the exit reason and a launch error.
+    stderr_log: Path | None = None
     faults: list[dict[str, Any]] = field(default_factory=list)
     exit_after_gcs_loss_s: float = 10.0
     log_level: str = "warning"
@@ -157,6 +163,18 @@ def _fork(args: list[str], stdout_fd: int, stderr_fd: int) -> Forked | None:
         os.close(null)
 
 
+def _stderr_file(path: Path | None) -> IO[str]:
+    """The fake's stderr: ``path`` opened to append (the fake's writes land at the end while
+    this process seeks to read it), or an unlinked temporary file (also when ``path`` cannot
+    be opened: records come second, the flight first)."""
+    if path is not None:
+        try:
+            return open(path, "a+")  # owned by the handle, closed in stop()
+        except OSError as e:
+            log.warning("%s: %s: the fake's stderr is not kept", path, e.strerror or e)
+    return tempfile.TemporaryFile("w+")  # owned by the handle, closed in stop()
+
+
 def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> LaunchedAutopilot:
     """Start the process and wait (wall time) for its ready line."""
     opts = opts or LaunchOptions()
@@ -166,7 +184,7 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
         with os.fdopen(fd, "w") as f:
             json.dump(opts.faults, f)
         faults_path = Path(name)
-    err = tempfile.TemporaryFile("w+")  # noqa: SIM115 - owned by the handle, closed in stop()
+    err = _stderr_file(opts.stderr_log)
     cmd = command_line(opts, faults_path)
     proc: subprocess.Popen | ForkedProcess | Forked | None = None
     out: IO[str] | None = None

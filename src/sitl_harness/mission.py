@@ -108,6 +108,7 @@ def launch_options(sc: Scenario, opts: FlightOptions, recorder: RunRecorder) -> 
         params={**sim_params(sc), **opts.extra_params},
         truth_log=recorder.truth_path,
         tlog=recorder.tlog_path,
+        stderr_log=recorder.fake_log_path,
         faults=timeline,
         gcs=opts.gcs_url,
     )

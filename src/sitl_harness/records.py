@@ -8,7 +8,8 @@ A run directory holds (``RUN_FILES`` lists them, ``docs/cli.md`` documents every
   transitions, status texts; flushed per line), ``truth.csv`` (the bundled fake autopilot's
   ground truth and estimator state at 50 Hz, written and flushed by the fake) and
   ``flight.tlog`` (every MAVLink frame both ways: written by the fake, or by
-  :class:`TlogRelay` for an external vehicle);
+  :class:`TlogRelay` for an external vehicle), ``fake_autopilot.log`` (the bundled fake's
+  stderr: its warnings, a crash's traceback);
 * at the start and replaced at the end: ``summary.json`` (``outcome: "running"`` until the
   mission ends, so a killed run still names its scenario and parameters);
 * at the end (``sitl_harness.export`` / ``sitl_harness.plots``; rebuildable from the live files
@@ -53,6 +54,8 @@ RUN_FILES: dict[str, str] = {
     "truth.csv": "live: the fake autopilot's ground truth and estimator state (50 Hz, flushed)",
     "flight.tlog": "live: every MAVLink frame both ways (8-byte big-endian µs stamp + frame)",
     "mavsdk.log": "live: MAVSDK's own log lines (CLI runs)",
+    "fake_autopilot.log": "live: the bundled fake autopilot's stderr (its warnings; if it "
+    "crashed, the traceback)",
     "summary.json": "start + end: scenario, parameters, seed, versions, metrics, stage timings, "
     "outcome and reason ('running' until the mission ends)",
     "table.csv": "end: telemetry.csv merged with truth.csv on sim time (truth + estimate)",
@@ -271,6 +274,10 @@ class RunRecorder:
     @property
     def tlog_path(self) -> Path | None:
         return self.fake_logs_dir / "flight.tlog" if self.fake_logs_dir else None
+
+    @property
+    def fake_log_path(self) -> Path | None:
+        return self.fake_logs_dir / "fake_autopilot.log" if self.fake_logs_dir else None
 
     def failed(self, name: str, error: BaseException) -> None:
         """Note that ``name`` could not be written (the first error per file is kept)."""

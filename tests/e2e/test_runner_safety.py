@@ -269,3 +269,17 @@ async def test_a_request_to_a_fake_gone_fails_at_once_naming_how(drone, sitl_con
     ):
         await drone.arm()
     assert time.monotonic() - t0 < 0.5
+
+
+async def test_the_fakes_stderr_is_kept_in_the_run_directory(tmp_path):
+    """A fake that cannot start leaves why in the run's fake_autopilot.log, as written (the
+    flight names it too); a flight that goes well leaves the file, empty of errors."""
+    sc = _scenario()
+    out = await fly(sc, FlightOptions(run_dir=tmp_path / "bad", extra_params={"NO_SUCH": 1.0}))
+    assert out.result.status == ExitStatus.STAGE_FAILED and out.result.stage == Stage.CONNECT
+    assert "unknown parameter 'NO_SUCH'" in out.result.reason
+    log = (tmp_path / "bad" / "fake_autopilot.log").read_text()
+    assert "unknown parameter 'NO_SUCH'" in log, log
+    out = await fly(sc, FlightOptions(run_dir=tmp_path / "good"))
+    assert out.ok, out.result
+    assert "error" not in (tmp_path / "good" / "fake_autopilot.log").read_text().lower()

@@ -31,6 +31,7 @@ RUN_FILES = (
     ("telemetry", "telemetry.csv"),
     ("truth", "truth.csv"),
     ("tlog", "flight.tlog"),
+    ("fake log", "fake_autopilot.log"),
 )
 """The files of a kept run linked from its failure row (those that exist)."""
 
