@@ -22,35 +22,27 @@ def _received(sock: socket.socket) -> list[tuple[int, int]]:
         return got
 
 
-def _link_to(sock: socket.socket, faults: LinkFaults | None = None) -> MavlinkLink:
-    port = sock.getsockname()[1]
-    return MavlinkLink(Endpoint.parse(f"udpout:127.0.0.1:{port}"), faults=faults)
+def _send_counted(n: int, faults: LinkFaults | None = None) -> list[tuple[int, int]]:
+    """Send frames 0..n-1 (each carrying its count) on a link to a local socket; what came."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.bind(("127.0.0.1", 0))
+        port = gcs.getsockname()[1]
+        link = MavlinkLink(Endpoint.parse(f"udpout:127.0.0.1:{port}"), faults=faults)
+        try:
+            for i in range(n):
+                link.send(mav.MAVLink_named_value_int_message(i, b"N", i), 0.0)
+            link.flush()  # frames batched into a few datagrams: the receive buffer holds them
+        finally:
+            link.close()
+        return _received(gcs)
 
 
 def test_frames_count_up_and_wrap_at_256():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
-        gcs.bind(("127.0.0.1", 0))
-        link = _link_to(gcs)
-        try:
-            for i in range(300):
-                link.send(mav.MAVLink_named_value_int_message(i, b"N", i), 0.0)
-            link.flush()  # frames batched into a few datagrams: the receive buffer holds them
-        finally:
-            link.close()
-        assert [seq for seq, _ in _received(gcs)] == [i % 256 for i in range(300)]
+    assert [seq for seq, _ in _send_counted(300)] == [i % 256 for i in range(300)]
 
 
 def test_a_frame_lost_to_the_link_leaves_its_gap():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
-        gcs.bind(("127.0.0.1", 0))
-        link = _link_to(gcs, LinkFaults(loss_pct=50.0))
-        try:
-            for i in range(100):
-                link.send(mav.MAVLink_named_value_int_message(i, b"N", i), 0.0)
-            link.flush()  # frames batched into a few datagrams: the receive buffer holds them
-        finally:
-            link.close()
-        got = _received(gcs)
-        assert 20 < len(got) < 80  # about half lost
-        # Each frame keeps the number it was sent with: the dropped ones leave their gaps.
-        assert all(seq == count % 256 for seq, count in got), got
+    got = _send_counted(100, LinkFaults(loss_pct=50.0))
+    assert 20 < len(got) < 80  # about half lost
+    # Each frame keeps the number it was sent with: the dropped ones leave their gaps.
+    assert all(seq == count % 256 for seq, count in got), got
