@@ -67,6 +67,15 @@ class LaunchedAutopilot:
         self.stderr.seek(0)
         return self.stderr.read()
 
+    def last_stderr_line(self) -> str:
+        """The last non-empty line the process wrote to stderr ('' if none, or if the file is
+        already closed): a traceback's or an error message's last line names the error."""
+        try:
+            lines = self.stderr_text().strip().splitlines()
+        except (OSError, ValueError):  # stopped: the file is closed
+            return ""
+        return lines[-1] if lines else ""
+
     @property
     def mavsdk_url(self) -> str:
         return f"udpout://127.0.0.1:{self.port}"
@@ -90,12 +99,9 @@ class LaunchedAutopilot:
                 return f"the fake autopilot exited (killed by {signal.Signals(-code).name})"
             except ValueError:
                 return f"the fake autopilot exited (killed by signal {-code})"
-        try:
-            lines = self.stderr_text().strip().splitlines()
-        except (OSError, ValueError):  # stopped: the file is closed
-            lines = []
+        line = self.last_stderr_line()
         how = f"the fake autopilot exited (exit code {code})"
-        return how + (f": {lines[-1]}" if lines else "")
+        return how + (f": {line}" if line else "")
 
     def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, then SIGKILL after ``timeout``; always reaps. Returns the exit code."""
@@ -229,8 +235,8 @@ def launch(opts: LaunchOptions | None = None, timeout_s: float = 15.0) -> Launch
             line = out.readline()
             if not line:
                 proc.wait(5)
-                msg = handle.stderr_text().strip().splitlines()
-                raise LaunchError(msg[-1] if msg else f"fake autopilot exited ({proc.returncode})")
+                line = handle.last_stderr_line()
+                raise LaunchError(line or f"fake autopilot exited ({proc.returncode})")
             with contextlib.suppress(json.JSONDecodeError):
                 info = json.loads(line)
                 if info.get("ready"):

@@ -408,24 +408,26 @@ class Drone:
         armed, switch to the mode it is in, set a parameter to its value, inject the failure
         already in force), so a repeat of one whose acknowledgement was lost is harmless."""
         for attempt in range(self.command_retries + 1):
-            exited = self.vehicle_exit()
-            if exited is not None:  # nobody to answer: say so now, not after MAVSDK's retries
-                raise VehicleError(f"{what}: {exited}", "VEHICLE_EXITED")
+            self._raise_if_exited(what)  # nobody to answer: say so now, not after MAVSDK's retries
             try:
                 if self.requests_need_time:
                     return await self.clock.while_waiting(request())
                 return await request()
             except Exception as e:
                 reason = getattr(getattr(e, "result", None), "name", None) or str(e)
-                exited = self.vehicle_exit()
-                if exited is not None:
-                    raise VehicleError(f"{what}: {exited}", "VEHICLE_EXITED") from None
+                self._raise_if_exited(what)
                 heard = self.clock.silent_for() < self.clock.stall_wall_s
                 if reason != "TIMEOUT" or attempt == self.command_retries or not heard:
                     raise VehicleError(f"{what}: {reason}", reason) from None
                 if self.on_command_retry is not None:
                     self.on_command_retry(self.clock.now(), what)
         raise AssertionError("unreachable")
+
+    def _raise_if_exited(self, what: str) -> None:
+        """``VehicleError`` naming ``what`` and how the vehicle's process ended, if it has."""
+        exited = self.vehicle_exit()
+        if exited is not None:
+            raise VehicleError(f"{what}: {exited}", "VEHICLE_EXITED") from None
 
     async def set_takeoff_altitude(self, alt_m: float) -> None:
         await self.request("set_takeoff_altitude", lambda: self.action.set_takeoff_altitude(alt_m))

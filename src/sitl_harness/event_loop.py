@@ -39,16 +39,20 @@ def loop_factory() -> Callable[[], asyncio.AbstractEventLoop]:
     return asyncio.new_event_loop
 
 
+def _name_of(factory: Callable[[], asyncio.AbstractEventLoop]) -> str:
+    return "asyncio" if factory is asyncio.new_event_loop else "uvloop"
+
+
 def name() -> str:
     """``uvloop`` or ``asyncio``: which loop :func:`run` would start."""
-    return "asyncio" if loop_factory() is asyncio.new_event_loop else "uvloop"
+    return _name_of(loop_factory())
 
 
 def named_factory() -> dict[str, Callable[[], asyncio.AbstractEventLoop]]:
     """``{name(): loop_factory()}``, the form pytest-asyncio's ``pytest_asyncio_loop_factories``
     hook returns (the plugin's and the suite's)."""
     factory = loop_factory()
-    return {"asyncio" if factory is asyncio.new_event_loop else "uvloop": factory}
+    return {_name_of(factory): factory}
 
 
 def run(main: Coroutine[Any, Any, T]) -> T:
