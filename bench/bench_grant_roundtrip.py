@@ -43,7 +43,7 @@ def main() -> None:
             sock.sendto(msg.pack(link), peer)
             while True:
                 for m in link.parse_buffer(sock.recv(65535)) or []:
-                    if m.get_msgId() == mav.MAVLINK_MSG_ID_NAMED_VALUE_INT and m.value == k:
+                    if m.get_type() == "NAMED_VALUE_INT" and m.name == "LOCKSTEP" and m.value == k:
                         t_ms = m.time_boot_ms
                         return
 

@@ -32,7 +32,8 @@ from .geodesy import GeoOrigin
 from .geofence import Geofence, areas_from_plan
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
 from .links import GcsLink
-from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_grant, marker
+from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_control, is_grant, is_tick_period, marker
+from .lockstep import tick as lockstep_tick
 from .mavlink import mav
 from .mission_transfer import MissionTransfer
 from .params import INT32, ParamError, ParamTable
@@ -255,9 +256,11 @@ class FakeAutopilot:
             while not self._stopping:
                 if not link.pending:
                     select.select(self._read_socks, [], [], LOCKSTEP_IDLE_WALL_S)
-                for msg in link.receive(self.sim.t, bypass=is_grant):
+                for msg in link.receive(self.sim.t, bypass=is_control):
                     if is_grant(msg):
                         self._grant(ls, msg)
+                    elif is_tick_period(msg):
+                        ls.tick_ms = max(0, int(msg.value))
                     elif ls.admit(msg):
                         self.handle(msg)
                 if self.gcs:
@@ -269,14 +272,21 @@ class FakeAutopilot:
             self.close()
 
     def _grant(self, ls: Lockstep, msg: Any) -> None:
-        """Run the steps up to the grant's target (sim ms), then send the marker; a grant for a
-        time already reached only repeats the marker (the harness re-sent it)."""
+        """Run the steps up to the grant's target (sim ms), with a tick at each multiple of
+        the tick period passed before it, then send the marker; a grant for a time already
+        reached only repeats the marker (the harness re-sent it)."""
         target = msg.time_boot_ms * 1e-3
         sim, link = self.sim, self.link
+        next_tick = ls.next_tick_ms(round(sim.t * 1000.0))
         while sim.t + 1e-9 < target:
             self.step(flush=False)
             for m in link.release_due(sim.t):  # messages a link latency held back
                 self.handle(m)
+            t_ms = round(sim.t * 1000.0)
+            if t_ms >= next_tick:
+                next_tick = ls.next_tick_ms(t_ms)
+                if sim.t + 1e-9 < target:  # at the end, the marker marks the time itself
+                    link.send(lockstep_tick(sim.t, msg.value), sim.t, faulted=False)
         ls.window += 1
         self._flush()
         link.send(marker(sim.t, msg.value), sim.t, faulted=False)

@@ -22,7 +22,7 @@ import random
 from typing import TYPE_CHECKING, Any, Protocol
 
 from .link import Endpoint, LinkError, MavlinkLink
-from .lockstep import is_grant
+from .lockstep import is_control
 from .mavlink import mav
 from .telemetry import HEARTBEAT_MIN_WALL_HZ, Telemetry
 
@@ -77,7 +77,7 @@ class GcsLink:
         """Handle what the GCS sent (at most one ``receive``'s share, at the current sim time)."""
         ap = self.ap
         for msg in self.link.receive(ap.sim.t):
-            if is_grant(msg) or msg.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            if is_control(msg) or msg.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT:
                 continue  # time is the API link's; so is the GCS-loss watchdog
             self._handle(msg)
 

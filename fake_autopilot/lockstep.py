@@ -3,6 +3,10 @@
 A grant is ``NAMED_VALUE_INT{name="LOCKSTEP", time_boot_ms=T, value=k}`` from the harness: run
 the simulation up to sim time T ms, then answer with the step-done marker, the same message from
 the vehicle with the sim time reached and the same k, sent after everything the steps produced.
+``NAMED_VALUE_INT{name="LOCKTICK", value=P}`` from the harness asks for a tick at each multiple
+of P ms that a grant passes before its end (0: none): ``{name="LOCKTICK", time_boot_ms=t,
+value=k}`` from the vehicle, sent after everything the steps up to t produced, so the harness
+sees the vehicle at every period of a long grant (its telemetry rows) without a round trip.
 Grants travel on the MAVLink link in order with the setpoints (MAVSDK sends both from one queue
 on one socket), so a setpoint sent before grant k is applied from step k on.
 
@@ -21,6 +25,7 @@ from .mavlink import mav
 
 log = logging.getLogger(__name__)
 NAME = b"LOCKSTEP"
+TICK_NAME = b"LOCKTICK"
 LOCKSTEP_IDLE_WALL_S = 0.1  # how long the loop waits for a datagram while time stands
 
 SETPOINT_IDS = frozenset(
@@ -43,9 +48,27 @@ def is_grant(msg: Any) -> bool:
     return msg.get_msgId() == mav.MAVLINK_MSG_ID_NAMED_VALUE_INT and _name(msg) == NAME
 
 
+def is_tick_period(msg: Any) -> bool:
+    """The harness's LOCKTICK: the tick period it asks for."""
+    return msg.get_msgId() == mav.MAVLINK_MSG_ID_NAMED_VALUE_INT and _name(msg) == TICK_NAME
+
+
+def is_control(msg: Any) -> bool:
+    """The lockstep's own messages (grant, tick period): not radio traffic, no link faults."""
+    return msg.get_msgId() == mav.MAVLINK_MSG_ID_NAMED_VALUE_INT and _name(msg) in (
+        NAME,
+        TICK_NAME,
+    )
+
+
 def marker(t_sim: float, k: int) -> Any:
     """The step-done marker for grant ``k``, at sim time ``t_sim`` (reported in ms)."""
     return mav.MAVLink_named_value_int_message(round(t_sim * 1000.0), NAME, k)
+
+
+def tick(t_sim: float, k: int) -> Any:
+    """The tick at sim time ``t_sim`` inside grant ``k``."""
+    return mav.MAVLink_named_value_int_message(round(t_sim * 1000.0), TICK_NAME, k)
 
 
 def setpoint_key(msg: Any) -> tuple[int, bytes]:
@@ -60,9 +83,14 @@ class Lockstep:
     setpoint, the one before it, and the window the newest arrived in."""
 
     window: int = 0
+    tick_ms: int = 0  # the tick period the harness asked for (0: no ticks)
     _current: tuple[int, bytes] | None = None
     _previous: tuple[int, bytes] | None = None
     _current_window: int = -1
+
+    def next_tick_ms(self, t_ms: int) -> int:
+        """The first multiple of the tick period after ``t_ms`` (a huge one without ticks)."""
+        return (t_ms // self.tick_ms + 1) * self.tick_ms if self.tick_ms > 0 else 1 << 62
 
     def admit(self, msg: Any) -> bool:
         """Whether to handle ``msg`` now. Every message is, except a copy of the setpoint
