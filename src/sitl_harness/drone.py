@@ -40,6 +40,7 @@ REQUEST_TIMEOUT_SIM_S = 0.5
 """MAVSDK's per-attempt timeout of a MAVLink request (DEFAULT_TIMEOUT_S), kept in sim seconds."""
 MIN_REQUEST_TIMEOUT_WALL_S = 0.05  # never shorter than this much wall time (a loaded machine)
 EXIT_POLL_WALL_S = 0.2  # how often a connect looks whether the vehicle's process is gone
+TICK_FIELD = '"LOCKTICK"'  # in a NAMED_VALUE_INT's fields: the vehicle's tick, not a marker
 
 
 def set_request_timeout(mavsdk: Mavsdk, wall_s: float) -> bool:
@@ -241,10 +242,22 @@ class Drone:
                     return hold
             return False
 
-        self._direct.subscribe_message("NAMED_VALUE_INT", inbox.subscriber(on_marker, wakes=True))
+        def on_tick(m: Any) -> None:
+            with contextlib.suppress(ValueError, KeyError, TypeError):
+                clock.on_tick(int(json.loads(m.fields_json)["time_boot_ms"]))
+
+        marker = inbox.subscriber(on_marker, wakes=True)
+        tick = inbox.subscriber(on_tick)  # inside a grant: it waits for the grant's marker
+
+        def on_named_value_int(m: Any, user_data: Any = None) -> None:  # MAVSDK's thread
+            (tick if TICK_FIELD in m.fields_json else marker)(m, user_data)
+
+        self._direct.subscribe_message("NAMED_VALUE_INT", on_named_value_int)
         clock.vehicle_exit = self.vehicle_exit
         try:
-            await asyncio.wait_for(clock.attach(self._send_grant, inbox.release), 10.0)
+            await asyncio.wait_for(
+                clock.attach(self._send_grant, inbox.release, self._send_tick_period), 10.0
+            )
         except (TimeoutError, SimTimeout):
             exited = self.vehicle_exit()
             if exited is not None:
@@ -260,6 +273,12 @@ class Drone:
         fields = json.dumps({"time_boot_ms": target_ms, "name": "LOCKSTEP", "value": k})
         assert self._inbox is not None  # set before the first grant (_start_streams)
         self._inbox.deferring = True  # until the marker, only the marker wakes the loop
+        self._direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
+
+    def _send_tick_period(self, period_ms: int) -> None:
+        """Ask the vehicle for a tick at each multiple of ``period_ms`` inside a grant (from the
+        next grant on: it travels in order with them)."""
+        fields = json.dumps({"time_boot_ms": 0, "name": "LOCKTICK", "value": period_ms})
         self._direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
 
     async def set_rates(self, rates: StreamRates) -> None:

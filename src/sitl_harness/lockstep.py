@@ -33,8 +33,10 @@ T = TypeVar("T")
 
 EPS_S = 1e-6  # a wake-up this close to the time reached is due (grants are whole ms)
 GRANT_RESEND_WALL_S = 1.0  # no marker after this long: send the same grant again (idempotent)
-MAX_GRANT_S = 0.05  # the longest grant: what arrives during one is stamped with its start
-IDLE_GRANT_S = 0.05  # the grant when only tasks waiting on a request (no wake-up time) wait
+MAX_GRANT_S = 0.25  # the longest grant (at a speed cap, sim time comes in bursts this long)
+WAIT_POLL_S = 0.25  # how often a wait checks its condition: it ends up to this much later
+ACT_PERIOD_S = 0.05  # a sleeper's next wake-up is expected on this grid, unless it says
+IDLE_GRANT_S = 0.05  # the grant when a task waits on a request (no wake-up time)
 REQUEST_FLOW_SPEED = 10.0  # the pace of sim time while a request waits on a faulty link
 
 
@@ -102,6 +104,14 @@ class _Grant:
             self._timer = None
 
 
+class _Observer:
+    """``every``'s callback: its period, the next multiple of it due, and the future that
+    ends ``every`` with what the callback raised."""
+
+    def __init__(self, period_s: float, due_s: float, fn: Callable[[], None], fut: asyncio.Future):
+        self.period_s, self.due_s, self.fn, self.fut = period_s, due_s, fn, fut
+
+
 class LockstepClock:
     """Sim time granted step by step; ``max_speed`` caps it (``math.inf``: as fast as the two
     processes compute)."""
@@ -119,12 +129,15 @@ class LockstepClock:
         """How the vehicle's process ended, None while it runs (``LaunchedAutopilot.exit_reason``
         for the bundled fake): a grant without a marker fails with it at its first re-send."""
         self._send: Callable[[int, int], None] | None = None
+        self._send_ticks: Callable[[int], None] | None = None
+        self._observer: _Observer | None = None
         self._release: Callable[[], None] = lambda: None
         self._t = 0.0
         self._k = 0
         self._synced = False
         self._participants: set[asyncio.Task] = set()
-        self._sleepers: dict[asyncio.Task, tuple[float, asyncio.Future]] = {}
+        # task -> (wake-up, its future, the wake-up it expects next: the grant ahead's end)
+        self._sleepers: dict[asyncio.Task, tuple[float, asyncio.Future, float]] = {}
         self._open_ended: set[asyncio.Task] = set()  # waiting on something that needs time
         self._delegating: set[asyncio.Task] = set()  # waiting on another participant
         self._driver: asyncio.Task | None = None
@@ -148,14 +161,20 @@ class LockstepClock:
 
     # -- the link ------------------------------------------------------------------------------
     async def attach(
-        self, send_grant: Callable[[int, int], None], release: Callable[[], None] | None = None
+        self,
+        send_grant: Callable[[int, int], None],
+        release: Callable[[], None] | None = None,
+        send_tick_period: Callable[[int], None] | None = None,
     ) -> None:
         """Start granting through ``send_grant(k, target_ms)`` (it only queues the message):
         a grant of the time already reached answers with the vehicle's clock (and proves it
         is in lockstep). The marker must reach ``on_marker`` after every message the vehicle
         sent before it (``inbox.Inbox``); with ``pipeline``, what arrives after a marker is
-        held until ``release()`` (``Inbox.release``): then the next marker is awaited."""
+        held until ``release()`` (``Inbox.release``): then the next marker is awaited.
+        ``send_tick_period(ms)`` asks the vehicle for a tick (``on_tick``) at each multiple of
+        ``ms`` inside a grant, for ``every``; without it ``every`` sees the markers only."""
         self._send = send_grant
+        self._send_ticks = send_tick_period
         if release is not None:
             self._release = release
         await self._grant(0.0)
@@ -171,7 +190,7 @@ class LockstepClock:
         """From now on every wait fails with ``error``: the sleepers at once, and every grant
         out (the one ahead too), whose re-send timers stop."""
         self._failure = error
-        for _, fut in list(self._sleepers.values()):
+        for _, fut, _ in list(self._sleepers.values()):
             if not fut.done():
                 fut.set_exception(error)
         self._sleepers.clear()
@@ -186,9 +205,32 @@ class LockstepClock:
         for g in self._out:
             if g.k == k:
                 if not g.fut.done():
+                    self._reached(t_ms * 1e-3)
                     g.fut.set_result(t_ms * 1e-3)
                 return self.pipeline and k >= self._release_to
         return False  # the marker of a grant re-sent and already answered
+
+    def on_tick(self, t_ms: int) -> None:
+        """The vehicle's tick: inside a grant, it reached ``t_ms``, a multiple of the tick
+        period, and everything it sent before was sent at or before then."""
+        self.heard()
+        if self._out:  # a tick outside any grant would be a vehicle's bug: time stands
+            self._reached(t_ms * 1e-3)
+
+    def _reached(self, t: float) -> None:
+        """Sim time ``t`` reached, in the order the vehicle sent it (inside the inbox's drain,
+        no task runs meanwhile): ``every``'s callback runs if a multiple of its period is."""
+        if t > self._t:
+            self._t = t
+        ob = self._observer
+        if ob is not None and t + EPS_S >= ob.due_s:
+            ob.due_s = grid_after(t, ob.period_s)
+            try:
+                ob.fn()
+            except Exception as e:
+                self._observer = None
+                if not ob.fut.done():
+                    ob.fut.set_exception(e)
 
     @property
     def awaited(self) -> int:
@@ -248,10 +290,33 @@ class LockstepClock:
             self._participants.add(task)
             task.add_done_callback(self._left)
 
-    async def sleep(self, sim_seconds: float) -> None:
-        await self.sleep_until(self._t + sim_seconds)
+    async def every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` at each multiple of ``period_s`` (whole ms) of sim time the vehicle
+        reaches, from its ticks and markers, with ``now()`` that time and the cache as the
+        vehicle was then: one telemetry row per period however long the grants. The caller
+        is no participant (it costs no grant). Returns only by raising what ``fn`` raised;
+        one at a time."""
+        if self._observer is not None:
+            raise RuntimeError("the lockstep clock has a periodic observer already")
+        period_ms = max(1, round(period_s * 1000.0))
+        period = period_ms * 1e-3
+        fut = asyncio.get_running_loop().create_future()
+        self._observer = _Observer(period, grid_after(self._t, period), fn, fut)
+        try:
+            if self._send_ticks is not None:
+                self._send_ticks(period_ms)
+            await fut
+        finally:
+            if self._observer is not None and self._observer.fut is fut:
+                self._observer = None
 
-    async def sleep_until(self, sim_t: float) -> None:
+    async def sleep(self, sim_seconds: float, then: float | None = None) -> None:
+        await self.sleep_until(self._t + sim_seconds, then)
+
+    async def sleep_until(self, sim_t: float, then: float | None = None) -> None:
+        """Sleep to sim time ``sim_t``. ``then``: the wake-up the task expects next (its next
+        control period; by default the next multiple of ``ACT_PERIOD_S``): with the pipeline
+        the vehicle is granted up to it while the task computes."""
         self._raise_failure()
         task = asyncio.current_task()
         assert task is not None
@@ -260,7 +325,9 @@ class LockstepClock:
             await asyncio.sleep(0)
             return
         fut = asyncio.get_running_loop().create_future()
-        self._sleepers[task] = (sim_t, fut)
+        if then is None:
+            then = grid_after(sim_t, ACT_PERIOD_S)
+        self._sleepers[task] = (sim_t, fut, then)
         self._kick()
         try:
             await fut
@@ -268,10 +335,15 @@ class LockstepClock:
             self._sleepers.pop(task, None)
 
     async def wait_for(
-        self, predicate: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05
+        self,
+        predicate: Callable[[], bool],
+        timeout_s: float,
+        what: str,
+        poll_s: float = WAIT_POLL_S,
     ) -> None:
         """Wait until ``predicate()`` holds, at most ``timeout_s`` sim seconds, checking it
-        every ``poll_s`` of sim time (on the grid of its multiples). The first check comes
+        every ``poll_s`` of sim time (on the grid of its multiples): the wait ends up to
+        ``poll_s`` after the condition came true, one grant each poll. The first check comes
         after a ``sync``: what the vehicle sent in answer to the caller's last request (a
         mode change's heartbeat) is then in the cache whatever the threads' timing. With the
         pipeline the first check reads the vehicle as at the last marker (the inbox holds the
@@ -281,7 +353,8 @@ class LockstepClock:
         while not predicate():
             if self._t >= deadline - EPS_S:
                 raise SimTimeout(f"{what}: not within {timeout_s:g} s (sim)")
-            await self.sleep_until(min(deadline, grid_after(self._t, poll_s)))
+            wake = min(deadline, grid_after(self._t, poll_s))
+            await self.sleep_until(wake, min(deadline, grid_after(wake, poll_s)))
 
     async def sync(self) -> None:
         """A grant of no time: when it returns, every message the vehicle sent before its
@@ -338,14 +411,20 @@ class LockstepClock:
         ):
             self._driver = asyncio.get_running_loop().create_task(self._drive())
 
-    def _target(self, after: float) -> float:
+    def _target(self, after: float, ahead: bool = False) -> float:
         """The next grant's end after sim time ``after``: the earliest wake-up beyond it, at
-        most ``MAX_GRANT_S`` on the grid (``IDLE_GRANT_S`` when no task sleeps)."""
-        wakes = [w for w, _ in self._sleepers.values() if w > after + EPS_S]
-        if not wakes and not self._sleepers:
-            return grid_after(after, IDLE_GRANT_S)
-        limit = grid_after(after, MAX_GRANT_S)
-        return min(min(wakes), limit) if wakes else limit
+        most ``MAX_GRANT_S`` on the grid (``IDLE_GRANT_S`` while a task waits on a request).
+        ``ahead``: the grant ahead of the one ending at ``after``, while the tasks due then
+        have not yet said when they wake next: at most to the earliest they expect (a task
+        woken late, the grant out having passed that too, keeps its interval from ``after``:
+        one late wake-up does not make the next ones late)."""
+        limit = grid_after(after, IDLE_GRANT_S if self._open_ended else MAX_GRANT_S)
+        for w, _, then in self._sleepers.values():
+            if w > after + EPS_S:
+                limit = min(limit, w)
+            elif ahead:
+                limit = min(limit, then if then > after + EPS_S else after + (then - w))
+        return limit
 
     async def _drive(self) -> None:
         try:
@@ -356,7 +435,7 @@ class LockstepClock:
                         await self._send_grant(self._target(self._t))
                     if self.pipeline and len(self._out) == 1:
                         # The vehicle flies the next period while the tasks handle this one.
-                        await self._send_grant(self._target(self._out[0].target_s))
+                        await self._send_grant(self._target(self._out[0].target_s, ahead=True))
                     due = await self._reach(self._out[0])
                 if due:
                     break  # the woken tasks run; the last to wait again kicks the next grant
@@ -396,7 +475,7 @@ class LockstepClock:
             if self._first is None:
                 self._first = (wall, self._t)
             self._recent.append((wall, self._t))
-            due = [(tk, f) for tk, (w, f) in self._sleepers.items() if w <= self._t + EPS_S]
+            due = [(tk, f) for tk, (w, f, _) in self._sleepers.items() if w <= self._t + EPS_S]
             for task, fut in due:
                 del self._sleepers[task]
                 if not fut.done():

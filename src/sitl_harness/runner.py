@@ -41,7 +41,8 @@ G = 9.80665
 
 def period_start(t: float, dt: float) -> float:
     """The control period ``t`` falls in, on the grid of multiples of ``dt`` from sim time 0:
-    the tracking loop, the sampler and the waits then share the lockstep clock's grants."""
+    the tracking loop, the offboard stream and the sampler's rows (the vehicle's ticks) then
+    share the lockstep clock's grid."""
     return math.floor(t / dt + 1e-6) * dt
 
 
@@ -444,11 +445,12 @@ class MissionRunner:
         async def send() -> None:
             await iface.hold(yaw).send(d)
 
-        async def stream(seconds: float) -> None:
+        async def stream(seconds: float) -> None:  # on the control periods' grid
             t_end = d.clock.now() + seconds
             while d.clock.now() < t_end:
                 await send()
-                await d.clock.sleep(dt)
+                t_next = period_start(d.clock.now(), dt) + dt
+                await d.clock.sleep_until(t_next, t_next + dt)
 
         deadline = d.clock.now() + self.sc.timeouts.offboard_s
         await stream(lead_in_s)
@@ -588,7 +590,7 @@ class MissionRunner:
     async def _next_period(self, t_next: float, deadline: float) -> float:
         """Sleep to the control period at ``t_next``: the sim time reached, or the track
         stage's timeout (a ``MissionError`` naming it) once past ``deadline``."""
-        await self.drone.clock.sleep_until(t_next)
+        await self.drone.clock.sleep_until(t_next, t_next + 1.0 / self.sc.mission.control_rate_hz)
         t = self.drone.clock.now()
         if t > deadline:
             raise MissionError(
@@ -655,30 +657,31 @@ class MissionRunner:
                 return
 
     async def _sample_loop(self) -> None:
-        """One telemetry row per control period of sim time, for the whole mission."""
+        """One telemetry row per control period of sim time, for the whole mission (in
+        lockstep from the vehicle's ticks: the sampler takes no part in the grants)."""
+        await self.drone.clock.every(1.0 / self.sc.mission.control_rate_hz, self._sample)
+
+    def _sample(self) -> None:
+        """The row of the sim time reached: the vehicle as then, the stage and the law's last
+        output as the runner last set them."""
         d, fr = self.drone, self.frame
-        dt = 1.0 / self.sc.mission.control_rate_hz
-        t_next = period_start(d.clock.now(), dt)
-        while True:
-            t_next += dt
-            await d.clock.sleep_until(t_next)
-            tel = d.tel
-            n = e = along = cross = math.nan
-            if math.isfinite(tel.lat):
-                n, e, _ = fr.to_ned(tel.lat, tel.lon, 0.0)
-                along, cross = fr.track(n, e)
-            row = {
-                "t": d.clock.now(), "stage": self.stage.value if self.stage else "",
-                "lat": tel.lat, "lon": tel.lon, "alt": tel.alt_amsl, "rel_alt": tel.rel_alt,
-                "n": n, "e": e, "vn": tel.vn, "ve": tel.ve, "vd": tel.vd,
-                "roll_deg": tel.roll_deg, "pitch_deg": tel.pitch_deg, "yaw_deg": tel.yaw_deg,
-                "gps_fix": tel.gps_fix, "gps_sats": tel.gps_sats, "along_m": along,
-                "cross_m": cross, "speed_m_s": math.hypot(tel.vn, tel.ve),
-                "gps_lost": int(self._gps_lost),
-            }  # fmt: skip
-            if self.stage == Stage.TRACK:
-                row.update(self._guidance)
-                row.update(self._setpoint)
-            self.rec.sample(row)
-            if self.rec.errors:
-                raise RecordsFailed(f"records: {self.rec.unwritten()}")
+        tel = d.tel
+        n = e = along = cross = math.nan
+        if math.isfinite(tel.lat):
+            n, e, _ = fr.to_ned(tel.lat, tel.lon, 0.0)
+            along, cross = fr.track(n, e)
+        row = {
+            "t": d.clock.now(), "stage": self.stage.value if self.stage else "",
+            "lat": tel.lat, "lon": tel.lon, "alt": tel.alt_amsl, "rel_alt": tel.rel_alt,
+            "n": n, "e": e, "vn": tel.vn, "ve": tel.ve, "vd": tel.vd,
+            "roll_deg": tel.roll_deg, "pitch_deg": tel.pitch_deg, "yaw_deg": tel.yaw_deg,
+            "gps_fix": tel.gps_fix, "gps_sats": tel.gps_sats, "along_m": along,
+            "cross_m": cross, "speed_m_s": math.hypot(tel.vn, tel.ve),
+            "gps_lost": int(self._gps_lost),
+        }  # fmt: skip
+        if self.stage == Stage.TRACK:
+            row.update(self._guidance)
+            row.update(self._setpoint)
+        self.rec.sample(row)
+        if self.rec.errors:
+            raise RecordsFailed(f"records: {self.rec.unwritten()}")

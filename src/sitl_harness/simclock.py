@@ -10,6 +10,7 @@ seconds at any speed.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Coroutine
@@ -103,8 +104,17 @@ class SimClockView:
         """Lockstep lets time flow during such a wait; here it flows anyway."""
         return await aw
 
-    async def sleep(self, sim_seconds: float) -> None:
+    async def sleep(self, sim_seconds: float, then: float | None = None) -> None:
         await self.sleep_until(self.now() + sim_seconds)
+
+    async def every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` at each multiple of ``period_s`` of sim time, until cancelled (or
+        ``fn`` raises)."""
+        t_next = (math.floor(self.now() / period_s + 1e-6) + 1) * period_s
+        while True:
+            await self.sleep_until(t_next)
+            fn()
+            t_next += period_s
 
     def newest(self) -> float:
         """The newest timestamp itself (sim s; 0 before the first), not extrapolated."""
@@ -118,7 +128,8 @@ class SimClockView:
         if self._samples and time.monotonic() - self._samples[-1][0] > self.stall_wall_s:
             raise ClockStalled(f"no timestamp from the vehicle for {self.stall_wall_s:g} s (wall)")
 
-    async def sleep_until(self, sim_t: float) -> None:
+    async def sleep_until(self, sim_t: float, then: float | None = None) -> None:
+        """Sleep to sim time ``sim_t`` (``then``: lockstep's hint, unused here)."""
         while True:
             left = sim_t - self.now()
             if left <= 0:

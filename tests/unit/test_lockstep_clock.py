@@ -1,7 +1,8 @@
 """The lockstep clock's scheduling rules (docs/lockstep.md), against a vehicle stand-in that
 answers each grant with its marker at once: time advances only while every participant waits,
-in grants of at most 50 ms on one grid; a busy participant holds time; a delegating one does
-not, until what it awaits is done.
+in grants of at most 250 ms on one grid; a busy participant holds time; a delegating one does
+not, until what it awaits is done; the grant ahead is one period of the tasks due; ``every``
+calls back at each period from the vehicle's ticks, costing no grant.
 
 Pure code: the real vehicle and MAVSDK are in tests/e2e/test_lockstep.py."""
 
@@ -17,37 +18,50 @@ from sitl_harness.simclock import SimTimeout
 
 class Vehicle:
     """Answers grant k for T ms with marker (k, T), and notes each grant; ``quiet``: notes
-    it and does not answer; ``broken``: the send raises (a destroyed MAVSDK plugin)."""
+    it and does not answer; ``broken``: the send raises (a destroyed MAVSDK plugin). Once
+    asked for a tick period (``tick_period``), it ticks at each multiple of it inside a grant,
+    as the fake autopilot does (``fake_autopilot.lockstep``)."""
 
     def __init__(self, clock: LockstepClock) -> None:
         self.clock = clock
         self.grants: list[int] = []
         self.quiet = self.broken = False
+        self.tick_ms = 0
+        self.reached_ms = 0
+
+    def tick_period(self, period_ms: int) -> None:
+        self.tick_ms = period_ms
 
     def send(self, k: int, target_ms: int) -> None:
         if self.broken:
             raise RuntimeError("plugin destroyed")
         self.grants.append(target_ms)
         if not self.quiet:
-            asyncio.get_running_loop().call_soon(self.clock.on_marker, k, target_ms)
+            loop = asyncio.get_running_loop()
+            if self.tick_ms:
+                t = (self.reached_ms // self.tick_ms + 1) * self.tick_ms
+                for t_ms in range(t, target_ms, self.tick_ms):
+                    loop.call_soon(self.clock.on_tick, t_ms)
+            self.reached_ms = max(self.reached_ms, target_ms)
+            loop.call_soon(self.clock.on_marker, k, target_ms)
 
 
-async def _attached(pipeline: bool = False) -> tuple[LockstepClock, Vehicle]:
+async def _attached(pipeline: bool = False, ticks: bool = False) -> tuple[LockstepClock, Vehicle]:
     """The grid rules, one grant at a time (the pipeline's grant ahead: at the end)."""
     clock = LockstepClock(pipeline=pipeline)
     vehicle = Vehicle(clock)
-    await clock.attach(vehicle.send)
+    await clock.attach(vehicle.send, send_tick_period=vehicle.tick_period if ticks else None)
     vehicle.grants.clear()
     return clock, vehicle
 
 
-async def test_time_advances_in_grants_of_at_most_50_ms_on_one_grid():
+async def test_time_advances_in_grants_of_at_most_250_ms_on_one_grid():
     clock, vehicle = await _attached()
-    await clock.sleep_until(0.12)
-    assert clock.now() == pytest.approx(0.12)
-    assert vehicle.grants == [50, 100, 120]
-    await clock.sleep(0.1)  # from 0.12: to the grid first, then on it
-    assert vehicle.grants[3:] == [150, 200, 220]
+    await clock.sleep_until(0.62)
+    assert clock.now() == pytest.approx(0.62)
+    assert vehicle.grants == [250, 500, 620]
+    await clock.sleep(0.5)  # from 0.62: to the grid first, then on it
+    assert vehicle.grants[3:] == [750, 1000, 1120]
 
 
 async def test_a_busy_participant_holds_time_until_it_waits():
@@ -72,10 +86,18 @@ async def test_a_busy_participant_holds_time_until_it_waits():
 
 async def test_wait_for_checks_on_the_grid_and_times_out_in_sim_seconds():
     clock, vehicle = await _attached()
-    with pytest.raises(SimTimeout, match=r"^landed: not within 0.3 s \(sim\)$"):
-        await clock.wait_for(lambda: False, 0.3, "landed")
-    assert clock.now() == pytest.approx(0.3)
-    assert vehicle.grants == [0, 50, 100, 150, 200, 250, 300]  # the sync, then the polls
+    with pytest.raises(SimTimeout, match=r"^landed: not within 0.6 s \(sim\)$"):
+        await clock.wait_for(lambda: False, 0.6, "landed")
+    assert clock.now() == pytest.approx(0.6)
+    assert vehicle.grants == [0, 250, 500, 600]  # the sync, then the polls, then the deadline
+    checked: list[float] = []
+
+    def check() -> bool:
+        checked.append(clock.now())
+        return clock.now() >= 0.7
+
+    await clock.wait_for(check, 1.0, "at 0.7 s", poll_s=0.05)  # a finer poll, on its grid
+    assert checked == pytest.approx([0.6, 0.65, 0.7])
 
 
 async def test_a_delegating_task_gives_time_away_and_holds_it_when_done():
@@ -176,18 +198,23 @@ async def test_the_pipeline_keeps_one_grant_ahead_of_the_marker_awaited():
     assert vehicle.answer() is True  # the first grant (0 ms), answered: it holds
     await attach
     vehicle.grants.clear()
-    sleeper = asyncio.ensure_future(clock.sleep_until(0.12))
+
+    async def periodic() -> None:  # a control loop at 20 Hz (the default period)
+        for t in (0.05, 0.1, 0.15):
+            await clock.sleep_until(t)
+
+    task = asyncio.ensure_future(periodic())
     await _settle()
     assert vehicle.grants == [50, 100], "no grant ahead of the one awaited"
     assert vehicle.answer() is True and clock.granted_ahead
     await _settle()
     assert clock.now() == pytest.approx(0.05)
-    assert vehicle.grants == [50, 100, 120]  # the next one ahead, to the earliest wake-up
+    assert vehicle.grants == [50, 100, 150]  # the next one ahead: the loop's next period
     assert vehicle.answer() is True
     await _settle()
     assert vehicle.answer() is True
-    await sleeper
-    assert clock.now() == pytest.approx(0.12)
+    await task
+    assert clock.now() == pytest.approx(0.15)
 
 
 async def test_without_the_pipeline_one_grant_is_out_at_a_time_and_nothing_holds():
@@ -198,17 +225,17 @@ async def test_without_the_pipeline_one_grant_is_out_at_a_time_and_nothing_holds
     assert vehicle.answer() is False
     await attach
     vehicle.grants.clear()
-    sleeper = asyncio.ensure_future(clock.sleep_until(0.12))
+    sleeper = asyncio.ensure_future(clock.sleep_until(0.62))
     await _settle()
-    assert vehicle.grants == [50]
+    assert vehicle.grants == [250]
     assert vehicle.answer() is False
     await _settle()
-    assert vehicle.grants == [50, 100]
+    assert vehicle.grants == [250, 500]
     vehicle.answer()
     await _settle()
     vehicle.answer()
     await sleeper
-    assert vehicle.grants == [50, 100, 120]
+    assert vehicle.grants == [250, 500, 620]
 
 
 async def test_wait_for_in_the_pipeline_makes_no_grant_of_no_time():
@@ -254,3 +281,94 @@ async def test_the_grant_ahead_is_not_re_sent_while_the_tasks_are_busy(monkeypat
     await asyncio.sleep(0.05)
     assert vehicle.grants.count(100) >= 2
     t.cancel()
+
+
+@pytest.mark.parametrize(
+    ("then", "ahead_ms"), [(None, 100), (0.07, 70), (0.3, 250)], ids=["20Hz", "50Hz", "long"]
+)
+async def test_the_grant_ahead_ends_at_the_next_wake_up_the_tasks_expect(then, ahead_ms):
+    """When the tasks due at the end of the grant out expect to wake next at ``then`` (by
+    default the next multiple of 50 ms: a 20 Hz control loop), the vehicle is granted up to
+    it, at most 250 ms on the grid, so the loop's next wake-up is not overrun."""
+    clock = LockstepClock(pipeline=True)
+    vehicle = ManualVehicle(clock)
+    attach = asyncio.ensure_future(clock.attach(vehicle.send))
+    await _settle()
+    vehicle.answer()
+    await attach
+    vehicle.grants.clear()
+    sleeper = asyncio.ensure_future(clock.sleep_until(0.05, then))
+    await _settle()
+    assert vehicle.grants == [50, ahead_ms]
+    vehicle.answer()
+    await sleeper
+
+
+async def test_the_grant_ahead_of_a_wait_is_its_poll():
+    clock = LockstepClock(pipeline=True)
+    vehicle = ManualVehicle(clock)
+    attach = asyncio.ensure_future(clock.attach(vehicle.send))
+    await _settle()
+    vehicle.answer()
+    await attach
+    vehicle.grants.clear()
+    waiter = asyncio.ensure_future(clock.wait_for(lambda: clock.now() >= 9, 0.6, "never"))
+    await _settle()
+    assert vehicle.grants == [250, 500], "a wait's grant ahead is one poll"
+    vehicle.answer()
+    await _settle()
+    assert vehicle.grants == [250, 500, 600], "the wait's deadline was overrun"
+    vehicle.answer()
+    await _settle()
+    vehicle.answer()
+    with pytest.raises(SimTimeout):
+        await waiter
+    assert clock.now() == pytest.approx(0.6)
+
+
+async def test_every_calls_back_at_each_period_from_the_ticks_without_a_grant():
+    """A 250 ms grant with the vehicle's ticks: the observer runs at each 50 ms, with the time
+    it was reached, and the grants are those of the sleeper alone."""
+    clock, vehicle = await _attached(ticks=True)
+    seen: list[float] = []
+    observer = asyncio.ensure_future(clock.every(0.05, lambda: seen.append(clock.now())))
+    await _settle()
+    assert vehicle.tick_ms == 50
+    await clock.sleep_until(0.62)
+    assert vehicle.grants == [250, 500, 620]
+    assert seen == pytest.approx([0.05 * i for i in range(1, 13)])
+    observer.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await observer
+    await clock.sleep(0.1)
+    assert len(seen) == 12, "a cancelled observer was called"
+
+
+async def test_every_without_ticks_sees_the_markers_only():
+    clock, _ = await _attached(ticks=False)
+    seen: list[float] = []
+    observer = asyncio.ensure_future(clock.every(0.05, lambda: seen.append(clock.now())))
+    await _settle()
+    await clock.sleep_until(0.62)
+    assert seen == pytest.approx([0.25, 0.5, 0.62])
+    observer.cancel()
+
+
+async def test_every_raises_what_its_callback_raised_and_time_goes_on():
+    clock, _ = await _attached(ticks=True)
+
+    def fail() -> None:
+        if clock.now() > 0.12:
+            raise RuntimeError("records: disk full")
+
+    observer = asyncio.ensure_future(clock.every(0.05, fail))
+    await _settle()
+    await clock.sleep_until(0.3)
+    assert observer.done()
+    with pytest.raises(RuntimeError, match="disk full"):
+        observer.result()
+    assert clock.now() == pytest.approx(0.3)
+    observer2 = asyncio.ensure_future(clock.every(0.05, lambda: None))  # one at a time: free again
+    await _settle()
+    assert not observer2.done()
+    observer2.cancel()
