@@ -1,10 +1,11 @@
 """The harness as the clock master of a lockstep vehicle (the grant protocol: docs/lockstep.md).
 
-Sim time advances only when every task that uses the clock (a *participant*: the mission, the
-sampler, fault timers) is waiting on it. Then the clock grants the vehicle the time up to the
-earliest wake-up (``NAMED_VALUE_INT "LOCKSTEP"`` with the target in ``time_boot_ms``), waits for
-the vehicle's step-done marker, lets the telemetry sent before the marker reach the stream
-callbacks, and wakes the tasks that are due. A task busy with anything else (a MAVSDK request,
+Sim time advances only when every task that uses the clock (a *participant*: the mission,
+fault timers) is waiting on it. Then the clock grants the vehicle the time up to the earliest
+wake-up, at most ``MAX_GRANT_S`` (``NAMED_VALUE_INT "LOCKSTEP"`` with the target in
+``time_boot_ms``), waits for the vehicle's step-done marker, lets the telemetry sent before the
+marker reach the stream callbacks, and wakes the tasks that are due. The vehicle's ticks inside
+a grant drive ``every`` (the sampler's rows), which takes no part. A task busy with anything else (a MAVSDK request,
 sending a setpoint, its own computation) holds time still, so a stall of Python, MAVSDK or the
 machine stops time instead of bending it.
 
@@ -41,8 +42,7 @@ REQUEST_FLOW_SPEED = 10.0  # the pace of sim time while a request waits on a fau
 
 
 def grid_after(t: float, step: float) -> float:
-    """The first multiple of ``step`` after ``t``: grants and polls on one grid, so the
-    sampler, the waits and the tracking loop share their grants."""
+    """The first multiple of ``step`` after ``t``: grants, polls and the ticks on one grid."""
     return (math.floor((t + EPS_S) / step) + 1) * step
 
 
