@@ -187,6 +187,19 @@ async def _settle() -> None:
         await asyncio.sleep(0)
 
 
+async def _attached_manually() -> tuple[LockstepClock, ManualVehicle]:
+    """A pipelined clock attached to a vehicle that answers when told; its grants noted
+    from the first after the attach's."""
+    clock = LockstepClock(pipeline=True)
+    vehicle = ManualVehicle(clock)
+    attach = asyncio.ensure_future(clock.attach(vehicle.send))
+    await _settle()
+    vehicle.answer()
+    await attach
+    vehicle.grants.clear()
+    return clock, vehicle
+
+
 async def test_the_pipeline_keeps_one_grant_ahead_of_the_marker_awaited():
     """The vehicle gets the next period before the marker of this one is in, so it flies
     while the harness handles a marker; its marker holds the inbox (the tasks woken then
@@ -257,13 +270,7 @@ async def test_the_grant_ahead_is_not_re_sent_while_the_tasks_are_busy(monkeypat
     import sitl_harness.lockstep as lockstep
 
     monkeypatch.setattr(lockstep, "GRANT_RESEND_WALL_S", 0.01)
-    clock = LockstepClock(pipeline=True)
-    vehicle = ManualVehicle(clock)
-    attach = asyncio.ensure_future(clock.attach(vehicle.send))
-    await _settle()
-    vehicle.answer()
-    await attach
-    vehicle.grants.clear()
+    clock, vehicle = await _attached_manually()
     go = asyncio.Event()
 
     async def task() -> None:
@@ -290,13 +297,7 @@ async def test_the_grant_ahead_ends_at_the_next_wake_up_the_tasks_expect(then, a
     """When the tasks due at the end of the grant out expect to wake next at ``then`` (by
     default the next multiple of 50 ms: a 20 Hz control loop), the vehicle is granted up to
     it, at most 250 ms on the grid, so the loop's next wake-up is not overrun."""
-    clock = LockstepClock(pipeline=True)
-    vehicle = ManualVehicle(clock)
-    attach = asyncio.ensure_future(clock.attach(vehicle.send))
-    await _settle()
-    vehicle.answer()
-    await attach
-    vehicle.grants.clear()
+    clock, vehicle = await _attached_manually()
     sleeper = asyncio.ensure_future(clock.sleep_until(0.05, then))
     await _settle()
     assert vehicle.grants == [50, ahead_ms]
@@ -305,13 +306,7 @@ async def test_the_grant_ahead_ends_at_the_next_wake_up_the_tasks_expect(then, a
 
 
 async def test_the_grant_ahead_of_a_wait_is_its_poll():
-    clock = LockstepClock(pipeline=True)
-    vehicle = ManualVehicle(clock)
-    attach = asyncio.ensure_future(clock.attach(vehicle.send))
-    await _settle()
-    vehicle.answer()
-    await attach
-    vehicle.grants.clear()
+    clock, vehicle = await _attached_manually()
     waiter = asyncio.ensure_future(clock.wait_for(lambda: clock.now() >= 9, 0.6, "never"))
     await _settle()
     assert vehicle.grants == [250, 500], "a wait's grant ahead is one poll"
