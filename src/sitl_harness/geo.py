@@ -21,11 +21,16 @@ Angles are bearings: from north, positive clockwise.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
-from typing import overload
+from typing import TYPE_CHECKING, overload
 
-import numpy as np
-import pymap3d
+if TYPE_CHECKING:
+    import numpy as np
+
+# numpy and pymap3d are imported by the vectorised functions that use them, not here: the CLI
+# checks its input with this module (a line's length, its pole) before anything runs, and
+# numpy would double the cost of a refused command line. A float needs neither.
 
 __all__ = [
     "EARTH_RADIUS_M",
@@ -61,13 +66,22 @@ class GeoPoint:
     alt_m: float = 0.0
 
 
+def _is_array(x: object) -> bool:
+    """``x`` is a numpy array (none can exist before numpy is imported, so a float never imports
+    it)."""
+    np_ = sys.modules.get("numpy")
+    return np_ is not None and isinstance(x, np_.ndarray)
+
+
 @overload
 def wrap_pi(angle: float) -> float: ...
 @overload
 def wrap_pi(angle: np.ndarray) -> np.ndarray: ...
 def wrap_pi(angle: float | np.ndarray) -> float | np.ndarray:
     """Wrap an angle (rad) to (-pi, pi]. Accepts a float or a numpy array."""
-    if isinstance(angle, np.ndarray):
+    if _is_array(angle):
+        import numpy as np
+
         w = np.remainder(angle + math.pi, _TWO_PI) - math.pi  # [-pi, pi)
         return np.where(w <= -math.pi, w + _TWO_PI, w)
     r = math.remainder(float(angle), _TWO_PI)  # [-pi, pi]
@@ -80,7 +94,9 @@ def wrap_180(deg: float) -> float: ...
 def wrap_180(deg: np.ndarray) -> np.ndarray: ...
 def wrap_180(deg: float | np.ndarray) -> float | np.ndarray:
     """Wrap an angle or angle difference (deg) to (-180, 180]: ``179.9 - (-179.9)`` -> -0.2."""
-    if isinstance(deg, np.ndarray):
+    if _is_array(deg):
+        import numpy as np
+
         w = np.remainder(deg + 180.0, 360.0) - 180.0  # [-180, 180)
         return np.where(w <= -180.0, w + 360.0, w)
     r = math.remainder(float(deg), 360.0)  # [-180, 180]
@@ -287,6 +303,9 @@ class TrackFrame:
         self, lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray | float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vectorised :meth:`to_ned` (pymap3d ``geodetic2ned``)."""
+        import numpy as np
+        import pymap3d
+
         lat = np.asarray(lat_deg, dtype=float)
         lon = np.asarray(lon_deg, dtype=float)
         alt = np.broadcast_to(np.asarray(alt_m, dtype=float), lat.shape)
@@ -297,6 +316,9 @@ class TrackFrame:
         self, n: np.ndarray, e: np.ndarray, d: np.ndarray | float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vectorised :meth:`to_geodetic` (pymap3d ``ned2geodetic``)."""
+        import numpy as np
+        import pymap3d
+
         nn = np.asarray(n, dtype=float)
         ee = np.asarray(e, dtype=float)
         dd = np.broadcast_to(np.asarray(d, dtype=float), nn.shape)
@@ -320,6 +342,8 @@ class TrackFrame:
 
     def track_many(self, n: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Vectorised :meth:`track`."""
+        import numpy as np
+
         n2, e2 = self._ne2
         length = math.hypot(n2, e2)
         if length == 0.0:
@@ -342,6 +366,8 @@ class TrackFrame:
         self, along_m: np.ndarray, cross_m: np.ndarray | float = 0.0
     ) -> tuple[np.ndarray, np.ndarray]:
         """Vectorised :meth:`point_at`."""
+        import numpy as np
+
         n2, e2 = self._ne2
         length = math.hypot(n2, e2)
         if length == 0.0:

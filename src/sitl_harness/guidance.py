@@ -45,10 +45,12 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 from functools import lru_cache
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from .geo import wrap_pi
+
+if TYPE_CHECKING:
+    import numpy as np  # imported by simulate_kinematic: the law itself is plain floats
 
 __all__ = [
     "LAW_FORMS",
@@ -449,6 +451,8 @@ def simulate_kinematic(
     """
     if dt <= 0 or t_end < 0:
         raise ValueError("simulate_kinematic: need dt > 0 and t_end >= 0")
+    import numpy as np
+
     v = params.speed_m_s if speed_m_s is None else speed_m_s
     g = params.g
     steps = math.floor(t_end / dt + 1e-9) + 1

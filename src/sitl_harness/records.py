@@ -34,9 +34,10 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any, BinaryIO, TextIO, cast
+from typing import IO, TYPE_CHECKING, Any, BinaryIO, TextIO, cast
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np  # imported by read_csv_columns: the run directory's lock needs none
 
 TELEMETRY_COLUMNS = (
     "t", "stage", "lat", "lon", "alt", "rel_alt", "n", "e", "vn", "ve", "vd",
@@ -179,6 +180,8 @@ def read_csv_columns(
     = NaN), ``text_columns`` as object arrays. Never raises on content: rows of the wrong length
     (a line cut short by a kill), rows with a non-number in a number column, lines holding NUL
     or bytes that are not UTF-8 are skipped. ``{}`` for a file with no header."""
+    import numpy as np
+
     with open(path, encoding="utf-8", errors="replace", newline="") as f:
         lines = [line for line in f if "\0" not in line and "\ufffd" not in line]
     parsed = _csv_rows(lines)
