@@ -26,6 +26,7 @@ from .metrics import FlightMetrics, compute_metrics
 from .records import RunRecorder, read_csv_columns
 from .runner import ExitStatus, MissionHooks, MissionResult, MissionRunner, Progress, Stage
 from .scenario import ControlMode, Scenario
+from .scenario import line_scenario as line_scenario  # its old home, still importable here
 
 
 @dataclass
@@ -243,33 +244,3 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
     if not rec.write_summary(summary):
         summary["unwritten"] = dict(rec.errors)
     return FlightOutcome(sc, result, truth, seen, rec.dir, summary, wall_s)
-
-
-def line_scenario(
-    a1: tuple[float, float],
-    a2: tuple[float, float],
-    name: str = "line",
-    *,
-    altitude_m: float = 5.0,
-    speed_m_s: float = 2.0,
-    control: str = "velocity",
-    **sections: dict[str, Any],
-) -> Scenario:
-    """A validated scenario for an arbitrary line A1->A2 (defaults as the flight tests').
-
-    ``sections`` add or replace keys per section, e.g. ``guidance={"variant": "paper"}``.
-    """
-    from .scenario import parse_scenario
-
-    raw: dict[str, Any] = {
-        "scenario": {"name": name, "description": f"line {a1} -> {a2}"},
-        "paper": {"a1": list(a1), "a2": list(a2)},
-        "mission": {"altitude_m": altitude_m, "speed_m_s": speed_m_s, "control": control},
-        "guidance": {"omega_rad_s": 0.5, "delta_rad_s": 0.6},
-    }
-    for section, values in sections.items():
-        if section == "faults":
-            raw["faults"] = values
-        else:
-            raw.setdefault(section, {}).update(values)
-    return parse_scenario(raw, name)

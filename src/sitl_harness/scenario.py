@@ -41,6 +41,7 @@ __all__ = [
     "ScenarioError",
     "Timeouts",
     "find_scenarios",
+    "line_scenario",
     "load_scenario",
     "parse_scenario",
     "resolve_scenario",
@@ -749,3 +750,31 @@ def resolve_scenario(name_or_path: str | os.PathLike[str]) -> Path:
             return cand
     known = ", ".join(find_scenarios()) or "(none)"
     raise ScenarioError(f"{text}: unknown scenario; known scenarios: {known}")
+
+
+def line_scenario(
+    a1: tuple[float, float],
+    a2: tuple[float, float],
+    name: str = "line",
+    *,
+    altitude_m: float = 5.0,
+    speed_m_s: float = 2.0,
+    control: str = "velocity",
+    **sections: dict[str, Any],
+) -> Scenario:
+    """A validated scenario for an arbitrary line A1->A2 (defaults as the flight tests').
+
+    ``sections`` add or replace keys per section, e.g. ``guidance={"variant": "paper"}``.
+    """
+    raw: dict[str, Any] = {
+        "scenario": {"name": name, "description": f"line {a1} -> {a2}"},
+        "paper": {"a1": list(a1), "a2": list(a2)},
+        "mission": {"altitude_m": altitude_m, "speed_m_s": speed_m_s, "control": control},
+        "guidance": {"omega_rad_s": 0.5, "delta_rad_s": 0.6},
+    }
+    for section, values in sections.items():
+        if section == "faults":
+            raw["faults"] = values
+        else:
+            raw.setdefault(section, {}).update(values)
+    return parse_scenario(raw, name)

@@ -224,7 +224,7 @@ def load_matrix(path: str | os.PathLike[str]) -> Matrix:
 def _load(p: Path) -> Matrix:
     from fake_autopilot.params import ParamError, ParamTable
 
-    from ..faults import plan_faults
+    from ..fault_plan import plan_faults
 
     label = p.name
     raw, data = read_toml(p, SoakError, " the matrix file")
