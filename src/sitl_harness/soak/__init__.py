@@ -19,7 +19,8 @@ job a module:
   run directories it ships back;
 * ``campaign``: the soak loop, progress and resources; ``campaign_report``: its report
   (text, markdown, JSON, PNGs); ``report_html``: the same as one self-contained page;
-* ``command``: the command line (``add_soak_parser`` for ``sitl-harness``, ``main``).
+* ``command``: the command line (``add_soak_parser`` for ``sitl-harness``, ``main``), which
+  loads the campaign only once its input is good; ``usage``: the names it shares with it.
 """
 
 from __future__ import annotations

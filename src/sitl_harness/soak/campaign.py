@@ -38,9 +38,7 @@ from .plan import RunSpec, payload, plan
 from .report_html import plot_kept_runs, write_html
 from .store import LOCK_NAME, RESOURCES_NAME, ResultsStore, has_content, lock_out
 from .supervisor import Supervisor, fly_attempt, fly_retrying_starved, proc_status
-
-PROG = "sitl-harness soak"
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+from .usage import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, PROG
 
 
 def kept_tag(out: Path) -> str:

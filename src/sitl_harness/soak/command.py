@@ -17,19 +17,22 @@ from typing import Any, NoReturn
 
 from .. import argtypes
 from ..records import LOCK_FILE, RunDirBusy, RunDirLock
-from .campaign import (
+from .matrix import Matrix, SoakError, load_matrix
+from .plan import run_index, run_spec
+from .store import json_default
+from .usage import (
+    ENV_ADDRESS,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_USAGE,
+    KEEP_PASSING,
     PROG,
-    SoakOptions,
-    SoakRunner,
 )
-from .dask_pool import ENV_ADDRESS, KEEP_PASSING, parse_address
-from .matrix import Matrix, SoakError, load_matrix
-from .plan import run_index, run_spec
-from .store import json_default
+
+# The campaign (``campaign``, ``dask_pool``: its supervisor, report, plots and Dask) is imported
+# when a soak runs, not here: ``sitl-harness`` builds this parser for every command, and a bad
+# command line is refused without loading it.
 
 
 def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -153,8 +156,13 @@ def _run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise SoakError(f"{out}: exists and is not a directory")
     scheduler = args.scheduler or os.environ.get(ENV_ADDRESS) or None
+    from .dask_pool import parse_address
+
+    address = parse_address(scheduler) if scheduler else None
+    from .campaign import SoakOptions, SoakRunner  # the input is good: now the campaign
+
     opts = SoakOptions(
-        scheduler=parse_address(scheduler) if scheduler else None,
+        scheduler=address,
         matrix=m,
         out=out,
         seed=args.seed,
@@ -191,6 +199,8 @@ def _replay(m: Matrix, args: argparse.Namespace) -> int:
     try:
         if _has_files(out):  # a replay that ended, or another between our check and lock
             raise SoakError(f"{out}: exists and is not empty; use another --out")
+        from .campaign import SoakOptions, SoakRunner
+
         opts = SoakOptions(matrix=m, out=out, seed=args.seed, runs=0, keep_all=True, work=out)
         rec = SoakRunner(opts).fly(spec)
     finally:

@@ -33,12 +33,11 @@ from typing import Any
 
 from .matrix import SoakError
 from .supervisor import Supervisor, fly_attempt, fly_retrying_starved
+from .usage import ENV_ADDRESS as ENV_ADDRESS  # the names the soak had here
+from .usage import KEEP_PASSING as KEEP_PASSING
 
-ENV_ADDRESS = "DASK_SCHEDULER_ADDRESS"
 CONNECT_TIMEOUT_S = 10.0
 ARTIFACTS = "artifacts_tgz"  # the key of a run directory shipped back with its result
-KEEP_PASSING = ("none", "worker", "client")
-"""Where a passing run's files go: deleted on the worker, kept there, or shipped back."""
 KEPT_ROOT = "sitl-soak-kept"
 QUIET_DASK = {
     "distributed.admin.tick.interval": "200ms",
