@@ -16,9 +16,11 @@ stderr, nothing launched), 130 interrupted. Every input is validated before the 
 is launched or a run directory is created.
 
 Modules, one job each: :mod:`.main` (the parser, ``main``), :mod:`.fly` (``fly``, ``scenario``),
-:mod:`.report_export` (``report``, ``export``), :mod:`.soak_hook` (``soak``), :mod:`.execute`
-(flying a checked plan), :mod:`.rundirs` (run directories), :mod:`.connect_url` (``--connect``),
-:mod:`.ui` (the terminal), :mod:`.mavsdk_log` (MAVSDK's log), :mod:`.usage` (exit codes, errors).
+:mod:`.report_export` (``report``, ``export``), :mod:`.soak_hook` (``soak``), :mod:`.plan` (a
+checked plan), :mod:`.execute` (flying it), :mod:`.rundirs` (run directories), :mod:`.connect_url`
+(``--connect``), :mod:`.ui` (the terminal), :mod:`.mavsdk_log` (MAVSDK's log), :mod:`.usage`
+(exit codes, errors). Parsing and checking import only light modules: numpy, MAVSDK, the
+mission, the soak's campaign and the plots are loaded once a checked command runs.
 """
 
 from .main import main

@@ -9,7 +9,6 @@ import datetime as _dt
 import json
 import re
 import signal
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,35 +18,13 @@ from .. import event_loop
 from ..export import export_run
 from ..mission import FlightOptions, fly, versions
 from ..records import RelayError, TlogRelay, clear_run_files, write_json_atomic
-from .connect_url import ConnectUrl
 from .mavsdk_log import MavsdkLog
+from .plan import Plan, RunResult
 from .rundirs import PlannedRun, lock_run_dirs, remove_run_dir, unplan
-from .ui import Ui, summary_lines
+from .ui import summary_lines
 from .usage import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, PROG, UsageError
 
 __all__ = ["Plan", "RunResult", "execute"]
-
-
-@dataclass
-class Plan:
-    runs: list[PlannedRun]
-    sim_speed: float
-    seed: int | None
-    connect: ConnectUrl | None
-    relay: bool
-    plots: bool
-    argv: list[str]
-    ui: Ui
-    gcs: str | None = None  # the bundled fake's second link (fake-autopilot --gcs)
-    pipeline: bool = True  # lockstep one grant ahead (FlightOptions.pipeline)
-
-
-@dataclass
-class RunResult:
-    run: PlannedRun
-    summary: dict[str, Any]
-    ok: bool
-    connect_failed: bool = False
 
 
 def _preliminary_summary(pr: PlannedRun, plan: Plan) -> dict[str, Any]:

@@ -8,28 +8,28 @@ import json
 from pathlib import Path
 from typing import Any
 
-from fake_autopilot.link import Endpoint, LinkError
-
-from ..baseline import BaselinePair, build_baseline, render_baseline, write_baseline
-from ..faults import plan_faults
+from ..fault_plan import plan_faults
 from ..feasibility import check_battery_range
 from ..geo import GeoPoint, TrackFrame
 from ..guidance import gains_for_speed
-from ..mission import line_scenario
-from ..report import ReportRow, build_report, pick_metrics, render_report
 from ..scenario import (
     MIN_LINE_LENGTH_M,
     ControlMode,
     ScenarioError,
     find_scenarios,
+    line_scenario,
     load_scenario,
     resolve_scenario,
 )
 from .connect_url import check_port_free, parse_connect_url
-from .execute import Plan, RunResult, execute
+from .plan import Plan, RunResult
 from .rundirs import PlannedRun, plan_run_dirs, timestamp
 from .ui import Ui
 from .usage import DEFAULT_SIM_SPEED, EXIT_OK, PROG, UsageError
+
+# Every input is checked with the light modules above. What flies and scores (.execute: MAVSDK,
+# the mission; ..report, ..baseline: numpy) is imported where a checked plan is flown, so a bad
+# command line is refused in a fraction of the time (tests/e2e/test_cli.py runs ~50 of them).
 
 __all__ = ["cmd_fly", "cmd_scenario_list", "cmd_scenario_run", "common_plan"]
 
@@ -78,6 +78,8 @@ def common_plan(
                 f"--connect {connect.url}"
             )
     if args.gcs is not None:
+        from fake_autopilot.link import Endpoint, LinkError  # pymavlink
+
         try:
             Endpoint.parse(args.gcs)
         except LinkError as e:
@@ -109,6 +111,8 @@ def common_plan(
 
 
 def _report_rows(results: list[RunResult], metrics: str | None = None):
+    from ..report import ReportRow, pick_metrics
+
     rows = []
     for r in results:
         s = r.summary
@@ -116,6 +120,12 @@ def _report_rows(results: list[RunResult], metrics: str | None = None):
         err = None if r.ok else f"{s.get('outcome')} at {s.get('failed_stage')}: {s.get('reason')}"
         rows.append(ReportRow(r.run.scenario, m, err))
     return rows
+
+
+def _execute(plan: Plan) -> tuple[list[RunResult], int]:
+    from .execute import execute
+
+    return execute(plan)
 
 
 def cmd_fly(args: argparse.Namespace, argv: list[str]) -> int:
@@ -155,7 +165,7 @@ def cmd_fly(args: argparse.Namespace, argv: list[str]) -> int:
     except ScenarioError as e:
         raise UsageError(str(e)) from None
     plan = common_plan(args, [sc], ["--from/--to"], argv, ui)
-    results, code = execute(plan)
+    results, code = _execute(plan)
     if args.json and results:
         s = dict(results[0].summary)
         s["exit_code"] = code
@@ -195,7 +205,9 @@ def cmd_scenario_run(args: argparse.Namespace, argv: list[str]) -> int:
     if args.baseline:
         return _run_with_baseline(args, argv, ui, scenarios, labels)
     plan = common_plan(args, scenarios, labels, argv, ui)
-    results, code = execute(plan)
+    results, code = _execute(plan)
+    from ..report import build_report, render_report
+
     rows = _report_rows(results, args.metrics)
     if args.json:
         print(json.dumps({"exit_code": code, "runs": [r.summary for r in results],
@@ -246,7 +258,10 @@ def _run_with_baseline(
     plan = common_plan(
         args, scenarios + missions, labels + [f"{x} (mission)" for x in labels], argv, ui, runs
     )
-    results, code = execute(plan)
+    results, code = _execute(plan)
+    from ..baseline import BaselinePair, build_baseline, render_baseline, write_baseline
+    from ..report import build_report, pick_metrics, render_report
+
     by_run = {id(r.run): r for r in results}
 
     def way(pr: PlannedRun) -> tuple[Any, str | None]:

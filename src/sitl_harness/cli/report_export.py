@@ -7,9 +7,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..export import ExportError, export_run, load_summary, scenario_from_summary
-from ..report import ReportRow, pick_metrics, render_report
 from .usage import EXIT_FAILED, EXIT_OK, EXIT_USAGE, PROG, UsageError
+
+# ..export and ..report (numpy, and matplotlib for the plots) are imported by the commands once
+# a directory is found to be a run directory: a bad one is refused without them.
 
 __all__ = ["cmd_export", "cmd_report"]
 
@@ -61,6 +62,9 @@ def cmd_report(args: argparse.Namespace, argv: list[str]) -> int:
     rows = []
 
     def add_row(d: Path) -> None:
+        from ..export import ExportError, load_summary, scenario_from_summary
+        from ..report import ReportRow, pick_metrics
+
         try:
             s = load_summary(d)
             sc = scenario_from_summary(s, str(d / "summary.json"))
@@ -75,12 +79,16 @@ def cmd_report(args: argparse.Namespace, argv: list[str]) -> int:
 
     code = _each_run_dir(args.run_dirs, add_row)
     if rows:
+        from ..report import render_report
+
         print(render_report(rows, args.format).rstrip("\n"))
     return code
 
 
 def cmd_export(args: argparse.Namespace, argv: list[str]) -> int:
     def export(d: Path) -> None:
+        from ..export import ExportError, export_run
+
         try:
             files = export_run(d, plots=not args.no_plots)
         except ExportError as e:
