@@ -321,26 +321,42 @@ def test_sigkilled_soak_leaves_nothing_flying_and_resumes_each_run_once(tmp_path
     assert _processes_mentioning(str(out)) == []
 
 
-def test_a_second_soak_on_the_same_out_is_refused_in_one_line(tmp_path):
-    """While a soak runs on --out DIR, another soak on DIR (fresh or --resume) gets one line
-    and exit 2, and the first one's records are untouched by it."""
+@pytest.fixture(scope="module")
+def shipped_soak(tmp_path_factory):
+    """One small soak, ``--runs 3 --keep-passing client`` on the embedded cluster, and while it
+    runs a second soak on its ``--out`` (fresh, then ``--resume``): one campaign for the two
+    tests of what it leaves (its passing runs shipped back; the second soaks refused, its records
+    untouched by them). Returns (soak Popen, its stderr, out, [(extra args, Popen, stderr)])."""
+    tmp_path = tmp_path_factory.mktemp("shipped")
     matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
-    p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--runs", "3", "--quiet")
+    p = _soak(str(matrix), "--out", str(out), "--runs", "3", "--keep-passing", "client",
+              "--quiet")  # fmt: skip
+    second = []
     try:
         _wait_for(lambda: (out / "soak.json").exists(), "the first soak to start", p)
         for extra in ([], ["--resume"]):
-            p2 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--quiet", *extra)
+            p2 = _soak(str(matrix), "--out", str(out), "--quiet", *extra)
             _, err = p2.communicate(timeout=60)
-            lines = err.strip().splitlines()
-            assert p2.returncode == 2, err[-2000:]
-            assert len(lines) == 1 and "in use by another soak" in lines[0], err
-            assert f"pid {p.pid}" in lines[0]
+            second.append((extra, p2, err))
         _, err1 = p.communicate(timeout=300)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
+    return p, err1, out, second
+
+
+def test_a_second_soak_on_the_same_out_is_refused_in_one_line(shipped_soak):
+    """While a soak runs on --out DIR, another soak on DIR (fresh or --resume) gets one line
+    and exit 2, and the first one's records are untouched by it."""
+    p, err1, out, second = shipped_soak
+    assert [extra for extra, _, _ in second] == [[], ["--resume"]]
+    for _, p2, err in second:
+        lines = err.strip().splitlines()
+        assert p2.returncode == 2, err[-2000:]
+        assert len(lines) == 1 and "in use by another soak" in lines[0], err
+        assert f"pid {p.pid}" in lines[0]
     assert p.returncode in (0, 1), err1[-2000:]
     ids = [r["run_id"] for r in _results(out)]
     assert sorted(ids) == ["r000000", "r000001", "r000002"], ids
@@ -376,17 +392,13 @@ def test_a_corrupt_line_in_the_middle_is_skipped_not_truncating(tmp_path):
     assert "1 unreadable line(s) skipped (line 3)" in stdout
 
 
-def test_passing_runs_shipped_back_on_the_embedded_cluster(tmp_path):
+def test_passing_runs_shipped_back_on_the_embedded_cluster(shipped_soak):
     """--keep-passing client: each passing run's whole directory comes back to --out/passed,
     named in its record; the HTML report stands beside report.md."""
-    matrix = small_matrix(tmp_path)
-    out = tmp_path / "out"
-    p = _soak(str(matrix), "--out", str(out), "--runs", "2", "--keep-passing", "client",
-              "--quiet")  # fmt: skip
-    _, stderr = p.communicate(timeout=300)
+    p, stderr, out, _ = shipped_soak
     assert p.returncode == 0, stderr[-2000:]
     res = _results(out)
-    assert sorted(r["run_id"] for r in res) == ["r000000", "r000001"]
+    assert sorted(r["run_id"] for r in res) == ["r000000", "r000001", "r000002"]
     for r in res:
         assert r["status"] == "pass" and r["records"] == str(out / "passed" / r["run_id"])
         for name in ("summary.json", "truth.csv", "events.jsonl", "telemetry.csv"):
