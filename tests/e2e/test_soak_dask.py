@@ -33,8 +33,8 @@ pytestmark = pytest.mark.sitl
 DASK = str(Path(sys.executable).with_name("dask"))
 
 
-@pytest.fixture
-def cluster(tmp_path):
+@contextlib.contextmanager
+def _cluster(tmp_path: Path):
     """(address, [worker Popen, ...]); everything stopped afterwards."""
     sfile = tmp_path / "scheduler.json"
     common = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "cwd": tmp_path}
@@ -67,6 +67,22 @@ def cluster(tmp_path):
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    """A cluster of its own, for a test that kills one of its workers."""
+    with _cluster(tmp_path) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def shared_cluster(tmp_path_factory):
+    """One cluster for the campaigns that leave its two workers running (one that ends, one
+    whose client is killed and resumed), one after the other, as a long-lived cluster serves
+    them; each campaign has its own --out."""
+    with _cluster(tmp_path_factory.mktemp("cluster")) as c:
+        yield c
 
 
 def _flying(worker: subprocess.Popen) -> dict[int, str]:
@@ -109,9 +125,9 @@ def test_a_worker_killed_mid_mission_has_it_flown_again_and_recorded_once(tmp_pa
     assert "workers" in stderr  # the progress line counts them
 
 
-def test_failed_runs_come_back_with_their_records(tmp_path, cluster):
+def test_failed_runs_come_back_with_their_records(tmp_path, shared_cluster):
     """A run that fails on a worker returns its whole run directory to the client's --out."""
-    address, _ = cluster
+    address, _ = shared_cluster
     # A cross-track bound no flight can hold: every faulted run fails, on the workers.
     matrix = small_matrix(
         tmp_path,
@@ -159,10 +175,10 @@ def test_bad_scheduler_is_one_line_and_exit_2_before_anything_is_flown(tmp_path,
     assert not out.exists()
 
 
-def test_a_client_killed_mid_campaign_resumes_to_the_same_campaign(tmp_path, cluster):
+def test_a_client_killed_mid_campaign_resumes_to_the_same_campaign(tmp_path, shared_cluster):
     """SIGKILL of the client in mid-campaign, then --resume on the same cluster: every run of
     the plan (the uninterrupted campaign's run ids, cells and seeds) exactly once."""
-    address, _ = cluster
+    address, _ = shared_cluster
     matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
     args = (str(matrix), "--out", str(out), "--seed", "5", "--scheduler", address, "--quiet")
