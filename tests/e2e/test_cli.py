@@ -113,13 +113,37 @@ def read_table(path: Path) -> tuple[list[str], dict[str, np.ndarray], list[str]]
 
 
 @pytest.fixture(scope="module")
-def flown(tmp_path_factory):
+def paper_flight(tmp_path_factory):
+    """``fly`` at the paper's coordinates, and a second ``fly`` on its ``--out`` tried while it
+    flies (refused, see test_a_second_fly_on_the_same_out_...): the tests of the run directory
+    read what the first left with the second tried beside it. Returns (the first's completed
+    process, its pid, the run directory, its wall time, the second's completed process)."""
     cwd = tmp_path_factory.mktemp("fly")
     t0 = time.monotonic()
-    proc = run_cli("fly", "--from", A1, "--to", A2, "--sim-speed", "10", "--seed", "3",
-                   "--out", "run", "--json", cwd=cwd)  # fmt: skip
+    first = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
+                              "--seed", "3", "--out", "run", "--json"], cwd=cwd,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        tel = cwd / "run" / "telemetry.csv"
+        deadline = time.monotonic() + 60
+        while not (tel.exists() and tel.read_text().count("\n") > 5):
+            assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+            time.sleep(0.05)
+        second = run_cli("fly", "--from", A1, "--to", A2, "--out", "run", cwd=cwd, timeout=30)
+        out, err = first.communicate(timeout=120)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
     wall = time.monotonic() - t0
-    return proc, cwd / "run", wall
+    proc = subprocess.CompletedProcess(first.args, first.returncode, out, err)
+    return proc, first.pid, cwd / "run", wall, second
+
+
+@pytest.fixture(scope="module")
+def flown(paper_flight):
+    proc, _, run, wall, _ = paper_flight
+    return proc, run, wall
 
 
 def test_fly_at_the_paper_coordinates(flown):
@@ -581,25 +605,16 @@ def test_report_and_export_go_on_past_bad_directories(flown, tmp_path: Path):
     assert (dirs["empty"] / "table.csv").read_bytes() == table_before  # not overwritten
 
 
-def test_a_second_fly_on_the_same_out_is_refused_and_the_first_is_untouched(tmp_path: Path):
-    first = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
-                              "--out", "same", "--no-plots", "--json"], cwd=tmp_path,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    tel = tmp_path / "same" / "telemetry.csv"
-    deadline = time.monotonic() + 60
-    while not (tel.exists() and tel.read_text().count("\n") > 5):
-        assert first.poll() is None and time.monotonic() < deadline, first.communicate()
-        time.sleep(0.05)
-    second = run_cli("fly", "--from", A1, "--to", A2, "--out", "same", cwd=tmp_path, timeout=30)
+def test_a_second_fly_on_the_same_out_is_refused_and_the_first_is_untouched(paper_flight):
+    first, pid, run, _, second = paper_flight
     assert second.returncode == 2
     assert second.stderr.splitlines() == [
-        f"sitl-harness: error: --out same: in use by another sitl-harness process (pid {first.pid})"
+        f"sitl-harness: error: --out run: in use by another sitl-harness process (pid {pid})"
     ]
-    out, err = first.communicate(timeout=120)
-    assert first.returncode == 0, err
-    s = json.loads(out)
+    assert first.returncode == 0, first.stderr
+    s = json.loads(first.stdout)
     assert s["outcome"] == "completed"
-    with open(tel, newline="") as f:
+    with open(run / "telemetry.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert float(rows[0]["t"]) < 1.0 and rows[-1]["stage"] in ("land", "disarm")  # whole
     assert s["table_rows"] == len(rows)
