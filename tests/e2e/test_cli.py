@@ -849,11 +849,13 @@ def test_help_on_every_command(tmp_path: Path):
                 ["export"]]  # fmt: skip
     procs = [subprocess.Popen([*CLI, *c, "--help"], cwd=tmp_path, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for c in commands]  # fmt: skip
+    helps = {}
     for c, p in zip(commands, procs, strict=True):
         out, err = p.communicate(timeout=30)
         assert p.returncode == 0 and err == "", (c, err)
         assert out.startswith("usage: sitl-harness" + "".join(f" {w}" for w in c)), out
-    fly_help = subprocess.run([*CLI, "fly", "--help"], capture_output=True, text=True).stdout
+        helps[" ".join(c)] = out
+    fly_help = helps["fly"]
     for opt in ("--from", "--to", "--alt", "--speed-mps", "--law", "--control", "--sim-speed",
                 "--seed", "--wind", "--connect", "--out", "--quiet", "--json"):  # fmt: skip
         assert opt in fly_help
