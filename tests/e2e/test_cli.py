@@ -37,6 +37,7 @@ import pytest
 from geographiclib.geodesic import Geodesic
 from matplotlib.image import imread
 from pymavlink import mavutil
+from run_once import run_once  # tests/e2e
 
 from fake_autopilot.proc import cmdline, descendants
 from sitl_harness.export import TABLE_COLUMNS
@@ -112,13 +113,7 @@ def read_table(path: Path) -> tuple[list[str], dict[str, np.ndarray], list[str]]
 # --- fly at the paper's coordinates -------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def paper_flight(tmp_path_factory):
-    """``fly`` at the paper's coordinates, and a second ``fly`` on its ``--out`` tried while it
-    flies (refused, see test_a_second_fly_on_the_same_out_...): the tests of the run directory
-    read what the first left with the second tried beside it. Returns (the first's completed
-    process, its pid, the run directory, its wall time, the second's completed process)."""
-    cwd = tmp_path_factory.mktemp("fly")
+def _fly_paper_with_a_second_beside(cwd: Path) -> dict:
     t0 = time.monotonic()
     first = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
                               "--seed", "3", "--out", "run", "--json"], cwd=cwd,
@@ -135,9 +130,24 @@ def paper_flight(tmp_path_factory):
         if first.poll() is None:
             first.kill()
             first.wait()
-    wall = time.monotonic() - t0
-    proc = subprocess.CompletedProcess(first.args, first.returncode, out, err)
-    return proc, first.pid, cwd / "run", wall, second
+    return {"returncode": first.returncode, "stdout": out, "stderr": err, "pid": first.pid,
+            "run": str(cwd / "run"), "wall": time.monotonic() - t0,
+            "second": {"returncode": second.returncode, "stdout": second.stdout,
+                       "stderr": second.stderr}}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def paper_flight(tmp_path_factory):
+    """``fly`` at the paper's coordinates, and a second ``fly`` on its ``--out`` tried while it
+    flies (refused, see test_a_second_fly_on_the_same_out_...): the tests of the run directory
+    read what the first left with the second tried beside it. Flown once per pytest run (also
+    under xdist, run_once). Returns (the first's completed process, its pid, the run directory,
+    its wall time, the second's completed process)."""
+    r = run_once(tmp_path_factory, "paper_flight", _fly_paper_with_a_second_beside)
+    proc = subprocess.CompletedProcess([], r["returncode"], r["stdout"], r["stderr"])
+    s = r["second"]
+    second = subprocess.CompletedProcess([], s["returncode"], s["stdout"], s["stderr"])
+    return proc, r["pid"], Path(r["run"]), r["wall"], second
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from run_once import run_once  # tests/e2e
 
 from sitl_harness.soak import (
     Criteria,
@@ -321,13 +322,7 @@ def test_sigkilled_soak_leaves_nothing_flying_and_resumes_each_run_once(tmp_path
     assert _processes_mentioning(str(out)) == []
 
 
-@pytest.fixture(scope="module")
-def shipped_soak(tmp_path_factory):
-    """One small soak, ``--runs 3 --keep-passing client`` on the embedded cluster, and while it
-    runs a second soak on its ``--out`` (fresh, then ``--resume``): one campaign for the two
-    tests of what it leaves (its passing runs shipped back; the second soaks refused, its records
-    untouched by them). Returns (soak Popen, its stderr, out, [(extra args, Popen, stderr)])."""
-    tmp_path = tmp_path_factory.mktemp("shipped")
+def _shipped_soak(tmp_path: Path) -> dict:
     matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
     p = _soak(str(matrix), "--out", str(out), "--runs", "3", "--keep-passing", "client",
@@ -338,28 +333,58 @@ def shipped_soak(tmp_path_factory):
         for extra in ([], ["--resume"]):
             p2 = _soak(str(matrix), "--out", str(out), "--quiet", *extra)
             _, err = p2.communicate(timeout=60)
-            second.append((extra, p2, err))
+            second.append({"extra": extra, "returncode": p2.returncode, "stderr": err})
         _, err1 = p.communicate(timeout=300)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
-    return p, err1, out, second
+    return {"returncode": p.returncode, "pid": p.pid, "stderr": err1, "out": str(out),
+            "second": second}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def shipped_soak(tmp_path_factory):
+    """One small soak, ``--runs 3 --keep-passing client`` on the embedded cluster, and while it
+    runs a second soak on its ``--out`` (fresh, then ``--resume``): one campaign for the two
+    tests of what it leaves (its passing runs shipped back; the second soaks refused, its records
+    untouched by them), flown once per pytest run (also under xdist, run_once). Returns the
+    soak's exit code, pid, stderr and --out, and each second soak's arguments, code and stderr."""
+    r = run_once(tmp_path_factory, "shipped_soak", _shipped_soak)
+    r["out"] = Path(r["out"])
+    return r
 
 
 def test_a_second_soak_on_the_same_out_is_refused_in_one_line(shipped_soak):
     """While a soak runs on --out DIR, another soak on DIR (fresh or --resume) gets one line
     and exit 2, and the first one's records are untouched by it."""
-    p, err1, out, second = shipped_soak
-    assert [extra for extra, _, _ in second] == [[], ["--resume"]]
-    for _, p2, err in second:
+    r = shipped_soak
+    assert [x["extra"] for x in r["second"]] == [[], ["--resume"]]
+    for x in r["second"]:
+        err = x["stderr"]
         lines = err.strip().splitlines()
-        assert p2.returncode == 2, err[-2000:]
+        assert x["returncode"] == 2, err[-2000:]
         assert len(lines) == 1 and "in use by another soak" in lines[0], err
-        assert f"pid {p.pid}" in lines[0]
-    assert p.returncode in (0, 1), err1[-2000:]
-    ids = [r["run_id"] for r in _results(out)]
+        assert f"pid {r['pid']}" in lines[0]
+    assert r["returncode"] in (0, 1), r["stderr"][-2000:]
+    ids = [x["run_id"] for x in _results(r["out"])]
     assert sorted(ids) == ["r000000", "r000001", "r000002"], ids
+
+
+def test_passing_runs_shipped_back_on_the_embedded_cluster(shipped_soak):
+    """--keep-passing client: each passing run's whole directory comes back to --out/passed,
+    named in its record; the HTML report stands beside report.md."""
+    out = shipped_soak["out"]
+    assert shipped_soak["returncode"] == 0, shipped_soak["stderr"][-2000:]
+    res = _results(out)
+    assert sorted(r["run_id"] for r in res) == ["r000000", "r000001", "r000002"]
+    for r in res:
+        assert r["status"] == "pass" and r["records"] == str(out / "passed" / r["run_id"])
+        for name in ("summary.json", "truth.csv", "events.jsonl", "telemetry.csv"):
+            assert (out / "passed" / r["run_id"] / name).stat().st_size > 0, name
+    assert not (out / "failures").exists() and not (out / "work").exists()
+    check_html(out / "report.html")
+    assert _processes_mentioning(str(out)) == []
 
 
 def test_a_corrupt_line_in_the_middle_is_skipped_not_truncating(tmp_path):
@@ -390,22 +415,6 @@ def test_a_corrupt_line_in_the_middle_is_skipped_not_truncating(tmp_path):
     assert "skipped 1 unreadable line(s) (line 3)" in stderr
     assert "Soak small: 4/4 passed" in stdout
     assert "1 unreadable line(s) skipped (line 3)" in stdout
-
-
-def test_passing_runs_shipped_back_on_the_embedded_cluster(shipped_soak):
-    """--keep-passing client: each passing run's whole directory comes back to --out/passed,
-    named in its record; the HTML report stands beside report.md."""
-    p, stderr, out, _ = shipped_soak
-    assert p.returncode == 0, stderr[-2000:]
-    res = _results(out)
-    assert sorted(r["run_id"] for r in res) == ["r000000", "r000001", "r000002"]
-    for r in res:
-        assert r["status"] == "pass" and r["records"] == str(out / "passed" / r["run_id"])
-        for name in ("summary.json", "truth.csv", "events.jsonl", "telemetry.csv"):
-            assert (out / "passed" / r["run_id"] / name).stat().st_size > 0, name
-    assert not (out / "failures").exists() and not (out / "work").exists()
-    check_html(out / "report.html")
-    assert _processes_mentioning(str(out)) == []
 
 
 def test_a_second_replay_into_the_same_directory_is_refused_in_one_line(tmp_path, capsys):
