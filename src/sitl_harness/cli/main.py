@@ -38,9 +38,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _command(module: str, name: str) -> Callable[[argparse.Namespace, list[str]], int]:
-    """``module.name(args, argv)``, imported when the command runs: the command modules import
-    numpy, pymap3d, MAVSDK and matplotlib, which would make ``--help`` take ~0.7 s instead of
-    ~0.13 s (measured, ``time sitl-harness --help``)."""
+    """``module.name(args, argv)``, imported when the command runs. The command modules check
+    their input with light modules and import what flies and scores (numpy, pymap3d, MAVSDK,
+    matplotlib) once it is good: ``--help`` or a refused command line takes ~0.13 s of CPU, not
+    ~0.5 s (tests/unit/test_cli_light.py checks what a refusal loads)."""
 
     def run(args: argparse.Namespace, argv: list[str]) -> int:
         return int(getattr(importlib.import_module(f"{__package__}.{module}"), name)(args, argv))
