@@ -37,6 +37,7 @@ import pytest
 from geographiclib.geodesic import Geodesic
 from matplotlib.image import imread
 from pymavlink import mavutil
+from run_once import run_once  # tests/e2e
 
 from fake_autopilot.proc import cmdline, descendants
 from sitl_harness.export import TABLE_COLUMNS
@@ -112,14 +113,47 @@ def read_table(path: Path) -> tuple[list[str], dict[str, np.ndarray], list[str]]
 # --- fly at the paper's coordinates -------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def flown(tmp_path_factory):
-    cwd = tmp_path_factory.mktemp("fly")
+def _fly_paper_with_a_second_beside(cwd: Path) -> dict:
     t0 = time.monotonic()
-    proc = run_cli("fly", "--from", A1, "--to", A2, "--sim-speed", "10", "--seed", "3",
-                   "--out", "run", "--json", cwd=cwd)  # fmt: skip
-    wall = time.monotonic() - t0
-    return proc, cwd / "run", wall
+    first = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
+                              "--seed", "3", "--out", "run", "--json"], cwd=cwd,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        tel = cwd / "run" / "telemetry.csv"
+        deadline = time.monotonic() + 60
+        while not (tel.exists() and tel.read_text().count("\n") > 5):
+            assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+            time.sleep(0.05)
+        second = run_cli("fly", "--from", A1, "--to", A2, "--out", "run", cwd=cwd, timeout=30)
+        out, err = first.communicate(timeout=120)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    return {"returncode": first.returncode, "stdout": out, "stderr": err, "pid": first.pid,
+            "run": str(cwd / "run"), "wall": time.monotonic() - t0,
+            "second": {"returncode": second.returncode, "stdout": second.stdout,
+                       "stderr": second.stderr}}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def paper_flight(tmp_path_factory):
+    """``fly`` at the paper's coordinates, and a second ``fly`` on its ``--out`` tried while it
+    flies (refused, see test_a_second_fly_on_the_same_out_...): the tests of the run directory
+    read what the first left with the second tried beside it. Flown once per pytest run (also
+    under xdist, run_once). Returns (the first's completed process, its pid, the run directory,
+    its wall time, the second's completed process)."""
+    r = run_once(tmp_path_factory, "paper_flight", _fly_paper_with_a_second_beside)
+    proc = subprocess.CompletedProcess([], r["returncode"], r["stdout"], r["stderr"])
+    s = r["second"]
+    second = subprocess.CompletedProcess([], s["returncode"], s["stdout"], s["stderr"])
+    return proc, r["pid"], Path(r["run"]), r["wall"], second
+
+
+@pytest.fixture(scope="module")
+def flown(paper_flight):
+    proc, _, run, wall, _ = paper_flight
+    return proc, run, wall
 
 
 def test_fly_at_the_paper_coordinates(flown):
@@ -581,25 +615,16 @@ def test_report_and_export_go_on_past_bad_directories(flown, tmp_path: Path):
     assert (dirs["empty"] / "table.csv").read_bytes() == table_before  # not overwritten
 
 
-def test_a_second_fly_on_the_same_out_is_refused_and_the_first_is_untouched(tmp_path: Path):
-    first = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", "10",
-                              "--out", "same", "--no-plots", "--json"], cwd=tmp_path,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    tel = tmp_path / "same" / "telemetry.csv"
-    deadline = time.monotonic() + 60
-    while not (tel.exists() and tel.read_text().count("\n") > 5):
-        assert first.poll() is None and time.monotonic() < deadline, first.communicate()
-        time.sleep(0.05)
-    second = run_cli("fly", "--from", A1, "--to", A2, "--out", "same", cwd=tmp_path, timeout=30)
+def test_a_second_fly_on_the_same_out_is_refused_and_the_first_is_untouched(paper_flight):
+    first, pid, run, _, second = paper_flight
     assert second.returncode == 2
     assert second.stderr.splitlines() == [
-        f"sitl-harness: error: --out same: in use by another sitl-harness process (pid {first.pid})"
+        f"sitl-harness: error: --out run: in use by another sitl-harness process (pid {pid})"
     ]
-    out, err = first.communicate(timeout=120)
-    assert first.returncode == 0, err
-    s = json.loads(out)
+    assert first.returncode == 0, first.stderr
+    s = json.loads(first.stdout)
     assert s["outcome"] == "completed"
-    with open(tel, newline="") as f:
+    with open(run / "telemetry.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert float(rows[0]["t"]) < 1.0 and rows[-1]["stage"] in ("land", "disarm")  # whole
     assert s["table_rows"] == len(rows)
@@ -834,11 +859,13 @@ def test_help_on_every_command(tmp_path: Path):
                 ["export"]]  # fmt: skip
     procs = [subprocess.Popen([*CLI, *c, "--help"], cwd=tmp_path, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for c in commands]  # fmt: skip
+    helps = {}
     for c, p in zip(commands, procs, strict=True):
         out, err = p.communicate(timeout=30)
         assert p.returncode == 0 and err == "", (c, err)
         assert out.startswith("usage: sitl-harness" + "".join(f" {w}" for w in c)), out
-    fly_help = subprocess.run([*CLI, "fly", "--help"], capture_output=True, text=True).stdout
+        helps[" ".join(c)] = out
+    fly_help = helps["fly"]
     for opt in ("--from", "--to", "--alt", "--speed-mps", "--law", "--control", "--sim-speed",
                 "--seed", "--wind", "--connect", "--out", "--quiet", "--json"):  # fmt: skip
         assert opt in fly_help
