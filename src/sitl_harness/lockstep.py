@@ -5,9 +5,9 @@ fault timers) is waiting on it. Then the clock grants the vehicle the time up to
 wake-up, at most ``MAX_GRANT_S`` (``NAMED_VALUE_INT "LOCKSTEP"`` with the target in
 ``time_boot_ms``), waits for the vehicle's step-done marker, lets the telemetry sent before the
 marker reach the stream callbacks, and wakes the tasks that are due. The vehicle's ticks inside
-a grant drive ``every`` (the sampler's rows), which takes no part. A task busy with anything else (a MAVSDK request,
-sending a setpoint, its own computation) holds time still, so a stall of Python, MAVSDK or the
-machine stops time instead of bending it.
+a grant drive ``every`` (the sampler's rows), which takes no part. A task busy with anything
+else (a MAVSDK request, sending a setpoint, its own computation) holds time still, so a stall of
+Python, MAVSDK or the machine stops time instead of bending it.
 
 With ``pipeline`` (the default) one grant is kept ahead: when the tasks wait, the vehicle has
 already been granted the next period, which it flies while the harness takes in the last
