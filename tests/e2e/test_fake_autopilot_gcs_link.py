@@ -133,8 +133,10 @@ async def test_gcs_link_sees_the_flight_and_is_answered_alone(tmp_path):
         # the stream it asks for is the GCS link's (PX4 keeps a schedule per link).
         gcs.command(511, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 20_000)
         await gcs.wait_for("ACK", lambda: [a for a in gcs.of("COMMAND_ACK") if a.command == 511])
-        await drone.clock.sleep(1.0)  # 50 messages for the GCS; the API's rate is unchanged
-        await gcs.wait_for("45 HIGHRES_IMU", lambda: len(gcs.of("HIGHRES_IMU")) >= 45)
+        await drone.clock.sleep(1.0)  # 50 a second for the GCS; the API's rate is unchanged
+        # The vehicle took the command at its own time, which after a wait can be one grant
+        # (up to 0.25 s) ahead of the clock's: the rate is read from the messages' stamps.
+        await gcs.wait_for("0.7 s of HIGHRES_IMU", lambda: _imu_span_s(gcs) >= 0.7)
         for t in tasks:
             t.cancel()
     finally:
@@ -149,7 +151,15 @@ async def test_gcs_link_sees_the_flight_and_is_answered_alone(tmp_path):
     # link may carry a 511 ACK: none of its ACKs may be addressed to the GCS.
     api_ack_fields = [json.loads(a.fields_json) for a in api_acks]
     assert api_ack_fields and all(f["target_system"] != GCS_SYSID for f in api_ack_fields)
-    assert len(gcs.of("HIGHRES_IMU")) >= 45 and not api_imu
+    imu = gcs.of("HIGHRES_IMU")
+    assert 49.0 <= (len(imu) - 1) / _imu_span_s(gcs) <= 51.0, "not 50 Hz"
+    assert not api_imu
+
+
+def _imu_span_s(gcs: ThreadGcs) -> float:
+    """Sim seconds between the first and the last HIGHRES_IMU the GCS got."""
+    imu = gcs.of("HIGHRES_IMU")
+    return (imu[-1].time_usec - imu[0].time_usec) * 1e-6 if len(imu) >= 2 else 0.0
 
 
 async def _fly(tmp_path: Path, gcs: ThreadGcs | None) -> bytes:
