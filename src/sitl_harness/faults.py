@@ -3,14 +3,15 @@
 Kinds: the GPS faults ``off``, ``stuck``, ``jump``, ``drift``, ``degraded``, ``intermittent``,
 ``slow``, ``delayed``, and the link faults ``link_outage`` and ``link_degraded``. Each entry has
 one trigger and a ``duration_s`` (0: until the end of the flight), plus per-kind knobs
-(``KNOBS``). A jump or drift goes towards ``bearing_deg`` (from north) or, by default,
+(``fault_plan.KNOBS``). A jump or drift goes towards ``bearing_deg`` (from north) or, by default,
 ``relative_bearing_deg`` from the A1->A2 course (90, the default: to the right of the track,
 so the error is all cross-track).
 
 Two ways to fire them:
 
 * ``at_s`` (sim time) on the bundled fake autopilot goes in its own timeline
-  (``timeline_entries``): exact to one physics step, and it works before MAVSDK is connected;
+  (``fault_plan.timeline_entries``): exact to one physics step, and it works before MAVSDK is
+  connected;
 * ``at_stage`` / ``at_along_fraction`` (and ``at_s`` on an external vehicle) are fired by
   :class:`ScenarioFaults`, the runner's hooks, through MAVSDK only: ``SYS_FAILURE_EN = 1`` and
   the fault's knobs (``SIM_GPS_*``, ``SIM_LINK_*``) with the Param plugin, then
@@ -31,32 +32,12 @@ from typing import Any
 
 from mavsdk.asyncio.plugins.failure import FailureType
 
-from .fault_plan import (
-    DEFAULTS,
-    GPS_KINDS,
-    KNOBS,
-    LINK_KINDS,
-    LOSS_KINDS,
-    PlannedFault,
-    plan_faults,
-    timeline_entries,
-)
+from .fault_plan import PlannedFault, plan_faults
 from .runner import MissionHooks, Stage
 from .scenario import Scenario
 
-# The planning half (kinds, knobs, plan_faults) is fault_plan, light enough for the CLI's checks;
-# its names stay importable from here.
-__all__ = [
-    "DEFAULTS",
-    "GPS_KINDS",
-    "KNOBS",
-    "LINK_KINDS",
-    "LOSS_KINDS",
-    "PlannedFault",
-    "ScenarioFaults",
-    "plan_faults",
-    "timeline_entries",
-]
+# The planning half (kinds, knobs, plan_faults, the timeline) is fault_plan, light enough for
+# the CLI's checks.
 
 # MAV_CMD_INJECT_FAILURE types (fake_autopilot.autopilot.FAILURE_TYPES).
 _FAILURE_TYPE = {

@@ -21,7 +21,8 @@ from fake_autopilot.launcher import LaunchedAutopilot, LaunchError, LaunchOption
 from fake_autopilot.simspeed import format_speed
 
 from .drone import Drone
-from .faults import LINK_KINDS, ScenarioFaults, plan_faults, timeline_entries
+from .fault_plan import LINK_KINDS, plan_faults, timeline_entries
+from .faults import ScenarioFaults
 from .metrics import FlightMetrics, compute_metrics
 from .records import RunRecorder, read_csv_columns
 from .runner import ExitStatus, MissionHooks, MissionResult, MissionRunner, Progress, Stage
