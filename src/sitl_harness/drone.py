@@ -40,7 +40,9 @@ REQUEST_TIMEOUT_SIM_S = 0.5
 """MAVSDK's per-attempt timeout of a MAVLink request (DEFAULT_TIMEOUT_S), kept in sim seconds."""
 MIN_REQUEST_TIMEOUT_WALL_S = 0.05  # never shorter than this much wall time (a loaded machine)
 EXIT_POLL_WALL_S = 0.2  # how often a connect looks whether the vehicle's process is gone
-TICK_FIELD = '"LOCKTICK"'  # in a NAMED_VALUE_INT's fields: the vehicle's tick, not a marker
+LOCKSTEP_NAME = "LOCKSTEP"  # NAMED_VALUE_INT: a grant, or the vehicle's marker (docs/lockstep.md)
+TICK_NAME = "LOCKTICK"  # NAMED_VALUE_INT: the tick period asked for, or the vehicle's tick
+TICK_FIELD = f'"{TICK_NAME}"'  # in a NAMED_VALUE_INT's fields: the vehicle's tick, not a marker
 
 
 def set_request_timeout(mavsdk: Mavsdk, wall_s: float) -> bool:
@@ -236,7 +238,7 @@ class Drone:
         def on_marker(m: Any) -> bool:
             with contextlib.suppress(ValueError, KeyError, TypeError):
                 f = json.loads(m.fields_json)
-                if f.get("name") == "LOCKSTEP":
+                if f.get("name") == LOCKSTEP_NAME:
                     hold = clock.on_marker(int(f["value"]), int(f["time_boot_ms"]))
                     inbox.deferring = clock.granted_ahead  # a grant ahead: its marker wakes
                     return hold
@@ -270,15 +272,18 @@ class Drone:
     def _send_grant(self, k: int, target_ms: int) -> None:
         """Sent from the loop's own thread: MAVSDK only queues it for its io thread (no
         executor hop), behind the setpoint this thread sent before it."""
-        fields = json.dumps({"time_boot_ms": target_ms, "name": "LOCKSTEP", "value": k})
         assert self._inbox is not None  # set before the first grant (_start_streams)
         self._inbox.deferring = True  # until the marker, only the marker wakes the loop
-        self._direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
+        self._send_named_int(LOCKSTEP_NAME, target_ms, k)
 
     def _send_tick_period(self, period_ms: int) -> None:
         """Ask the vehicle for a tick at each multiple of ``period_ms`` inside a grant (from the
         next grant on: it travels in order with them)."""
-        fields = json.dumps({"time_boot_ms": 0, "name": "LOCKTICK", "value": period_ms})
+        self._send_named_int(TICK_NAME, 0, period_ms)
+
+    def _send_named_int(self, name: str, time_boot_ms: int, value: int) -> None:
+        """A lockstep NAMED_VALUE_INT through MavlinkDirect, in order with the setpoints."""
+        fields = json.dumps({"time_boot_ms": time_boot_ms, "name": name, "value": value})
         self._direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
 
     async def set_rates(self, rates: StreamRates) -> None:

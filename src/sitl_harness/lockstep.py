@@ -28,22 +28,16 @@ from collections import deque
 from collections.abc import Awaitable, Callable, Coroutine
 from typing import Any, TypeVar
 
-from .simclock import ClockStalled, SimTimeout
+from .simclock import EPS_S, ClockStalled, SimTimeout, grid_after
 
 T = TypeVar("T")
 
-EPS_S = 1e-6  # a wake-up this close to the time reached is due (grants are whole ms)
 GRANT_RESEND_WALL_S = 1.0  # no marker after this long: send the same grant again (idempotent)
 MAX_GRANT_S = 0.25  # the longest grant (at a speed cap, sim time comes in bursts this long)
 WAIT_POLL_S = 0.25  # how often a wait checks its condition: it ends up to this much later
 ACT_PERIOD_S = 0.05  # a sleeper's next wake-up is expected on this grid, unless it says
 IDLE_GRANT_S = 0.05  # the grant when a task waits on a request (no wake-up time)
 REQUEST_FLOW_SPEED = 10.0  # the pace of sim time while a request waits on a faulty link
-
-
-def grid_after(t: float, step: float) -> float:
-    """The first multiple of ``step`` after ``t``: grants, polls and the ticks on one grid."""
-    return (math.floor((t + EPS_S) / step) + 1) * step
 
 
 class _Grant:

@@ -19,6 +19,14 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
+EPS_S = 1e-6  # a time this close to a wake-up or a grid point has reached it (grants: whole ms)
+
+
+def grid_after(t: float, step: float) -> float:
+    """The first multiple of ``step`` after ``t``: the clocks' grants, polls and periodic calls
+    (and the vehicle's ticks) on one grid."""
+    return (math.floor((t + EPS_S) / step) + 1) * step
+
 
 class SimTimeout(TimeoutError):
     """A wait ran past its sim-time budget."""
@@ -110,7 +118,7 @@ class SimClockView:
     async def every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Call ``fn()`` at each multiple of ``period_s`` of sim time, until cancelled (or
         ``fn`` raises)."""
-        t_next = (math.floor(self.now() / period_s + 1e-6) + 1) * period_s
+        t_next = grid_after(self.now(), period_s)
         while True:
             await self.sleep_until(t_next)
             fn()
