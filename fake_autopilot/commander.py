@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from math import hypot
 from typing import Any, Literal, Protocol
 
 from . import modes
@@ -18,7 +19,20 @@ from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .dynamics import RigidBodyState
 from .estimator import Estimator
 from .geodesy import GeoOrigin
-from .modes import Main, Mode, Sub
+from .modes import (
+    ALTCTL,
+    HOLD,
+    LAND,
+    MISSION,
+    OFFBOARD,
+    ORBIT,
+    POSCTL,
+    RTL,
+    TAKEOFF,
+    Main,
+    Mode,
+    Sub,
+)
 from .navigator import Navigator
 from .params import ParamTable
 from .sensors import GpsSensor
@@ -104,7 +118,7 @@ class Carrot:
     ) -> None:
         """Move ``dt`` s towards (tn, te, td) m NED at most v_xy / v_up / v_dn m/s, acc m/s²."""
         dn, de = tn - self.n, te - self.e
-        dist = math.hypot(dn, de)
+        dist = hypot(dn, de)
         speed = min(v_xy, math.sqrt(2.0 * acc * 0.8 * dist)) if dist > 1e-6 else 0.0
         wn, we = (speed * dn / dist, speed * de / dist) if dist > 1e-6 else (0.0, 0.0)
         dd = td - self.d
@@ -136,7 +150,7 @@ class Commander:
     status: Callable[[int, str], None]
     mode_changed: Callable[[], None]
     armed: bool = False
-    mode: Mode = modes.HOLD
+    mode: Mode = HOLD
     in_air: bool = False
     landed_state: int = ON_GROUND
     failsafe: bool = False
@@ -148,7 +162,7 @@ class Commander:
     target_yaw: float = NAN
     carrot: Carrot = field(default_factory=Carrot)
     blind: bool = False  # descending without a position estimate
-    orbit: Any = None  # orbit.OrbitTask flown in modes.ORBIT (DO_ORBIT)
+    orbit: Any = None  # orbit.OrbitTask flown in ORBIT (DO_ORBIT)
     geofence: Any = None  # geofence.Geofence: checked every step (GF_ACTION)
     _hold_from_ground: bool = False  # a reposition while armed on the ground: climb first
     armed_at: float = 0.0
@@ -195,26 +209,26 @@ class Commander:
 
     def _enter(self, mode: Mode) -> None:
         est = self.sim.est
-        if mode in (modes.HOLD, modes.POSCTL, modes.LAND, modes.RTL, modes.TAKEOFF):
+        if mode in (HOLD, POSCTL, LAND, RTL, TAKEOFF):
             self.carrot.reset(est.pn, est.pe, est.pd, est.vn, est.ve, est.vd)
             self.target = None
             self.target_yaw = self.sim.yaw_est
-        if mode == modes.RTL:
+        if mode == RTL:
             self._rtl_phase = "climb"
-        if mode == modes.MISSION:
+        if mode == MISSION:
             self.navigator.start(self.in_air)
-        if mode == modes.TAKEOFF:
+        if mode == TAKEOFF:
             self._takeoff_started = self.t
             home_d = self.home_ned[2] if self.home_ned else est.pd
             self.target = (est.pn, est.pe, home_d - self.params["MIS_TAKEOFF_ALT"])
 
     @property
     def _mission_landing(self) -> bool:
-        return self.mode == modes.MISSION and self.navigator.landing
+        return self.mode == MISSION and self.navigator.landing
 
     @property
     def _rtl_landing(self) -> bool:
-        return self.mode == modes.RTL and self._rtl_phase == "land"
+        return self.mode == RTL and self._rtl_phase == "land"
 
     def set_home_here(self) -> None:
         est = self.sim.est
@@ -241,9 +255,9 @@ class Commander:
             return "home position not set"
         if self.sim.battery.remaining_pct < 100.0 * self.params["BAT_LOW_THR"]:
             return "low battery"
-        if self.mode == modes.OFFBOARD and not self.offboard_fresh():
+        if self.mode == OFFBOARD and not self.offboard_fresh():
             return "offboard signal lost"
-        if self.mode == modes.MISSION and self.navigator.check(self.home_ned) is not None:
+        if self.mode == MISSION and self.navigator.check(self.home_ned) is not None:
             return "no valid mission"
         return None
 
@@ -274,8 +288,8 @@ class Commander:
         self._hold_from_ground = False
         self.landed_state = ON_GROUND
         self.status(INFO, f"Disarmed by {reason}")
-        if self.mode in (modes.LAND, modes.TAKEOFF, modes.RTL):
-            self._set_mode(modes.HOLD)
+        if self.mode in (LAND, TAKEOFF, RTL):
+            self._set_mode(HOLD)
         self.mode_changed()
         return ACCEPTED
 
@@ -286,7 +300,7 @@ class Commander:
         if not self.local_position_ok():
             self.status(CRITICAL, "Takeoff denied: no position estimate")
             return TEMP_REJECTED
-        self._set_mode(modes.TAKEOFF)
+        self._set_mode(TAKEOFF)
         if _finite(alt_amsl):  # a finite p7 is AMSL (PX4 FlightTaskTakeoff)
             est = self.sim.est
             home_d = self.home_ned[2] if self.home_ned else 0.0  # set on arming
@@ -295,7 +309,7 @@ class Commander:
         return ACCEPTED
 
     def land(self) -> int:
-        self._set_mode(modes.LAND)  # PX4 always allows LAND
+        self._set_mode(LAND)  # PX4 always allows LAND
         return ACCEPTED
 
     def set_mode(self, main: int, sub: int) -> int:
@@ -304,11 +318,11 @@ class Commander:
         except ValueError:
             return UNSUPPORTED
         if mode == (Main.AUTO, Sub.NONE):
-            mode = modes.MISSION
+            mode = MISSION
         if mode == self.mode:
             return ACCEPTED
-        needs_pos = mode in (modes.HOLD, modes.RTL, modes.TAKEOFF, modes.POSCTL, modes.MISSION)
-        if mode == modes.OFFBOARD:
+        needs_pos = mode in (HOLD, RTL, TAKEOFF, POSCTL, MISSION)
+        if mode == OFFBOARD:
             ob = self.offboard
             if ob is None or not self.offboard_fresh():
                 self.status(CRITICAL, "Switching to Offboard denied: no offboard signal")
@@ -316,10 +330,10 @@ class Commander:
             if ob.kind in ("position", "velocity") and not self.local_position_ok():
                 self.status(CRITICAL, "Switching to Offboard denied: no local position")
                 return TEMP_REJECTED
-        elif mode == modes.MISSION and (why := self.navigator.check(self.home_ned)):
+        elif mode == MISSION and (why := self.navigator.check(self.home_ned)):
             self.status(CRITICAL, f"Switching to Mission denied: {why}")
             return TEMP_REJECTED
-        elif mode == modes.TAKEOFF:
+        elif mode == TAKEOFF:
             return self.takeoff(NAN)
         elif mode not in modes.NAMES:
             return UNSUPPORTED
@@ -337,7 +351,7 @@ class Commander:
             return TEMP_REJECTED
         if not self.local_position_ok():
             return TEMP_REJECTED
-        self._set_mode(modes.HOLD)
+        self._set_mode(HOLD)
         self.target = (n, e, d)
         self.target_yaw = yaw if _finite(yaw) else self.sim.yaw_est
         self._hold_from_ground = not self.in_air
@@ -348,7 +362,7 @@ class Commander:
         est = self.sim.est
         task.start(est.pn, est.pe, est.pd, est.vn, est.ve, est.vd)
         self.orbit = task
-        self._set_mode(modes.ORBIT)
+        self._set_mode(ORBIT)
         return ACCEPTED
 
     def change_speed(self, speed: float) -> int:
@@ -372,8 +386,8 @@ class Commander:
             self.geofence.check(self)
         if not self.armed:
             return None
-        flying_mission = self.mode == modes.MISSION and not self.navigator.finished
-        grounded = not self.in_air and self.mode not in (modes.TAKEOFF, modes.OFFBOARD)
+        flying_mission = self.mode == MISSION and not self.navigator.finished
+        grounded = not self.in_air and self.mode not in (TAKEOFF, OFFBOARD)
         if grounded and not self._hold_from_ground and not flying_mission:
             return "idle"
         return self._setpoint(dt)
@@ -393,18 +407,16 @@ class Commander:
             self.navigator.check(self.home_ned)
 
     def mission_rtl(self) -> None:
-        self._set_mode(modes.RTL)
+        self._set_mode(RTL)
 
     def mission_finished(self) -> None:
         """Finished: hold in the air; landed (a mission ending in a land), stay and disarm."""
         if self.in_air:
-            self._set_mode(modes.HOLD)
+            self._set_mode(HOLD)
 
     def mission_state(self) -> int:
         valid = self.navigator.feasibility(self.home_ned) is None
-        return self.navigator.mission_state(
-            self.mode == modes.MISSION, self.mode == modes.HOLD, valid
-        )
+        return self.navigator.mission_state(self.mode == MISSION, self.mode == HOLD, valid)
 
     def _cruise(self) -> float:
         v = self.cruise_speed if _finite(self.cruise_speed) else self.params["MPC_XY_CRUISE"]
@@ -414,22 +426,22 @@ class Commander:
         p, est, c = self.params, self.sim.est, self.carrot
         yaw = self.target_yaw if _finite(self.target_yaw) else self.sim.yaw_est
         up, dn = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
-        if self.blind or (self.mode == modes.ALTCTL):
+        if self.blind or (self.mode == ALTCTL):
             # No horizontal position: level flight; hold or descend on the barometer.
-            if self.mode == modes.ALTCTL:
+            if self.mode == ALTCTL:
                 return TrajectorySetpoint(
                     (NAN, NAN, c.d), (NAN, NAN, 0.0), (0.0, 0.0, NAN), yaw, NAN
                 )
             return TrajectorySetpoint(
                 (NAN, NAN, NAN), (NAN, NAN, p["MPC_LAND_SPEED"]), (0.0, 0.0, NAN), yaw, NAN
             )
-        if self.mode == modes.TAKEOFF:
+        if self.mode == TAKEOFF:
             assert self.target is not None  # set on entering TAKEOFF
             tn, te, td = self.target
             c.step(dt, tn, te, td, 1.0, p["MPC_TKO_SPEED"], dn)
             if abs(est.pd - td) < 0.1 and abs(est.vd) < 0.3:
                 self.status(INFO, "Takeoff complete, holding")
-                self._set_mode(modes.HOLD)
+                self._set_mode(HOLD)
                 self.target = (tn, te, td)
             return c.setpoint(yaw)
         if self._hold_from_ground:  # a reposition from the ground: climb, then go
@@ -438,9 +450,9 @@ class Commander:
             else:
                 c.step(dt, c.n, c.e, self.target[2], 1.0, p["MPC_TKO_SPEED"], dn)
                 return c.setpoint(yaw)
-        if self.mode == modes.ORBIT and self.orbit is not None:
+        if self.mode == ORBIT and self.orbit is not None:
             return self.orbit.setpoint(dt, est, self._cruise(), up, dn)
-        if self.mode in (modes.HOLD, modes.POSCTL):
+        if self.mode in (HOLD, POSCTL):
             if self.target is None:
                 # Brake to a stop and hold there.
                 c.step(dt, c.n, c.e, c.d, self._cruise(), up, dn, acc=3.0)
@@ -449,14 +461,14 @@ class Commander:
             else:
                 c.step(dt, *self.target, self._cruise(), up, dn)
             return c.setpoint(yaw)
-        if self.mode == modes.LAND:
+        if self.mode == LAND:
             c.step(dt, c.n, c.e, c.d + 100.0, 0.0, up, p["MPC_LAND_SPEED"], acc=1.5)
             sp = c.setpoint(yaw)
             # Below the carrot the ground stops us: command the descent rate, not a position.
             return TrajectorySetpoint(
                 (c.n, c.e, NAN), (0.0, 0.0, p["MPC_LAND_SPEED"]), (NAN, NAN, NAN), sp.yaw, NAN
             )
-        if self.mode == modes.RTL:
+        if self.mode == RTL:
             home = self.home_ned or (0.0, 0.0, 0.0)
             rtl_d = min(home[2] - p["RTL_RETURN_ALT"], est.pd)
             if self._rtl_phase == "climb":
@@ -466,7 +478,7 @@ class Commander:
             elif self._rtl_phase == "return":
                 c.step(dt, home[0], home[1], c.d, self._cruise(), up, dn)
                 at_home = (c.n, c.e) == (home[0], home[1])
-                if at_home and math.hypot(est.pn - home[0], est.pe - home[1]) < 0.2:
+                if at_home and hypot(est.pn - home[0], est.pe - home[1]) < 0.2:
                     self._rtl_phase = "land"
                     self.status(INFO, "RTL: landing at home")
             elif self._rtl_phase == "land":
@@ -475,9 +487,9 @@ class Commander:
                     (home[0], home[1], NAN), (0.0, 0.0, p["MPC_LAND_SPEED"]), (NAN,) * 3, yaw, NAN
                 )
             return c.setpoint(yaw)
-        if self.mode == modes.MISSION:
+        if self.mode == MISSION:
             return self.navigator.setpoint(dt, self)
-        if self.mode == modes.OFFBOARD and self.offboard is not None:
+        if self.mode == OFFBOARD and self.offboard is not None:
             return self._offboard_setpoint(self.offboard)
         return c.setpoint(yaw)
 
@@ -514,10 +526,10 @@ class Commander:
                 self.mode_changed()
         else:
             descending_cmd = (
-                self.mode == modes.LAND or self.blind or self._rtl_landing or self._mission_landing
+                self.mode == LAND or self.blind or self._rtl_landing or self._mission_landing
             )
             settled = truth.on_ground and abs(truth.vd) < 0.3
-            if settled and (descending_cmd or self.mode in (modes.HOLD, modes.OFFBOARD)):
+            if settled and (descending_cmd or self.mode in (HOLD, OFFBOARD)):
                 if self._ground_since is None:
                     self._ground_since = t
                 elif t - self._ground_since > 0.5:
@@ -527,14 +539,12 @@ class Commander:
             else:
                 self._ground_since = None
         if self.in_air:
-            landing = (
-                self.mode == modes.LAND or self.blind or self._rtl_landing or self._mission_landing
-            )
+            landing = self.mode == LAND or self.blind or self._rtl_landing or self._mission_landing
             self.landed_state = (
-                LANDING if landing else (TAKING_OFF if self.mode == modes.TAKEOFF else IN_AIR)
+                LANDING if landing else (TAKING_OFF if self.mode == TAKEOFF else IN_AIR)
             )
         else:
-            self.landed_state = TAKING_OFF if self.mode == modes.TAKEOFF else ON_GROUND
+            self.landed_state = TAKING_OFF if self.mode == TAKEOFF else ON_GROUND
         # Auto-disarm after landing, or armed on the ground without taking off.
         p = self.params
         if not self.in_air and self._ground_since is not None and p["COM_DISARM_LAND"] >= 0:
@@ -544,7 +554,7 @@ class Commander:
         elif (
             not self.in_air
             and self._air_since is None
-            and self.mode != modes.TAKEOFF
+            and self.mode != TAKEOFF
             and p["COM_DISARM_PRFLT"] >= 0
             and t - self.armed_at > p["COM_DISARM_PRFLT"]
         ):
@@ -557,32 +567,31 @@ class Commander:
             return
         p, t = self.params, self.t
         # Offboard setpoint loss.
-        if self.mode == modes.OFFBOARD and not self.offboard_fresh():
+        if self.mode == OFFBOARD and not self.offboard_fresh():
             act = int(p["COM_OBL_RC_ACT"])
             self._offboard_lost = True
             if act == 4 or not self.local_position_ok():
                 self.status(CRITICAL, "Failsafe: offboard signal lost, landing")
-                self._set_mode(modes.LAND)
+                self._set_mode(LAND)
                 if not self.local_position_ok():  # no position to land on: descend level
                     self.blind = True
                     self._pos_lost = True
             else:
                 self.status(CRITICAL, "Failsafe: offboard signal lost, holding")
-                self._set_mode(modes.HOLD)
+                self._set_mode(HOLD)
         # Position loss (the estimator's dead-reckoning timeout, EKF2_NOAID_TOUT), after
         # COM_POS_FS_DELAY (PX4 <= 1.13), then as PX4's COM_POSCTL_NAVL: 0 hold altitude
         # (Altitude mode, level, on the barometer), 1 land (descend level until the position
         # is back, then land on it), 2 descend (level, to the ground, whatever happens).
         pos_ok = self.local_position_ok()
         needs_pos = (
-            self.mode
-            in (modes.HOLD, modes.RTL, modes.POSCTL, modes.TAKEOFF, modes.MISSION, modes.ORBIT)
+            self.mode in (HOLD, RTL, POSCTL, TAKEOFF, MISSION, ORBIT)
             or (
-                self.mode == modes.OFFBOARD
+                self.mode == OFFBOARD
                 and self.offboard is not None
                 and self.offboard.kind in ("position", "velocity")
             )
-            or (self.mode == modes.LAND and not self.blind)
+            or (self.mode == LAND and not self.blind)
         )
         if pos_ok:
             self._pos_invalid_since = None
@@ -599,20 +608,20 @@ class Commander:
             if act == 0:
                 self.status(CRITICAL, "Failsafe: no position estimate, holding altitude")
                 self.carrot.reset(self.carrot.n, self.carrot.e, self.sim.est.pd)
-                self._set_mode(modes.ALTCTL)
+                self._set_mode(ALTCTL)
             else:
                 word = "landing" if act == 1 else "descending"
                 self.status(CRITICAL, f"Failsafe: no position estimate, {word}")
-                self._set_mode(modes.LAND)
+                self._set_mode(LAND)
                 self.blind = True
                 self._descend_only = act == 2
         elif pos_ok and self._pos_lost:
             self._pos_lost = False
             self.failsafe = False
             self.status(INFO, "Position estimate recovered")
-            if self.mode == modes.LAND and self.blind and not self._descend_only:
+            if self.mode == LAND and self.blind and not self._descend_only:
                 self.blind = False
-                self._enter(modes.LAND)
+                self._enter(LAND)
         # Battery.
         if not self._bat_warned and self.sim.battery.remaining_pct < 100 * p["BAT_LOW_THR"]:
             self._bat_warned = True

@@ -33,7 +33,8 @@ Differences to PX4 worth knowing (all documented where implemented):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from math import acos, asin, hypot
 from typing import Any
 
 from fake_autopilot.mixer import QuadXMixer
@@ -44,11 +45,9 @@ from fake_autopilot.vehicle import GRAVITY_M_S2, QuadParams
 NAN = math.nan
 _G = GRAVITY_M_S2
 _isfinite = math.isfinite
-_sqrt = math.sqrt
 
 
-def _nan3() -> tuple[float, float, float]:
-    return (NAN, NAN, NAN)
+NAN3 = (NAN, NAN, NAN)  # an axis triple with no axis controlled
 
 
 # ============================================================== configuration
@@ -195,12 +194,13 @@ class ControlGains:
 
 
 # ============================================================ data interfaces
-@dataclass(slots=True)
 class Estimate(VehicleState):
     """What the controller sees (estimator output, not truth): a ``VehicleState``.
 
     The cascade reads any ``VehicleState`` (e.g. the truth, a ``RigidBodyState``, for
     perfect-state control); its annotations say so, as the compiled build enforces them.
+    No fields of its own, so no ``@dataclass``: it keeps ``VehicleState``'s compiled
+    constructor (and its dataclass ``__eq__`` and ``__repr__``).
     """
 
     @classmethod
@@ -224,11 +224,23 @@ class TrajectorySetpoint:
     integrates ``yaw_rate`` if that is finite).
     """
 
-    position: tuple[float, float, float] = field(default_factory=_nan3)
-    velocity: tuple[float, float, float] = field(default_factory=_nan3)
-    acceleration: tuple[float, float, float] = field(default_factory=_nan3)
+    position: tuple[float, float, float] = NAN3
+    velocity: tuple[float, float, float] = NAN3
+    acceleration: tuple[float, float, float] = NAN3
     yaw: float = NAN
     yaw_rate: float = NAN
+
+    def __init__(
+        self,
+        position: tuple[float, float, float] = NAN3,
+        velocity: tuple[float, float, float] = NAN3,
+        acceleration: tuple[float, float, float] = NAN3,
+        yaw: float = NAN,
+        yaw_rate: float = NAN,
+    ) -> None:
+        # Written out (as in state.VehicleState): a C constructor when compiled.
+        self.position, self.velocity, self.acceleration = position, velocity, acceleration
+        self.yaw, self.yaw_rate = yaw, yaw_rate
 
     @classmethod
     def hold(cls, n: float, e: float, d: float, yaw: float = NAN) -> TrajectorySetpoint:
@@ -248,6 +260,19 @@ class AttitudeSetpoint:
     yaw_rate: float = NAN
     """Optional yaw-rate feed-forward about world down, rad/s."""
 
+    def __init__(
+        self,
+        qw: float = 1.0,
+        qx: float = 0.0,
+        qy: float = 0.0,
+        qz: float = 0.0,
+        thrust: float = 0.0,
+        yaw_rate: float = NAN,
+    ) -> None:
+        # Written out (as in state.VehicleState): a C constructor when compiled.
+        self.qw, self.qx, self.qy, self.qz = qw, qx, qy, qz
+        self.thrust, self.yaw_rate = thrust, yaw_rate
+
     @classmethod
     def from_euler(
         cls, roll: float, pitch: float, yaw: float, thrust: float, yaw_rate: float = NAN
@@ -260,7 +285,7 @@ class AttitudeSetpoint:
     def tilt_rad(self) -> float:
         """Tilt of the body z axis from world down, rad."""
         c = 1.0 - 2.0 * (self.qx * self.qx + self.qy * self.qy)
-        return math.acos(min(1.0, max(-1.0, c)))
+        return acos(min(1.0, max(-1.0, c)))
 
     def euler(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw), rad (for logging)."""
@@ -275,6 +300,10 @@ class RateSetpoint:
     q: float = 0.0
     r: float = 0.0
     thrust: float = 0.0
+
+    def __init__(self, p: float = 0.0, q: float = 0.0, r: float = 0.0, thrust: float = 0.0) -> None:
+        # Written out (as in state.VehicleState): a C constructor when compiled.
+        self.p, self.q, self.r, self.thrust = p, q, r, thrust
 
 
 # ================================================================ quaternions
@@ -292,16 +321,16 @@ def _dcm_to_quat(
     """Rotation matrix → unit quaternion with qw ≥ 0 (Shepperd's method)."""
     tr = r11 + r22 + r33
     if tr > 0.0:
-        s = _sqrt(tr + 1.0) * 2.0
+        s = math.sqrt(tr + 1.0) * 2.0
         qw, qx, qy, qz = 0.25 * s, (r32 - r23) / s, (r13 - r31) / s, (r21 - r12) / s
     elif r11 > r22 and r11 > r33:
-        s = _sqrt(1.0 + r11 - r22 - r33) * 2.0
+        s = math.sqrt(1.0 + r11 - r22 - r33) * 2.0
         qw, qx, qy, qz = (r32 - r23) / s, 0.25 * s, (r12 + r21) / s, (r13 + r31) / s
     elif r22 > r33:
-        s = _sqrt(1.0 + r22 - r11 - r33) * 2.0
+        s = math.sqrt(1.0 + r22 - r11 - r33) * 2.0
         qw, qx, qy, qz = (r13 - r31) / s, (r12 + r21) / s, 0.25 * s, (r23 + r32) / s
     else:
-        s = _sqrt(1.0 + r33 - r11 - r22) * 2.0
+        s = math.sqrt(1.0 + r33 - r11 - r22) * 2.0
         qw, qx, qy, qz = (r21 - r12) / s, (r13 + r31) / s, (r23 + r32) / s, 0.25 * s
     if qw < 0.0:
         qw, qx, qy, qz = -qw, -qx, -qy, -qz
@@ -314,7 +343,7 @@ def bodyz_to_quat(zx: float, zy: float, zz: float, yaw: float) -> tuple[float, f
     if n2 < 1e-12:
         zx, zy, zz = 0.0, 0.0, 1.0
     else:
-        inv = 1.0 / _sqrt(n2)
+        inv = 1.0 / math.sqrt(n2)
         zx, zy, zz = zx * inv, zy * inv, zz * inv
     # y_C = desired yaw direction rotated by 90°; body_x = y_C × body_z
     ycx, ycy = -math.sin(yaw), math.cos(yaw)
@@ -325,7 +354,7 @@ def bodyz_to_quat(zx: float, zy: float, zz: float, yaw: float) -> tuple[float, f
         bx, by, bz = -bx, -by, -bz
     if abs(zz) < 1e-6:
         bx, by, bz = 0.0, 0.0, 1.0
-    inv = 1.0 / _sqrt(bx * bx + by * by + bz * bz)
+    inv = 1.0 / math.sqrt(bx * bx + by * by + bz * bz)
     bx, by, bz = bx * inv, by * inv, bz * inv
     # body_y = body_z × body_x
     yx = zy * bz - zz * by
@@ -429,20 +458,20 @@ class PositionController:
             kp = g.xy_p
             if pos_xy:
                 en, ee = psn - self._rn, pse - self._re
-                eh = math.hypot(en, ee)
+                eh = hypot(en, ee)
                 lin = amax / (kp * kp) if kp > 0.0 and amax > 0.0 else math.inf
                 if eh <= lin:
                     wn += kp * en
                     we += kp * ee
                     fn, fe = kp * (wn - kp * en - rvn), kp * (we - kp * ee - rve)
                 else:
-                    v = _sqrt(2.0 * amax * (eh - 0.5 * lin))
+                    v = math.sqrt(2.0 * amax * (eh - 0.5 * lin))
                     un, ue = en / eh, ee / eh
                     wn += v * un
                     we += v * ue
                     rate = (amax / v) * (un * (wn - v * un - rvn) + ue * (we - v * ue - rve))
                     fn, fe = rate * un, rate * ue
-            wh = math.hypot(wn, we)
+            wh = hypot(wn, we)
             vmax = lim.xy_vel_max
             if wh > vmax:
                 wn *= vmax / wh
@@ -451,7 +480,7 @@ class PositionController:
             kv = g.traj_xy_vel_p
             an = kv * (wn - rvn) + fn
             ae = kv * (we - rve) + fe
-            am = math.hypot(an, ae)
+            am = hypot(an, ae)
             if am > amax:
                 an *= amax / am
                 ae *= amax / am
@@ -464,7 +493,7 @@ class PositionController:
                 self._re += self._rve * dt
                 # never run away from the vehicle (PX4 MPC_XY_ERR_MAX)
                 xn, xe = self._rn - est.pn, self._re - est.pe
-                xh = math.hypot(xn, xe)
+                xh = hypot(xn, xe)
                 emax = lim.xy_err_max
                 if xh > emax > 0.0:
                     self._rn = est.pn + xn * emax / xh
@@ -492,7 +521,7 @@ class PositionController:
                     f = kp * (w - rvd)
                     w += kp * ez
                 else:
-                    v = _sqrt(2.0 * amax * (abs(ez) - 0.5 * lin))
+                    v = math.sqrt(2.0 * amax * (abs(ez) - 0.5 * lin))
                     f = (amax / v) * (w - rvd)
                     w += math.copysign(v, ez)
             up = up_max if up_max > 0.0 else 0.0
@@ -597,15 +626,15 @@ class PositionController:
         # ---- acceleration → thrust vector (PX4 _accelerationControl)
         hover = lim.hover_thrust
         bx, by, bz = -accn, -acce, _G - accd
-        nb = _sqrt(bx * bx + by * by + bz * bz)
+        nb = math.sqrt(bx * bx + by * by + bz * bz)
         if nb < 1e-9:
             bx, by, bz = 0.0, 0.0, 1.0
         else:
             bx, by, bz = bx / nb, by / nb, bz / nb
         tilt_max = lim.tilt_max_rad
-        angle = math.acos(min(1.0, max(-1.0, bz)))
+        angle = acos(min(1.0, max(-1.0, bz)))
         if angle > tilt_max:
-            rn = math.hypot(bx, by)
+            rn = hypot(bx, by)
             if rn < 1e-9:
                 bx, by, rn = 1.0, 0.0, 1.0
             st = math.sin(tilt_max) / rn
@@ -618,14 +647,14 @@ class PositionController:
         thr_max = lim.thrust_max
         if (td >= -lim.thrust_min and errd >= 0.0) or (td <= -thr_max and errd <= 0.0):
             errd = 0.0
-        txy = math.hypot(tn, te)
+        txy = hypot(tn, te)
         alloc = min(txy, lim.thrust_xy_margin)
         tz_max2 = thr_max * thr_max - alloc * alloc
-        tz_max = _sqrt(tz_max2) if tz_max2 > 0.0 else 0.0
+        tz_max = math.sqrt(tz_max2) if tz_max2 > 0.0 else 0.0
         if td < -tz_max:
             td = -tz_max
         txy_max2 = thr_max * thr_max - td * td
-        txy_max = _sqrt(txy_max2) if txy_max2 > 0.0 else 0.0
+        txy_max = math.sqrt(txy_max2) if txy_max2 > 0.0 else 0.0
         if txy > txy_max:
             k = txy_max / txy
             tn *= k
@@ -655,7 +684,7 @@ class PositionController:
             # rate- and acceleration-limited approach (PX4 MPC_YAWRAUTO_MAX / _ACC)
             err = wrap_pi(sp.yaw - ysp)
             racc = lim.yaw_acc_auto_max
-            want = min(lim.yaw_rate_auto_max, _sqrt(2.0 * racc * abs(err)))
+            want = min(lim.yaw_rate_auto_max, math.sqrt(2.0 * racc * abs(err)))
             want = math.copysign(want, err)
             dr = want - rr
             if dr > racc * dt:
@@ -682,9 +711,9 @@ class PositionController:
 
         # ---- thrust vector → attitude (PX4 thrustToAttitude)
         qw, qx, qy, qz = bodyz_to_quat(-tn, -te, -td, ysp)
-        thrust = _sqrt(tn * tn + te * te + td * td)
+        thrust = math.sqrt(tn * tn + te * te + td * td)
         c = 1.0 - 2.0 * (qx * qx + qy * qy)
-        self.tilt_sp_rad = math.acos(min(1.0, max(-1.0, c)))
+        self.tilt_sp_rad = acos(min(1.0, max(-1.0, c)))
         return AttitudeSetpoint(qw, qx, qy, qz, thrust, yaw_ff)
 
 
@@ -693,20 +722,20 @@ def constrain_xy(
 ) -> tuple[float, float]:
     """PX4 ``ControlMath::constrainXY``: limit ``v0 + v1`` to ``vmax``, ``v0`` has priority."""
     sn, se = v0n + v1n, v0e + v1e
-    if math.hypot(sn, se) <= vmax:
+    if hypot(sn, se) <= vmax:
         return sn, se
-    n0 = math.hypot(v0n, v0e)
+    n0 = hypot(v0n, v0e)
     if n0 >= vmax:
         return v0n / n0 * vmax, v0e / n0 * vmax
-    if math.hypot(v1n - v0n, v1e - v0e) < 0.001:
+    if hypot(v1n - v0n, v1e - v0e) < 0.001:
         return v0n / n0 * vmax, v0e / n0 * vmax
-    n1 = math.hypot(v1n, v1e)
+    n1 = hypot(v1n, v1e)
     if n0 < 0.001:
         return v1n / n1 * vmax, v1e / n1 * vmax
     un, ue = v1n / n1, v1e / n1
     m = un * v0n + ue * v0e
     c = v0n * v0n + v0e * v0e - vmax * vmax
-    s = -m + _sqrt(m * m - c)
+    s = -m + math.sqrt(m * m - c)
     return v0n + un * s, v0e + ue * s
 
 
@@ -742,7 +771,7 @@ class AttitudeController:
             rw, rx, ry, rz = dw, dx, dy, dz  # opposite thrust axes: use the full setpoint
         else:
             rw = dot + 1.0
-            inv = 1.0 / _sqrt(rw * rw + cx * cx + cy * cy + cz * cz)
+            inv = 1.0 / math.sqrt(rw * rw + cx * cx + cy * cy + cz * cz)
             rw, rx, ry, rz = rw * inv, cx * inv, cy * inv, cz * inv
             if abs(rx) > 1.0 - 1e-5 or abs(ry) > 1.0 - 1e-5:
                 rw, rx, ry, rz = dw, dx, dy, dz
@@ -763,8 +792,8 @@ class AttitudeController:
         mw = min(1.0, max(-1.0, mw))
         mz = min(1.0, max(-1.0, mz))
         yw = min(1.0, max(0.0, g.yaw_weight))
-        cw = math.cos(yw * math.acos(mw))
-        sz = math.sin(yw * math.asin(mz))
+        cw = math.cos(yw * acos(mw))
+        sz = math.sin(yw * asin(mz))
         # qd = qd_red ⊗ (cw, 0, 0, sz)
         dw, dx, dy, dz = (
             rw * cw - rz * sz,

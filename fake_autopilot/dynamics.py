@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from math import atan2
 
 from fake_autopilot.rotation import quat_tilt, quat_to_euler
 from fake_autopilot.state import VehicleState
@@ -62,6 +63,29 @@ class RigidBodyState(VehicleState):
     """Rotor speeds, rad/s, PX4 motor order 1..4."""
     on_ground: bool = True
     """In contact with (and resting on) the ground plane this step."""
+
+    def __init__(
+        self,
+        pn: float = 0.0,
+        pe: float = 0.0,
+        pd: float = 0.0,
+        vn: float = 0.0,
+        ve: float = 0.0,
+        vd: float = 0.0,
+        qw: float = 1.0,
+        qx: float = 0.0,
+        qy: float = 0.0,
+        qz: float = 0.0,
+        p: float = 0.0,
+        q: float = 0.0,
+        r: float = 0.0,
+        motor_omega: list[float] | None = None,
+        on_ground: bool = True,
+    ) -> None:
+        # Written out as VehicleState's is (mypyc cannot chain a dataclass __init__ to it).
+        VehicleState.__init__(self, pn, pe, pd, vn, ve, vd, qw, qx, qy, qz, p, q, r)
+        self.motor_omega = _zero4() if motor_omega is None else motor_omega
+        self.on_ground = on_ground
 
     def copy(self) -> RigidBodyState:
         """Independent copy (the motor list is copied too)."""
@@ -91,7 +115,7 @@ class RigidBodyState(VehicleState):
     def yaw(self) -> float:
         """Heading, rad, (−π, π]."""
         qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        return atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
     @property
     def tilt_rad(self) -> float:
@@ -238,14 +262,13 @@ class QuadrotorDynamics:
         alpha = self._alpha
         wmax = self._wmax
         wmin = self._wmin
-        sqrt = math.sqrt
 
         # --- motors: command -> speed setpoint -> first-order lag
         u0, u1, u2, u3 = motor_cmd
-        c0 = (wmax if u0 >= 1.0 else max(wmax * sqrt(u0), wmin)) if u0 > 0.0 else 0.0
-        c1 = (wmax if u1 >= 1.0 else max(wmax * sqrt(u1), wmin)) if u1 > 0.0 else 0.0
-        c2 = (wmax if u2 >= 1.0 else max(wmax * sqrt(u2), wmin)) if u2 > 0.0 else 0.0
-        c3 = (wmax if u3 >= 1.0 else max(wmax * sqrt(u3), wmin)) if u3 > 0.0 else 0.0
+        c0 = (wmax if u0 >= 1.0 else max(wmax * math.sqrt(u0), wmin)) if u0 > 0.0 else 0.0
+        c1 = (wmax if u1 >= 1.0 else max(wmax * math.sqrt(u1), wmin)) if u1 > 0.0 else 0.0
+        c2 = (wmax if u2 >= 1.0 else max(wmax * math.sqrt(u2), wmin)) if u2 > 0.0 else 0.0
+        c3 = (wmax if u3 >= 1.0 else max(wmax * math.sqrt(u3), wmin)) if u3 > 0.0 else 0.0
         om = s.motor_omega
         w0 = om[0]
         w1 = om[1]
@@ -286,7 +309,7 @@ class QuadrotorDynamics:
         an = vn0 - wn
         ae = ve0 - we
         ad = vd0 - wd
-        ch = self._c1xy + self._c2xy * sqrt(an * an + ae * ae)
+        ch = self._c1xy + self._c2xy * math.sqrt(an * an + ae * ae)
         fn -= ch * an
         fe -= ch * ae
         fd -= (self._c1z + self._c2z * abs(ad)) * ad
@@ -325,7 +348,7 @@ class QuadrotorDynamics:
             nx = qx + hp * qw + hr * qy - hq * qz
             ny = qy + hq * qw - hr * qx + hp * qz
             nz = qz + hr * qw + hq * qx - hp * qy
-            inv = 1.0 / sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+            inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
             pd = s.pd + vd * dt
             s.pn += vn * dt
             s.pe += ve * dt

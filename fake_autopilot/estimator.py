@@ -24,11 +24,11 @@ Altitude comes from a barometer-like measurement and stays valid without GPS.
 from __future__ import annotations
 
 import math
-import random
 from collections import deque
 from dataclasses import dataclass, field
+from math import hypot
 
-from .noise import standard_normal
+from .noise import Gaussian
 from .sensors import GpsFix
 
 
@@ -63,7 +63,7 @@ class Estimator:
     gets a ``control.Estimate`` (a ``VehicleState``) built from it (``Simulation.estimate``)."""
 
     config: EstimatorConfig
-    rng: random.Random
+    noise: Gaussian
     pn: float = 0.0
     pe: float = 0.0
     pd: float = 0.0
@@ -142,18 +142,18 @@ class Estimator:
     # -- propagation ---------------------------------------------------------------------------
     def predict(self, t: float, dt: float, acc_ned: tuple[float, float, float], truth_d: float):
         """Integrate one step of measured acceleration; fuse the barometer."""
-        c, rng = self.config, self.rng
+        c, noise = self.config, self.noise
         if dt != self._dt:
             self._step_constants(dt)
         sq = self._sqrt_dt
         b = self._bias
-        b[0] += c.acc_bias_rw * sq * standard_normal(rng)
-        b[1] += c.acc_bias_rw * sq * standard_normal(rng)
-        b[2] += c.acc_bias_rw * sq * standard_normal(rng)
+        b[0] += c.acc_bias_rw * sq * noise.standard_normal()
+        b[1] += c.acc_bias_rw * sq * noise.standard_normal()
+        b[2] += c.acc_bias_rw * sq * noise.standard_normal()
         be = self._bias_est
-        an = acc_ned[0] + b[0] - be[0] + c.acc_noise * standard_normal(rng)
-        ae = acc_ned[1] + b[1] - be[1] + c.acc_noise * standard_normal(rng)
-        ad = acc_ned[2] + b[2] + c.acc_noise * standard_normal(rng)
+        an = acc_ned[0] + b[0] - be[0] + c.acc_noise * noise.standard_normal()
+        ae = acc_ned[1] + b[1] - be[1] + c.acc_noise * noise.standard_normal()
+        ad = acc_ned[2] + b[2] + c.acc_noise * noise.standard_normal()
         self.pn += self.vn * dt + 0.5 * an * dt * dt
         self.pe += self.ve * dt + 0.5 * ae * dt * dt
         self.pd += self.vd * dt + 0.5 * ad * dt * dt
@@ -162,7 +162,7 @@ class Estimator:
         self.vd += ad * dt
         # Barometer: slow Gauss-Markov error (tau 20 s) on the true height.
         self._baro_err = (
-            self._baro_a * self._baro_err + self._baro_k * c.baro_noise_m * standard_normal(rng)
+            self._baro_a * self._baro_err + self._baro_k * c.baro_noise_m * noise.standard_normal()
         )
         innov = truth_d + self._baro_err - self.pd
         w = c.baro_bw_rad_s
@@ -205,9 +205,9 @@ class Estimator:
             return "rejected"
         then_n, then_e, then_vn, then_ve = self._state_at(fix.t_meas)
         inn_n, inn_e = fix.n - then_n, fix.e - then_e
-        inn = math.hypot(inn_n, inn_e)
+        inn = hypot(inn_n, inn_e)
         vinn_n, vinn_e = fix.vn - then_vn, fix.ve - then_ve
-        vinn = math.hypot(vinn_n, vinn_e)
+        vinn = hypot(vinn_n, vinn_e)
         # Fusion restarts (with a reset) after the data stopped or failed its quality checks;
         # fixes that keep failing the innovation gate are handled by the rejection timer.
         was_lost = self.aided_once and not self.aided(t) and self.rejecting_since is None
@@ -221,7 +221,7 @@ class Estimator:
                 )
             self._fused(t, fix, reset=True)
             return event
-        gate = max(c.gate_m, 5.0 * math.hypot(self.eph, fix.eph_m))
+        gate = max(c.gate_m, 5.0 * hypot(self.eph, fix.eph_m))
         vel_ok = vinn <= c.vel_gate_m_s
         if vel_ok:  # velocity is fused on its own gate, even while the position is rejected
             self.vel_rejecting_since = None
@@ -272,7 +272,7 @@ class Estimator:
         # Shift the whole delayed horizon by the innovation at the measurement time.
         then_n, then_e, _, _ = self._state_at(fix.t_meas)
         dn, de = fix.n - then_n, fix.e - then_e
-        self.last_reset_m = math.hypot(dn, de)
+        self.last_reset_m = hypot(dn, de)
         self.pn += dn
         self.pe += de
         if with_velocity:
@@ -287,10 +287,10 @@ class Estimator:
             self._step_constants(dt)
         a = self._att_a
         k = self._att_k * self.config.att_noise_rad
-        e, rng = self._att_err, self.rng
-        e[0] = a * e[0] + k * standard_normal(rng)
-        e[1] = a * e[1] + k * standard_normal(rng)
-        e[2] = a * e[2] + k * standard_normal(rng)
+        e, noise = self._att_err, self.noise
+        e[0] = a * e[0] + k * noise.standard_normal()
+        e[1] = a * e[1] + k * noise.standard_normal()
+        e[2] = a * e[2] + k * noise.standard_normal()
         return e[0], e[1], e[2]
 
     def _step_constants(self, dt: float) -> None:

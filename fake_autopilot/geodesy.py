@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from math import atan2, hypot
 
 A = 6378137.0  # WGS84 semi-major axis, m
 F = 1.0 / 298.257223563
@@ -37,13 +38,13 @@ def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]
     """Iterate ``lat = atan2(z + e² N sin(lat), p)`` from the ellipsoid-surface guess, then
     ``h = p cos(lat) + z sin(lat) - a² / N``: no division by ``cos(lat)`` or ``N + h``, so the
     poles (``p = 0``) and the Earth's centre are ordinary points."""
-    lon = math.atan2(y, x)
-    p = math.hypot(x, y)
-    lat = math.atan2(z, p * (1.0 - E2))
+    lon = atan2(y, x)
+    p = hypot(x, y)
+    lat = atan2(z, p * (1.0 - E2))
     for _ in range(4):
         s = math.sin(lat)
         n = A / math.sqrt(1.0 - E2 * s * s)
-        lat = math.atan2(z + E2 * n * s, p)
+        lat = atan2(z + E2 * n * s, p)
     s, c = math.sin(lat), math.cos(lat)
     h = p * c + z * s - A * math.sqrt(1.0 - E2 * s * s)
     return math.degrees(lat), math.degrees(lon), h

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from math import atan2, hypot, remainder
 from typing import Any
 
 from . import mission_transfer as mt
@@ -65,7 +66,7 @@ class LineTracker:
     def speed_limit(self, v_xy: float, v_up: float, v_dn: float) -> float:
         """The largest speed along the line within the horizontal and vertical limits."""
         un, ue, ud = self.unit
-        h = math.hypot(un, ue)
+        h = hypot(un, ue)
         lim = v_xy / h if h > 1e-6 else math.inf
         if ud < -1e-6:
             lim = min(lim, v_up / -ud)
@@ -94,9 +95,9 @@ class LineTracker:
     def cross_track(self, pos: Vec3) -> float:
         """Horizontal distance of ``pos`` from the (infinite) line through a and b."""
         dn, de = self.b[0] - self.a[0], self.b[1] - self.a[1]
-        h = math.hypot(dn, de)
+        h = hypot(dn, de)
         if h < 1e-9:
-            return math.hypot(pos[0] - self.a[0], pos[1] - self.a[1])
+            return hypot(pos[0] - self.a[0], pos[1] - self.a[1])
         return abs((pos[0] - self.a[0]) * de - (pos[1] - self.a[1]) * dn) / h
 
 
@@ -195,7 +196,7 @@ class Navigator:
         first = next((it for it in self.items if _is_position(it)), None)
         if home is not None and first is not None and limit > 0 and _has_latlon(first):
             n, e, _ = self.sim.origin.to_ned(first.lat, first.lon, self.sim.origin.alt_m)
-            dist = math.hypot(n - home[0], e - home[1])
+            dist = hypot(n - home[0], e - home[1])
             if dist > limit:
                 return f"first waypoint too far ({dist:.0f} m)"  # > MIS_DIST_1WP
         return None
@@ -274,8 +275,8 @@ class Navigator:
                 self.tracker = LineTracker(start, target)
                 if self.tracker.length > 1.0 and not math.isfinite(item.param4):
                     un, ue, _ = self.tracker.unit
-                    if math.hypot(un, ue) > 0.3:
-                        self._yaw = math.atan2(ue, un)  # MPC_YAW_MODE 0: towards the waypoint
+                    if hypot(un, ue) > 0.3:
+                        self._yaw = atan2(ue, un)  # MPC_YAW_MODE 0: towards the waypoint
                 if math.isfinite(item.param4) and item.command == mt.NAV_WAYPOINT:
                     self._yaw = math.radians(item.param4)
                 self._phase = "track"
@@ -290,7 +291,7 @@ class Navigator:
                 if item.command == mt.NAV_WAYPOINT and item.param2 > 0
                 else p["NAV_ACC_RAD"]
             )
-            dh = math.hypot(est.pn - tr.b[0], est.pe - tr.b[1])
+            dh = hypot(est.pn - tr.b[0], est.pe - tr.b[1])
             if dh <= radius and abs(est.pd - tr.b[2]) <= p["NAV_MC_ALT_RAD"]:
                 self._hold_sp = tr.b
                 self._phase = "yaw" if item.command == mt.NAV_WAYPOINT else "hold"
@@ -300,7 +301,7 @@ class Navigator:
                 self._phase_t = self.sim.t
             return TrajectorySetpoint(tr.point, tr.velocity, (NAN, NAN, NAN), self._yaw, NAN)
         if self._phase == "yaw":
-            err = abs(math.remainder(self.sim.yaw_est - self._yaw, math.tau))
+            err = abs(remainder(self.sim.yaw_est - self._yaw, math.tau))
             tmt = p["MIS_YAW_TMT"]
             timed_out = tmt >= 0 and self.sim.t - self._phase_t >= tmt
             if not math.isfinite(item.param4) or err <= math.radians(p["MIS_YAW_ERR"]) or timed_out:

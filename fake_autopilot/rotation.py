@@ -7,6 +7,7 @@ Quaternions are (qw, qx, qy, qz), rotating body (FRD) vectors into NED; Euler an
 from __future__ import annotations
 
 import math
+from math import acos, asin, atan2
 
 
 def wrap_pi(angle: float) -> float:
@@ -16,14 +17,14 @@ def wrap_pi(angle: float) -> float:
 
 def quat_yaw(qw: float, qx: float, qy: float, qz: float) -> float:
     """Heading of a body → NED quaternion, rad."""
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    return atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
 def quat_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
     """(roll, pitch, yaw), ZYX, rad."""
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    roll = atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
     sp = 2.0 * (qw * qy - qz * qx)
-    pitch = math.asin(min(1.0, max(-1.0, sp)))
+    pitch = asin(min(1.0, max(-1.0, sp)))
     return roll, pitch, quat_yaw(qw, qx, qy, qz)
 
 
@@ -43,4 +44,4 @@ def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, 
 def quat_tilt(qx: float, qy: float) -> float:
     """Tilt angle (body z vs world down) of a unit quaternion, rad."""
     c = 1.0 - 2.0 * (qx * qx + qy * qy)
-    return math.acos(min(1.0, max(-1.0, c)))
+    return acos(min(1.0, max(-1.0, c)))

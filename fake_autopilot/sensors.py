@@ -23,13 +23,12 @@ the receiver output it (GPS_RAW_INT's ``time_usec``, as PX4 stamps it).
 from __future__ import annotations
 
 import math
-import random
 from collections import deque
 from dataclasses import dataclass, field, fields, replace
 from enum import StrEnum
 from typing import Any
 
-from .noise import standard_normal
+from .noise import Gaussian
 
 
 class GpsFaultKind(StrEnum):
@@ -139,7 +138,7 @@ class GpsSensor:
     """Samples truth at ``rate_hz``; a sample is published ``latency_s`` after it is taken."""
 
     config: GpsConfig
-    rng: random.Random
+    noise: Gaussian
     fault: GpsFault | None = None
     _bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     _next_sample: float = 0.0
@@ -161,7 +160,7 @@ class GpsSensor:
         k = math.sqrt(1.0 - a * a)
         sig = (c.noise_m, c.noise_m, 1.5 * c.noise_m)
         for i in range(3):
-            self._bias[i] = a * self._bias[i] + k * sig[i] * standard_normal(self.rng)
+            self._bias[i] = a * self._bias[i] + k * sig[i] * self.noise.standard_normal()
         n, e, d, vn, ve, vd = truth
         vs = c.vel_noise_m_s
         eph = max(0.01, 1.5 * c.noise_m + 0.3)
@@ -170,9 +169,9 @@ class GpsSensor:
             n + self._bias[0],
             e + self._bias[1],
             d + self._bias[2],
-            vn + vs * standard_normal(self.rng),
-            ve + vs * standard_normal(self.rng),
-            vd + vs * standard_normal(self.rng),
+            vn + vs * self.noise.standard_normal(),
+            ve + vs * self.noise.standard_normal(),
+            vd + vs * self.noise.standard_normal(),
             3,
             c.satellites,
             eph,
@@ -241,8 +240,8 @@ class GpsSensor:
             extra = grow / 3.0
             fix = replace(
                 fix,
-                n=fix.n + extra * standard_normal(self.rng),
-                e=fix.e + extra * standard_normal(self.rng),
+                n=fix.n + extra * self.noise.standard_normal(),
+                e=fix.e + extra * self.noise.standard_normal(),
                 eph_m=fix.eph_m + grow,
                 epv_m=fix.epv_m + 2 * grow,
                 satellites=sats,

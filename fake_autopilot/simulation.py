@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
+from math import remainder
 
 from .battery import Battery
 from .commander import Command
@@ -14,6 +15,7 @@ from .control import ControlCascade, ControlGains, ControlLimits, Estimate
 from .dynamics import QuadrotorDynamics
 from .estimator import Estimator, EstimatorConfig
 from .geodesy import GeoOrigin
+from .noise import Gaussian
 from .params import ParamTable
 from .rotation import euler_to_quat, quat_to_euler
 from .sensors import GpsConfig, GpsSensor
@@ -37,9 +39,10 @@ class Simulation:
         self.dynamics = QuadrotorDynamics(self.vehicle)
         self.truth = self.dynamics.state
         self.battery = Battery(self.vehicle)
-        self.wind = WindModel(self._wind_config(), self.rng)
-        self.gps = GpsSensor(self._gps_config(), self.rng)
-        self.est = Estimator(EstimatorConfig(), self.rng)
+        self.noise = Gaussian(self.rng)  # one for all the models: one kept deviate
+        self.wind = WindModel(self._wind_config(), self.noise)
+        self.gps = GpsSensor(self._gps_config(), self.noise)
+        self.est = Estimator(EstimatorConfig(), self.noise)
         self.est.reset_to(self.truth.pn, self.truth.pe, self.truth.pd)
         self.limits = ControlLimits.for_vehicle(self.vehicle)
         self.control = ControlCascade(self.vehicle, self.limits, ControlGains())
@@ -120,5 +123,5 @@ class Simulation:
         er, ep, ey = self.est.attitude_error(dt)
         roll, pitch, yaw = quat_to_euler(s.qw, s.qx, s.qy, s.qz)
         self.true_euler = (roll, pitch, yaw)
-        self.est_euler = (roll + er, pitch + ep, math.remainder(yaw + ey, math.tau))
+        self.est_euler = (roll + er, pitch + ep, remainder(yaw + ey, math.tau))
         self.est_q = euler_to_quat(*self.est_euler)

@@ -29,3 +29,26 @@ class VehicleState:
     p: float = 0.0
     q: float = 0.0
     r: float = 0.0
+
+    def __init__(
+        self,
+        pn: float = 0.0,
+        pe: float = 0.0,
+        pd: float = 0.0,
+        vn: float = 0.0,
+        ve: float = 0.0,
+        vd: float = 0.0,
+        qw: float = 1.0,
+        qx: float = 0.0,
+        qy: float = 0.0,
+        qz: float = 0.0,
+        p: float = 0.0,
+        q: float = 0.0,
+        r: float = 0.0,
+    ) -> None:
+        # Written out, not the dataclass's: compiled (fake_autopilot/native.py), this is a C
+        # constructor; the generated one is Python, called with the floats boxed in a tuple.
+        self.pn, self.pe, self.pd = pn, pe, pd
+        self.vn, self.ve, self.vd = vn, ve, vd
+        self.qw, self.qx, self.qy, self.qz = qw, qx, qy, qz
+        self.p, self.q, self.r = p, q, r

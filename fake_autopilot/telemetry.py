@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from math import atan2, hypot
 from typing import Any
 
 from . import imu, modes
@@ -243,8 +244,8 @@ class Telemetry:
                 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
         lat, lon, alt = s.origin.to_geodetic(fix.n, fix.e, fix.d)
-        vel = math.hypot(fix.vn, fix.ve)
-        cog = (math.degrees(math.atan2(fix.ve, fix.vn)) % 360.0) if vel > 0.2 else 0.0
+        vel = hypot(fix.vn, fix.ve)
+        cog = (math.degrees(atan2(fix.ve, fix.vn)) % 360.0) if vel > 0.2 else 0.0
         stamp = int(fix.t_received * 1e6) if math.isfinite(fix.t_received) else self._us
         return mav.MAVLink_gps_raw_int_message(
             stamp, fix.fix_type, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
@@ -291,7 +292,7 @@ class Telemetry:
     def vfr_hud(self) -> Any:
         s = self.sim
         est = s.est
-        gs = math.hypot(est.vn, est.ve)
+        gs = hypot(est.vn, est.ve)
         hdg = int(math.degrees(s.yaw_est) % 360.0)
         thr = int(100 * sum(s.motor_cmd, 0.0) / 4.0)  # a float sum, also compiled
         alt = s.origin.alt_m - est.pd

@@ -9,17 +9,16 @@ so the stationary standard deviation is ``σ`` and the correlation time ``τ``
 whatever ``dt`` is.  The vertical gust is scaled by ``vertical_gust_ratio``
 (vertical turbulence near the ground is weaker than horizontal).
 
-All randomness comes from the ``random.Random`` passed in (the project's single
+All randomness comes from the ``noise.Gaussian`` passed in (on the project's single
 seeded generator); with ``gust_std_m_s == 0`` no random numbers are drawn.
 """
 
 from __future__ import annotations
 
 import math
-import random
 from dataclasses import dataclass
 
-from .noise import standard_normal
+from .noise import Gaussian
 
 
 @dataclass(slots=True)
@@ -54,11 +53,11 @@ class WindConfig:
 class WindModel:
     """Stateful wind generator; call :meth:`step` once per physics step."""
 
-    __slots__ = ("_a", "_b", "_dt", "_tau", "config", "gd", "ge", "gn", "rng")
+    __slots__ = ("_a", "_b", "_dt", "_tau", "config", "gd", "ge", "gn", "noise")
 
-    def __init__(self, config: WindConfig, rng: random.Random) -> None:
+    def __init__(self, config: WindConfig, noise: Gaussian) -> None:
         self.config = config
-        self.rng = rng
+        self.noise = noise
         self.gn = 0.0
         self.ge = 0.0
         self.gd = 0.0
@@ -91,8 +90,8 @@ class WindModel:
                 self._tau = tau
             a = self._a
             bs = self._b * sigma
-            rng = self.rng
-            self.gn = self.gn * a + bs * standard_normal(rng)
-            self.ge = self.ge * a + bs * standard_normal(rng)
-            self.gd = self.gd * a + bs * c.vertical_gust_ratio * standard_normal(rng)
+            noise = self.noise
+            self.gn = self.gn * a + bs * noise.standard_normal()
+            self.ge = self.ge * a + bs * noise.standard_normal()
+            self.gd = self.gd * a + bs * c.vertical_gust_ratio * noise.standard_normal()
         return (c.north_m_s + self.gn, c.east_m_s + self.ge, c.down_m_s + self.gd)

@@ -24,6 +24,7 @@ from fake_autopilot.control import (
     quat_to_euler,
 )
 from fake_autopilot.dynamics import QuadrotorDynamics
+from fake_autopilot.noise import Gaussian
 from fake_autopilot.vehicle import QuadParams
 from fake_autopilot.wind import WindConfig, WindModel
 
@@ -195,7 +196,9 @@ def test_limits_settable_at_run_time():
 
 
 def test_position_hold_in_wind_and_gusts():
-    wind = WindModel(WindConfig(6.0, -3.0, 0.0, gust_std_m_s=1.0, gust_tau_s=2.0), random.Random(3))
+    wind = WindModel(
+        WindConfig(6.0, -3.0, 0.0, gust_std_m_s=1.0, gust_tau_s=2.0), Gaussian(random.Random(3))
+    )
     log, _, _ = fly(TrajectorySetpoint.hold(0.0, 0.0, -10.0), 40.0, wind=wind)
     err = log.after(10.0, lambda s: math.hypot(s.pn, s.pe))
     assert max(err) < 0.5

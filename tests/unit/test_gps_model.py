@@ -19,6 +19,7 @@ import pytest
 from fake_autopilot.autopilot import AutopilotConfig, FakeAutopilot
 from fake_autopilot.estimator import Estimator, EstimatorConfig
 from fake_autopilot.link import LinkFaults, LinkWindow
+from fake_autopilot.noise import Gaussian
 from fake_autopilot.sensors import (
     FaultError,
     GpsConfig,
@@ -36,9 +37,9 @@ class Flight:
     an estimator, stepped at the fake's physics rate."""
 
     def __init__(self, seed: int = 1, v=(2.0, 0.0), acc=None, gps: GpsConfig | None = None):
-        rng = random.Random(seed)
-        self.gps = GpsSensor(gps or GpsConfig(noise_m=0.02, noise_tau_s=1.0), rng)
-        self.est = Estimator(EstimatorConfig(), rng)
+        noise = Gaussian(random.Random(seed))
+        self.gps = GpsSensor(gps or GpsConfig(noise_m=0.02, noise_tau_s=1.0), noise)
+        self.est = Estimator(EstimatorConfig(), noise)
         self.t = 0.0
         self.n = self.e = 0.0
         self.vn, self.ve = v

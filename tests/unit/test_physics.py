@@ -10,6 +10,7 @@ import pytest
 from fake_autopilot.battery import Battery
 from fake_autopilot.dynamics import QuadrotorDynamics, RigidBodyState
 from fake_autopilot.mixer import QuadXMixer
+from fake_autopilot.noise import Gaussian
 from fake_autopilot.rotation import euler_to_quat
 from fake_autopilot.vehicle import GRAVITY_M_S2, QuadParams
 from fake_autopilot.wind import WindConfig, WindModel
@@ -336,10 +337,10 @@ def test_mixer_reduces_collective_for_yaw_at_full_thrust():
 
 # --------------------------------------------------------------------- wind
 def test_wind_constant_and_gust_statistics():
-    calm = WindModel(WindConfig(2.0, -1.0, 0.5), random.Random(0))
+    calm = WindModel(WindConfig(2.0, -1.0, 0.5), Gaussian(random.Random(0)))
     assert calm.step(DT) == (2.0, -1.0, 0.5)
     cfg = WindConfig(1.0, 0.0, 0.0, gust_std_m_s=2.0, gust_tau_s=1.0)
-    wm = WindModel(cfg, random.Random(42))
+    wm = WindModel(cfg, Gaussian(random.Random(42)))
     xs = [wm.step(0.02)[0] - 1.0 for _ in range(100_000)]
     mean = sum(xs) / len(xs)
     std = math.sqrt(sum((x - mean) ** 2 for x in xs) / len(xs))
@@ -349,8 +350,8 @@ def test_wind_constant_and_gust_statistics():
     ac = sum(xs[i] * xs[i + lag] for i in range(len(xs) - lag)) / (len(xs) - lag) / std**2
     assert ac == pytest.approx(math.exp(-1.0), abs=0.08)
     # reproducible from the seed
-    a = WindModel(cfg, random.Random(7))
-    b = WindModel(cfg, random.Random(7))
+    a = WindModel(cfg, Gaussian(random.Random(7)))
+    b = WindModel(cfg, Gaussian(random.Random(7)))
     assert [a.step(0.01) for _ in range(10)] == [b.step(0.01) for _ in range(10)]
 
 
