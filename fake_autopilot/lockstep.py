@@ -21,9 +21,11 @@ import logging
 from dataclasses import dataclass
 from typing import Any
 
+from .frames import Frame
 from .mavlink import mav
 
 log = logging.getLogger(__name__)
+_NAMED_VALUE_INT = mav.MAVLink_named_value_int_message
 NAME = b"LOCKSTEP"
 TICK_NAME = b"LOCKTICK"
 LOCKSTEP_IDLE_WALL_S = 0.1  # how long the loop waits for a datagram while time stands
@@ -61,14 +63,14 @@ def is_control(msg: Any) -> bool:
     )
 
 
-def marker(t_sim: float, k: int) -> Any:
+def marker(t_sim: float, k: int) -> Frame:
     """The step-done marker for grant ``k``, at sim time ``t_sim`` (reported in ms)."""
-    return mav.MAVLink_named_value_int_message(round(t_sim * 1000.0), NAME, k)
+    return Frame.of(_NAMED_VALUE_INT, round(t_sim * 1000.0), k, NAME)  # wire order
 
 
-def tick(t_sim: float, k: int) -> Any:
+def tick(t_sim: float, k: int) -> Frame:
     """The tick at sim time ``t_sim`` inside grant ``k``."""
-    return mav.MAVLink_named_value_int_message(round(t_sim * 1000.0), TICK_NAME, k)
+    return Frame.of(_NAMED_VALUE_INT, round(t_sim * 1000.0), k, TICK_NAME)  # wire order
 
 
 def setpoint_key(msg: Any) -> tuple[int, bytes]:

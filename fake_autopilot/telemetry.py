@@ -15,6 +15,7 @@ from typing import Any
 
 from . import imu, modes
 from .commander import Commander
+from .frames import Frame
 from .mavlink import mav
 from .simulation import Simulation
 
@@ -196,7 +197,8 @@ class Telemetry:
         lat, lon, alt = self.sim.origin.to_geodetic(est.pn, est.pe, est.pd)
         home_d = self.commander.home_ned[2] if self.commander.home_ned else 0.0
         hdg = math.degrees(self.sim.yaw_est) % 360.0
-        return mav.MAVLink_global_position_int_message(
+        return Frame.of(
+            mav.MAVLink_global_position_int_message,
             self._ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
             _i32((home_d - est.pd) * 1000),
             _i16(est.vn * 100), _i16(est.ve * 100), _i16(est.vd * 100), int(hdg * 100) % 36000,
@@ -214,7 +216,7 @@ class Telemetry:
         s = self.sim
         r, p, y = s.est_euler
         t = s.truth
-        return mav.MAVLink_attitude_message(self._ms, r, p, y, t.p, t.q, t.r)
+        return Frame.of(mav.MAVLink_attitude_message, self._ms, r, p, y, t.p, t.q, t.r)
 
     def attitude_quaternion(self) -> Any:
         s = self.sim
