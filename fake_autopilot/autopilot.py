@@ -28,6 +28,7 @@ from . import modes, orbit, px4_messages
 from .clock import SimClock
 from .commander import Commander, OffboardSetpoint
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
+from .floats import isfinite
 from .geodesy import GeoOrigin
 from .geofence import Geofence, areas_from_plan
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
@@ -90,7 +91,7 @@ _EKF_SEVERITY = {"lost": cmdr.WARNING, "invalid": cmdr.CRITICAL, "reset": cmdr.W
 
 
 def _finite(x: float) -> bool:
-    return x is not None and math.isfinite(x)
+    return x is not None and isfinite(x)
 
 
 def _link_window(entry: TimelineEntry) -> LinkWindow:
@@ -187,6 +188,8 @@ class FakeAutopilot:
         self._truth_w: Any = None
         self._next_truth = 0.0
         self._last_truth_t = -1.0
+        self._truth_mode: Any = None  # the mode of the last row, and its name
+        self._truth_mode_name = ""
         self._last_gcs_wall: float | None = None
         self._home_count = 0
         self._lockstep = Lockstep() if config.lockstep else None
@@ -395,7 +398,9 @@ class FakeAutopilot:
         elat, elon, _ = self.origin.to_geodetic(e.pn, e.pe, e.pd)
         roll, pitch, yaw = quat_to_euler(s.qw, s.qx, s.qy, s.qz)
         fix = sim.gps.last_output
-        mode = modes.name(c.mode)
+        if c.mode is not self._truth_mode:  # a new name only when the mode changes
+            self._truth_mode, self._truth_mode_name = c.mode, modes.name(c.mode)
+        mode = self._truth_mode_name
         gps_fault = sim.gps.fault.kind.value if sim.gps.fault else ""
         link_fault = self.link.faults.describe(sim.t)
         row = (

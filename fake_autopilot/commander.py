@@ -18,6 +18,7 @@ from .battery import Battery
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .dynamics import RigidBodyState
 from .estimator import Estimator
+from .floats import isfinite
 from .geodesy import GeoOrigin
 from .modes import (
     ALTCTL,
@@ -75,7 +76,7 @@ class VehicleView(Protocol):
 
 
 def _finite(x: float) -> bool:
-    return x is not None and math.isfinite(x)
+    return x is not None and isfinite(x)
 
 
 @dataclass

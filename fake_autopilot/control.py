@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from math import acos, asin, hypot
 from typing import Any
 
+from fake_autopilot.floats import isfinite
 from fake_autopilot.mixer import QuadXMixer
 from fake_autopilot.rotation import euler_to_quat, quat_to_euler, quat_yaw, wrap_pi
 from fake_autopilot.state import VehicleState
@@ -44,7 +45,6 @@ from fake_autopilot.vehicle import GRAVITY_M_S2, QuadParams
 
 NAN = math.nan
 _G = GRAVITY_M_S2
-_isfinite = math.isfinite
 
 
 NAN3 = (NAN, NAN, NAN)  # an axis triple with no axis controlled
@@ -444,8 +444,8 @@ class PositionController:
         nan = NAN
 
         # ---------------- horizontal (as a vector)
-        pos_xy = _isfinite(psn) and _isfinite(pse)
-        vel_xy = _isfinite(vsn) and _isfinite(vse)
+        pos_xy = isfinite(psn) and isfinite(pse)
+        vel_xy = isfinite(vsn) and isfinite(vse)
         if pos_xy or vel_xy:
             if not self._rxy or self._rxy_pos != pos_xy:
                 self._rxy, self._rxy_pos = True, pos_xy
@@ -503,8 +503,8 @@ class PositionController:
             rpn = rpe = rvn = rve = an = ae = nan
 
         # ---------------- vertical
-        pos_z = _isfinite(psd)
-        vel_z = _isfinite(vsd)
+        pos_z = isfinite(psd)
+        vel_z = isfinite(vsd)
         if pos_z or vel_z:
             if not self._rz or self._rz_pos != pos_z:
                 self._rz, self._rz_pos = True, pos_z
@@ -550,11 +550,11 @@ class PositionController:
 
         # user acceleration feed-forward has priority over the shaped one
         asn, ase, asd = sp.acceleration
-        if _isfinite(asn):
+        if isfinite(asn):
             an = asn
-        if _isfinite(ase):
+        if isfinite(ase):
             ae = ase
-        if _isfinite(asd):
+        if isfinite(asd):
             ad = asd
         self.reference = ((rpn, rpe, rpd), (rvn, rve, rvd), (an, ae, ad))
         return rpn, rpe, rpd, rvn, rve, rvd, an, ae, ad
@@ -565,7 +565,7 @@ class PositionController:
         g = self.gains
         vn, ve, vd = est.vn, est.ve, est.vd
         up = self.z_vel_up_override
-        if not _isfinite(up):
+        if not isfinite(up):
             up = lim.z_vel_max_up
         psn, pse, psd, vsn, vse, vsd, asn, ase, asd = self._shape(dt, est, sp, up)
 
@@ -579,19 +579,19 @@ class PositionController:
         self._prev_v = (vn, ve, vd)
 
         # ---- position P + velocity feed-forward, velocity limits (PX4 _positionControl)
-        pos_n = _isfinite(psn)
-        pos_e = _isfinite(pse)
+        pos_n = isfinite(psn)
+        pos_e = isfinite(pse)
         vpn = g.xy_p * (psn - est.pn) if pos_n else 0.0
         vpe = g.xy_p * (pse - est.pe) if pos_e else 0.0
-        ctrl_n = pos_n or _isfinite(vsn)
-        ctrl_e = pos_e or _isfinite(vse)
-        ffn = vsn if _isfinite(vsn) else 0.0
-        ffe = vse if _isfinite(vse) else 0.0
+        ctrl_n = pos_n or isfinite(vsn)
+        ctrl_e = pos_e or isfinite(vse)
+        ffn = vsn if isfinite(vsn) else 0.0
+        ffe = vse if isfinite(vse) else 0.0
         vspn, vspe = constrain_xy(vpn, vpe, ffn, ffe, lim.xy_vel_max)
-        pos_d = _isfinite(psd)
-        ctrl_d = pos_d or _isfinite(vsd)
+        pos_d = isfinite(psd)
+        ctrl_d = pos_d or isfinite(vsd)
         vspd = g.z_p * (psd - est.pd) if pos_d else 0.0
-        if _isfinite(vsd):
+        if isfinite(vsd):
             vspd += vsd
         if vspd > lim.z_vel_max_dn:
             vspd = lim.z_vel_max_dn
@@ -614,11 +614,11 @@ class PositionController:
             accd = g.z_vel_p * errd + self.int_d - g.z_vel_d * self._vdot_d
         else:
             errd = accd = 0.0
-        if _isfinite(asn):
+        if isfinite(asn):
             accn += asn
-        if _isfinite(ase):
+        if isfinite(ase):
             acce += ase
-        if _isfinite(asd):
+        if isfinite(asd):
             accd += asd
         self.vel_sp = (vspn if ctrl_n else NAN, vspe if ctrl_e else NAN, vspd if ctrl_d else NAN)
         self.acc_sp = (accn, acce, accd)
@@ -677,10 +677,10 @@ class PositionController:
 
         # ---- yaw setpoint: held / shaped towards sp.yaw / integrated from sp.yaw_rate
         ysp = self._yaw_sp
-        if not _isfinite(ysp):
+        if not isfinite(ysp):
             ysp = quat_yaw(est.qw, est.qx, est.qy, est.qz)
         rr = self._yaw_rate_ref
-        if _isfinite(sp.yaw):
+        if isfinite(sp.yaw):
             # rate- and acceleration-limited approach (PX4 MPC_YAWRAUTO_MAX / _ACC)
             err = wrap_pi(sp.yaw - ysp)
             racc = lim.yaw_acc_auto_max
@@ -698,7 +698,7 @@ class PositionController:
             else:
                 ysp = wrap_pi(ysp + step)
             yaw_ff = rr
-        elif _isfinite(sp.yaw_rate):
+        elif isfinite(sp.yaw_rate):
             rr = sp.yaw_rate
             ysp = wrap_pi(ysp + rr * dt)
             yaw_ff = rr
@@ -815,7 +815,7 @@ class AttitudeController:
 
         # yaw-rate feed-forward about world down, expressed in body
         yr = att_sp.yaw_rate
-        if _isfinite(yr):
+        if isfinite(yr):
             p_sp += 2.0 * (qx * qz - qw * qy) * yr
             q_sp += 2.0 * (qy * qz + qw * qx) * yr
             r_sp += (qw * qw - qx * qx - qy * qy + qz * qz) * yr
@@ -1012,13 +1012,13 @@ class ControlCascade:
     @staticmethod
     def _wants_takeoff(est: VehicleState, sp: TrajectorySetpoint) -> bool:
         z = sp.position[2]
-        if _isfinite(z) and z < est.pd - 0.2:
+        if isfinite(z) and z < est.pd - 0.2:
             return True
         vz = sp.velocity[2]
-        if _isfinite(vz) and vz < -0.3:
+        if isfinite(vz) and vz < -0.3:
             return True
         az = sp.acceleration[2]
-        return _isfinite(az) and az < -0.5
+        return isfinite(az) and az < -0.5
 
     def update(
         self,

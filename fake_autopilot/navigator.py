@@ -24,6 +24,7 @@ from typing import Any
 
 from . import mission_transfer as mt
 from .control import TrajectorySetpoint
+from .floats import isfinite
 from .mavlink import mav
 from .mission_transfer import Item
 
@@ -72,7 +73,7 @@ class LineTracker:
             lim = min(lim, v_up / -ud)
         elif ud > 1e-6:
             lim = min(lim, v_dn / ud)
-        return lim if math.isfinite(lim) else v_xy
+        return lim if isfinite(lim) else v_xy
 
     def step(self, dt: float, speed: float, end_speed: float = 0.0, acc: float = NAV_ACC) -> None:
         rest = max(0.0, self.length - self.s)
@@ -164,7 +165,7 @@ class Navigator:
         for a non-finite param1 below -1 or a param2 other than 0/1, FAILED without a mission
         or out of range, else ACCEPTED: the mission goes on from that item (a finished one is
         no longer finished), as with MISSION_SET_CURRENT."""
-        if not (math.isfinite(seq) and seq >= -1 and math.isfinite(reset) and reset in (0.0, 1.0)):
+        if not (isfinite(seq) and seq >= -1 and isfinite(reset) and reset in (0.0, 1.0)):
             return int(mav.MAV_RESULT_DENIED)
         index = self.current if int(seq) == -1 else int(seq)
         if not 0 <= index < len(self.items):
@@ -244,7 +245,7 @@ class Navigator:
         if self._phase == "climb":  # started on the ground: up in place first
             return self._climb(dt, self._first_alt_d(c), c, then="")
         if cmd == mt.DO_CHANGE_SPEED:
-            if math.isfinite(item.param2) and item.param2 > 0:
+            if isfinite(item.param2) and item.param2 > 0:
                 c.change_speed(item.param2)
             self._advance()
             return None
@@ -273,11 +274,11 @@ class Navigator:
             if self.tracker is None:
                 start = self._hold_sp or (est.pn, est.pe, est.pd)
                 self.tracker = LineTracker(start, target)
-                if self.tracker.length > 1.0 and not math.isfinite(item.param4):
+                if self.tracker.length > 1.0 and not isfinite(item.param4):
                     un, ue, _ = self.tracker.unit
                     if hypot(un, ue) > 0.3:
                         self._yaw = atan2(ue, un)  # MPC_YAW_MODE 0: towards the waypoint
-                if math.isfinite(item.param4) and item.command == mt.NAV_WAYPOINT:
+                if isfinite(item.param4) and item.command == mt.NAV_WAYPOINT:
                     self._yaw = math.radians(item.param4)
                 self._phase = "track"
             tr = self.tracker
@@ -304,14 +305,14 @@ class Navigator:
             err = abs(remainder(self.sim.yaw_est - self._yaw, math.tau))
             tmt = p["MIS_YAW_TMT"]
             timed_out = tmt >= 0 and self.sim.t - self._phase_t >= tmt
-            if not math.isfinite(item.param4) or err <= math.radians(p["MIS_YAW_ERR"]) or timed_out:
+            if not isfinite(item.param4) or err <= math.radians(p["MIS_YAW_ERR"]) or timed_out:
                 self._phase, self._phase_t = "hold", self.sim.t
             return self._hold()
         if self._phase == "hold":
             wait = item.param1 if item.command in (mt.NAV_WAYPOINT, mt.NAV_LOITER_TIME) else 0.0
             if item.command == mt.NAV_LOITER_UNLIM:
                 return self._hold()
-            if self.sim.t - self._phase_t + 1e-9 >= max(0.0, wait if math.isfinite(wait) else 0.0):
+            if self.sim.t - self._phase_t + 1e-9 >= max(0.0, wait if isfinite(wait) else 0.0):
                 self._advance()
                 return None
             return self._hold()
@@ -349,7 +350,7 @@ class Navigator:
     def _wait(self, seconds: float) -> TrajectorySetpoint | None:
         if self._phase != "hold":
             self._phase, self._phase_t = "hold", self.sim.t
-        if self.sim.t - self._phase_t + 1e-9 >= (seconds if math.isfinite(seconds) else 0.0):
+        if self.sim.t - self._phase_t + 1e-9 >= (seconds if isfinite(seconds) else 0.0):
             self._advance()
             return None
         return self._hold()
@@ -391,7 +392,7 @@ class Navigator:
 
     # -- geometry ------------------------------------------------------------------------------
     def _item_d(self, item: Item, c: Any) -> float:
-        if not math.isfinite(item.z):
+        if not isfinite(item.z):
             return self._hold_sp[2] if self._hold_sp else self.sim.est.pd
         if item.frame in (3, 6):  # relative to home
             return c.home_d() - item.z
@@ -459,7 +460,7 @@ class Navigator:
 
 
 def _finite_or(x: float, default: float) -> float:
-    return x if math.isfinite(x) else default
+    return x if isfinite(x) else default
 
 
 def _is_position(it: Item) -> bool:

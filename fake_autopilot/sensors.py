@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, fields, replace
 from enum import StrEnum
 from typing import Any
 
+from .floats import isfinite
 from .noise import Gaussian
 
 
@@ -93,7 +94,7 @@ class GpsFault:
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise FaultError(f"{k.value}: {name} must be a number, got {value!r}")
             lo, hi = allowed[name]
-            if not (math.isfinite(value) and lo <= value <= hi):
+            if not (isfinite(value) and lo <= value <= hi):
                 raise FaultError(f"{k.value}: {name} = {value!r} outside [{lo:g}, {hi:g}]")
             values[name] = float(value)
         return cls(k, float(since_s), **values)
@@ -292,7 +293,7 @@ class TimelineEntry:
 def _number(where: str, name: str, value: Any, lo: float, hi: float) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise FaultError(f"{where}: {name} must be a number, got {value!r}")
-    if not (math.isfinite(value) and lo <= value <= hi):
+    if not (isfinite(value) and lo <= value <= hi):
         raise FaultError(f"{where}: {name} = {value!r} outside [{lo:g}, {hi:g}]")
     return float(value)
 

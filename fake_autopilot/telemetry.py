@@ -15,6 +15,7 @@ from typing import Any
 
 from . import imu, modes
 from .commander import Commander
+from .floats import isfinite
 from .frames import Frame
 from .mavlink import mav
 from .simulation import Simulation
@@ -248,7 +249,7 @@ class Telemetry:
         lat, lon, alt = s.origin.to_geodetic(fix.n, fix.e, fix.d)
         vel = hypot(fix.vn, fix.ve)
         cog = (math.degrees(atan2(fix.ve, fix.vn)) % 360.0) if vel > 0.2 else 0.0
-        stamp = int(fix.t_received * 1e6) if math.isfinite(fix.t_received) else self._us
+        stamp = int(fix.t_received * 1e6) if isfinite(fix.t_received) else self._us
         return mav.MAVLink_gps_raw_int_message(
             stamp, fix.fix_type, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
             min(65534, int(fix.eph_m * 100)), min(65534, int(fix.epv_m * 100)),
