@@ -120,6 +120,7 @@ def test_dask_env_gives_an_external_process_the_soaks_settings():
     """The variables of ``dask_env`` (for an external scheduler and workers) read back, through
     Dask's own parser, as ``QUIET_DASK``; and each setting is one Dask knows."""
     import dask
+    import distributed  # noqa: F401 (its defaults, the "distributed." keys, are Dask's once imported)
 
     from sitl_harness.soak.dask_pool import QUIET_DASK, dask_env
 
