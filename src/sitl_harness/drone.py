@@ -283,7 +283,7 @@ class Drone:
 
     def _send_named_int(self, name: str, time_boot_ms: int, value: int) -> None:
         """A lockstep NAMED_VALUE_INT through MavlinkDirect, in order with the setpoints."""
-        fields = json.dumps({"time_boot_ms": time_boot_ms, "name": name, "value": value})
+        fields = f'{{"time_boot_ms":{int(time_boot_ms)},"name":"{name}","value":{int(value)}}}'
         self._direct.send_message(MavlinkMessage("NAMED_VALUE_INT", 0, 0, 0, 0, fields))
 
     async def set_rates(self, rates: StreamRates) -> None:

@@ -24,7 +24,6 @@ import csv
 import errno
 import fcntl
 import json
-import math
 import os
 import secrets
 import selectors
@@ -67,10 +66,7 @@ RUN_FILES: dict[str, str] = {
 }
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, float):
-        return "" if math.isnan(v) else f"{v:.9g}"
-    return v
+_NO_VALUES = ("",) * len(TELEMETRY_COLUMNS)  # a column missing from a row: empty
 
 
 def fsync_dir(path: Path) -> None:
@@ -298,8 +294,14 @@ class RunRecorder:
         self.rows += 1
         if self._csv:
             try:
-                get = row.get
-                self._writer.writerow([_clean(get(k, "")) for k in TELEMETRY_COLUMNS])
+                # A float as 9 significant digits, NaN (v != v) as empty, anything else as is:
+                # written out, not a function per cell (37 calls a row, 20 rows a second).
+                self._writer.writerow(
+                    [
+                        ("" if v != v else f"{v:.9g}") if isinstance(v, float) else v
+                        for v in map(row.get, TELEMETRY_COLUMNS, _NO_VALUES)
+                    ]
+                )
                 self._csv.flush()
             except OSError as e:
                 self.failed("telemetry.csv", e)
