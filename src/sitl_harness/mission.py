@@ -5,6 +5,7 @@ run the mission, score it from ground truth and from what the runner saw, write 
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import platform
 import time
@@ -200,6 +201,12 @@ def _metrics(
 
 
 def versions() -> dict[str, str]:
+    """The versions a run's summary records (a copy: looked up once a process, 10 ms)."""
+    return dict(_versions())
+
+
+@functools.cache
+def _versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for pkg in ("sitl-harness", "mavsdk", "pymavlink", "numpy", "pymap3d"):
         try:
