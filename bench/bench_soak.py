@@ -117,7 +117,7 @@ def _summary(name: str, out: Path, wall: float, rc: int, workers: int, peaks: di
     print(f"   scheduling overhead per mission: {overhead_ms:.0f} ms (worker time not flying)")
     print(
         f"   peak RSS: client {client_hwm / 1024:.1f} MB; Dask workers "
-        + ", ".join(f"{v / 1024:.0f} MB" for v in sorted(peaks.values()))
+        + (", ".join(f"{v / 1024:.0f} MB" for v in sorted(peaks.values())) or "in the client")
         + f"; largest mission process {mission_rss / 1024:.0f} MB, fake {fake_rss / 1024:.0f} MB"
     )
     print(f"   workers seen in the records: {len(hosts)}")

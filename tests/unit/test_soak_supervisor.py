@@ -232,28 +232,3 @@ def test_a_dead_fork_server_is_a_crash_not_a_hang_and_is_started_again():
     assert _gone(fin.pid)  # the worker died with its server
     assert sup.run(_py("import sys; sys.exit(4)"), b"", 30).returncode == 4
     assert server.pid not in (None, first)  # a new server
-
-
-def test_proc_status_leaves_out_the_sockets_on_a_given_port():
-    """The soak leaves the embedded scheduler's port out of its leak counts: its listener, the
-    connection it accepted and the connecting end (the client's) are not counted; a socket on
-    any other port is."""
-    import socket
-
-    from sitl_harness.soak.supervisor import proc_status
-
-    base = proc_status()
-    listener = socket.create_server(("127.0.0.1", 0))
-    port = listener.getsockname()[1]
-    client = socket.create_connection(("127.0.0.1", port))
-    accepted, _ = listener.accept()
-    other = socket.create_server(("127.0.0.1", 0))
-    try:
-        every = proc_status()
-        skipped = proc_status((port,))
-        assert every["sockets"] - base["sockets"] == 4 and every["fds"] - base["fds"] == 4
-        assert skipped["sockets"] - base["sockets"] == 1, "only the other port's is counted"
-        assert skipped["fds"] - base["fds"] == 1
-    finally:
-        for s in (accepted, client, listener, other):
-            s.close()

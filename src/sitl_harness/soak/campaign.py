@@ -1,12 +1,11 @@
 """The soak campaign: the plan's runs flown on a Dask cluster (an embedded ``LocalCluster`` of
-W worker processes, or ``--scheduler``'s; ``dask_pool``), each result appended to
+W worker threads in this process, or ``--scheduler``'s; ``dask_pool``), each result appended to
 ``results.jsonl`` as it arrives, a progress line on stderr, the soak process's own resources
 logged, and at the end the campaign report. ``fly`` flies one run here, alone (``--replay``).
 
 Interrupted (SIGINT, SIGTERM) it shuts its cluster down and says how to ``--resume``; killed
-(SIGKILL) its embedded workers die with it (Dask's parent watch; their missions by their death
-signal), and the ``--out`` lock waits for the last of them, so a ``--resume`` never flies
-beside them.
+(SIGKILL) its embedded workers (threads) die with it, their missions by their death signal, and
+the ``--out`` lock waits for the last of them, so a ``--resume`` never flies beside them.
 """
 
 from __future__ import annotations
@@ -264,7 +263,7 @@ class SoakRunner:
                 # its yield: the same point of every run's cycle. Sampled by the main thread
                 # instead, the last run's sample could catch the generator winding down.
                 record = self._record(spec, rec, run_dir)
-                self._results.put((record, self._status()))
+                self._results.put((record, proc_status()))
         except Exception as e:  # the client lost its scheduler: the soak stops, resumable
             if not self._stop.is_set():
                 self.lost_cluster = f"{type(e).__name__}: {e}"
@@ -301,7 +300,7 @@ class SoakRunner:
         pending = itertools.chain([first], todo)
         if self.o.subreaper:  # before the cluster starts: its orphans come back to us
             self.supervisor.become_subreaper()
-        if self.pool is None:  # no --scheduler: a cluster of W worker processes here
+        if self.pool is None:  # no --scheduler: a cluster of W worker threads here
             from .dask_pool import DaskPool
 
             self.pool = DaskPool(None, max(1, self.o.workers), self.work, self.out)
@@ -380,16 +379,11 @@ class SoakRunner:
         self.supervisor.wait_descendants_gone()
         return self._finish(base)
 
-    def _status(self) -> dict[str, int]:
-        """This process's resources, Dask's own connections within the embedded cluster left
-        out (``proc_status``)."""
-        return proc_status(self.pool.own_cluster_ports if self.pool is not None else ())
-
     def _finish(self, base: dict[str, int]) -> int:
         """The report (markdown, plots, HTML) of every run on record, and the exit code."""
         with contextlib.suppress(OSError):
             shutil.rmtree(self.work)
-        end = self._status()
+        end = proc_status()
         rep = build_report(self.out, self.m, self.o.seed, base, end)
         text = render_report(rep, "markdown")
         (self.out / "report.md").write_text(text)
@@ -403,7 +397,7 @@ class SoakRunner:
             write_html(rep, self.out)
         except OSError as e:
             print(f"{PROG}: warning: report.html not written: {e}", file=sys.stderr)
-        self._log_resources(-1, self._status())  # after the report and plots (runs = -1)
+        self._log_resources(-1, proc_status())  # after the report and plots (runs = -1)
         if not self.o.quiet:
             print(render_report(rep, self.o.fmt))
         return EXIT_OK if rep["totals"]["failed_runs"] == 0 else EXIT_FAILED

@@ -111,7 +111,7 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--scheduler",
         metavar="tcp://HOST:PORT",
         help="fly the missions on this Dask scheduler's workers (default: $DASK_SCHEDULER_ADDRESS"
-        ", else here, W worker processes); start its workers with --nthreads 1",
+        ", else here, W worker threads); start its workers with --nthreads 1",
     )
     p.add_argument("--quiet", action="store_true", help="no progress, no report on stdout")
     p.set_defaults(func=_cli_func)

@@ -157,14 +157,17 @@ class DaskPool:
         out: Path | None = None,
     ) -> None:
         """Connect to the scheduler at ``address``, or (``None``) start an embedded
-        ``LocalCluster`` of ``workers`` single-threaded worker processes, one mission each at a
-        time, whose runs fly in ``work_dir`` and which hold ``out``'s workers' lock."""
+        ``LocalCluster`` of ``workers`` single-threaded workers, one mission each at a time,
+        whose runs fly in ``work_dir`` and which hold ``out``'s workers' lock. They are threads
+        of this process: a worker only supervises its mission's own process (``supervisor``),
+        and a worker process each cost ~1.5 s of CPU to start (a nanny and a worker importing
+        Dask), more than a mission of the CI soak."""
         try:
             import dask
             from distributed import Client, LocalCluster
         except ImportError:
             raise SoakError("the soak needs Dask: pip install 'dask[distributed]'") from None
-        dask.config.set(QUIET_DASK)  # before the cluster: its nannies hand it to the workers
+        dask.config.set(QUIET_DASK)  # before the cluster (its workers read it)
         self.cluster = None
         self.work_dir = work_dir
         self._threads: dict[str, int] = {}
@@ -173,7 +176,7 @@ class DaskPool:
             self.cluster = LocalCluster(
                 n_workers=workers,
                 threads_per_worker=1,
-                processes=True,
+                processes=False,  # threads here; every mission is still its own process
                 dashboard_address=None,
                 memory_limit=0,  # the missions' memory is their own processes'
                 silence_logs=logging.ERROR,
@@ -192,31 +195,6 @@ class DaskPool:
             why = f"{type(e).__name__}: {e}".replace("\n", " ")
             msg = f"--scheduler {address}: cannot reach the Dask scheduler ({why})"
             raise SoakError(msg) from None
-
-    @property
-    def own_scheduler_port(self) -> int | None:
-        """The embedded cluster's scheduler port (it listens in this process), else None."""
-        if self.cluster is None:
-            return None
-        try:
-            return int(str(self.cluster.scheduler_address).rsplit(":", 1)[1])
-        except (AttributeError, IndexError, ValueError):
-            return None
-
-    @property
-    def own_cluster_ports(self) -> tuple[int, ...]:
-        """The embedded cluster's scheduler port and its workers' and nannies' ports: the
-        ends of Dask's own connections between this process and them (else none)."""
-        port = self.own_scheduler_port
-        if port is None or self.client is None:
-            return ()
-        ports = {port}
-        with contextlib.suppress(Exception):  # a cluster going down: the scheduler's alone
-            for address, w in self.client.scheduler_info().get("workers", {}).items():
-                for a in (address, w.get("nanny")):
-                    if a:
-                        ports.add(int(str(a).rsplit(":", 1)[1]))
-        return tuple(sorted(ports))
 
     def workers(self) -> int:
         """Workers connected, as of the last ``refresh``."""

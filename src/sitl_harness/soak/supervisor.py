@@ -15,7 +15,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -57,29 +57,9 @@ def _helper(pid: int) -> bool:
     return runs_helper(pid) and not runs_helper(proc.parent_of(pid))
 
 
-def _tcp_inodes(ports: Collection[int]) -> set[str]:
-    """Socket inodes of this process's TCP sockets on one of ``ports``, at either end (Linux)."""
-    want = {f"{port:04X}" for port in ports}
-    inodes: set[str] = set()
-    for table in ("/proc/self/net/tcp", "/proc/self/net/tcp6"):
-        with contextlib.suppress(OSError):
-            for line in Path(table).read_text().splitlines()[1:]:
-                f = line.split()
-                if len(f) > 9 and (
-                    f[1].rsplit(":", 1)[-1] in want or f[2].rsplit(":", 1)[-1] in want
-                ):
-                    inodes.add(f[9])
-    return inodes
-
-
-def proc_status(skip_ports: Collection[int] = ()) -> dict[str, int]:
-    """This process's RSS and peak RSS (kB), threads, open fds and sockets (Linux /proc).
-
-    TCP sockets on ``skip_ports``, at either end, count in neither fds nor sockets: the soak
-    passes the embedded scheduler's port. Its connections, accepted from the worker processes
-    and made by this process's own client, come from Dask's connection pools, which open
-    another when theirs are busy: a count that follows the concurrency of Dask's messages, not
-    the runs."""
+def proc_status() -> dict[str, int]:
+    """This process's RSS and peak RSS (kB), threads, open fds and sockets (Linux /proc). The
+    embedded cluster talks within the process (``inproc://``): its connections hold no socket."""
     out = {"rss_kb": 0, "hwm_kb": 0, "threads": 0, "fds": 0, "sockets": 0}
     with contextlib.suppress(OSError):
         for line in Path("/proc/self/status").read_text().splitlines():
@@ -89,7 +69,6 @@ def proc_status(skip_ports: Collection[int] = ()) -> dict[str, int]:
                 out["hwm_kb"] = int(line.split()[1])
             elif line.startswith("Threads:"):
                 out["threads"] = int(line.split()[1])
-    skip = _tcp_inodes(skip_ports) if skip_ports else set()
     with contextlib.suppress(OSError):
         fds = os.listdir("/proc/self/fd")
         n = socks = 0
@@ -97,8 +76,6 @@ def proc_status(skip_ports: Collection[int] = ()) -> dict[str, int]:
             with contextlib.suppress(OSError):
                 link = os.readlink(f"/proc/self/fd/{fd}")
                 if link.startswith("socket:"):
-                    if link[8:-1] in skip:
-                        continue
                     socks += 1
             n += 1
         out["fds"] = n
