@@ -64,48 +64,20 @@ class RigidBodyState(VehicleState):
     on_ground: bool = True
     """In contact with (and resting on) the ground plane this step."""
 
-    def __init__(
-        self,
-        pn: float = 0.0,
-        pe: float = 0.0,
-        pd: float = 0.0,
-        vn: float = 0.0,
-        ve: float = 0.0,
-        vd: float = 0.0,
-        qw: float = 1.0,
-        qx: float = 0.0,
-        qy: float = 0.0,
-        qz: float = 0.0,
-        p: float = 0.0,
-        q: float = 0.0,
-        r: float = 0.0,
-        motor_omega: list[float] | None = None,
-        on_ground: bool = True,
-    ) -> None:
-        # Written out as VehicleState's is (mypyc cannot chain a dataclass __init__ to it).
-        VehicleState.__init__(self, pn, pe, pd, vn, ve, vd, qw, qx, qy, qz, p, q, r)
+    def __init__(self, motor_omega: list[float] | None = None, on_ground: bool = True) -> None:
+        """At rest at the origin (``VehicleState``'s defaults), rotors as given. Written out:
+        mypyc cannot chain a generated dataclass ``__init__`` to ``VehicleState``'s."""
+        VehicleState.__init__(self)
         self.motor_omega = _zero4() if motor_omega is None else motor_omega
         self.on_ground = on_ground
 
     def copy(self) -> RigidBodyState:
         """Independent copy (the motor list is copied too)."""
-        return RigidBodyState(
-            self.pn,
-            self.pe,
-            self.pd,
-            self.vn,
-            self.ve,
-            self.vd,
-            self.qw,
-            self.qx,
-            self.qy,
-            self.qz,
-            self.p,
-            self.q,
-            self.r,
-            list(self.motor_omega),
-            self.on_ground,
-        )
+        c = RigidBodyState(list(self.motor_omega), self.on_ground)
+        c.pn, c.pe, c.pd, c.vn, c.ve, c.vd = self.pn, self.pe, self.pd, self.vn, self.ve, self.vd
+        c.qw, c.qx, c.qy, c.qz = self.qw, self.qx, self.qy, self.qz
+        c.p, c.q, c.r = self.p, self.q, self.r
+        return c
 
     def euler(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw) in radians, ZYX convention."""

@@ -282,6 +282,11 @@ def test_state_copy_is_independent():
     c = s.copy()
     c.motor_omega[0] = 5.0
     assert s.motor_omega[0] == 0.0 and c == RigidBodyState(motor_omega=[5.0, 0, 0, 0])
+    moved = RigidBodyState([1.0, 2.0, 3.0, 4.0], on_ground=False)
+    for k, name in enumerate(("pn", "pe", "pd", "vn", "ve", "vd", "qw", "qx", "qy", "qz", "p",
+                              "q", "r")):  # fmt: skip
+        setattr(moved, name, 0.5 + k)
+    assert moved.copy() == moved  # every field (the dataclass __eq__ compares them all)
 
 
 # -------------------------------------------------------------------- mixer
