@@ -22,6 +22,7 @@ The interface is ``simclock.SimClockView``'s, so the runner is the same for both
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from collections import deque
@@ -99,11 +100,23 @@ class _Grant:
 
 
 class _Observer:
-    """``every``'s callback: its period, the next multiple of it due, and the future that
-    ends ``every`` with what the callback raised."""
+    """``every``'s callbacks: its period, the next multiple of it due, ``after`` and whether it
+    is owed, and the future that ends ``every`` with what a callback raised."""
 
-    def __init__(self, period_s: float, due_s: float, fn: Callable[[], None], fut: asyncio.Future):
-        self.period_s, self.due_s, self.fn, self.fut = period_s, due_s, fn, fut
+    def __init__(
+        self,
+        period_s: float,
+        due_s: float,
+        fn: Callable[[], None],
+        after: Callable[[], None] | None,
+        fut: asyncio.Future,
+    ) -> None:
+        self.period_s, self.due_s, self.fn, self.after, self.fut = period_s, due_s, fn, after, fut
+        self.owed = False  # ``fn`` ran since ``after`` last did
+
+    def fail(self, e: BaseException) -> None:
+        if not self.fut.done():
+            self.fut.set_exception(e)
 
 
 class LockstepClock:
@@ -221,10 +234,22 @@ class LockstepClock:
             ob.due_s = grid_after(t, ob.period_s)
             try:
                 ob.fn()
+                ob.owed = True
             except Exception as e:
                 self._observer = None
-                if not ob.fut.done():
-                    ob.fut.set_exception(e)
+                ob.fail(e)
+
+    def _after_grant(self) -> None:
+        """A grant is out: ``every``'s ``after``, if ``fn`` ran since it last did."""
+        ob = self._observer
+        if ob is None or not ob.owed or ob.after is None:
+            return
+        ob.owed = False
+        try:
+            ob.after()
+        except Exception as e:
+            self._observer = None
+            ob.fail(e)
 
     @property
     def awaited(self) -> int:
@@ -284,25 +309,33 @@ class LockstepClock:
             self._participants.add(task)
             task.add_done_callback(self._left)
 
-    async def every(self, period_s: float, fn: Callable[[], None]) -> None:
+    async def every(
+        self, period_s: float, fn: Callable[[], None], after: Callable[[], None] | None = None
+    ) -> None:
         """Call ``fn()`` at each multiple of ``period_s`` (whole ms) of sim time the vehicle
         reaches, from its ticks and markers, with ``now()`` that time and the cache as the
         vehicle was then: one telemetry row per period however long the grants. The caller
-        is no participant (it costs no grant). Returns only by raising what ``fn`` raised;
-        one at a time."""
+        is no participant (it costs no grant). ``after()``, if given, runs once the next grant
+        is out after ``fn`` ran, and when ``every`` ends: work that need not hold the vehicle
+        back (writing the rows ``fn`` took) is done while it flies. Returns only by raising
+        what a callback raised; one at a time."""
         if self._observer is not None:
             raise RuntimeError("the lockstep clock has a periodic observer already")
         period_ms = max(1, round(period_s * 1000.0))
         period = period_ms * 1e-3
         fut = asyncio.get_running_loop().create_future()
-        self._observer = _Observer(period, grid_after(self._t, period), fn, fut)
+        ob = self._observer = _Observer(period, grid_after(self._t, period), fn, after, fut)
         try:
             if self._send_ticks is not None:
                 self._send_ticks(period_ms)
             await fut
         finally:
-            if self._observer is not None and self._observer.fut is fut:
+            if self._observer is ob:
                 self._observer = None
+            if ob.owed and ob.after is not None:  # what fn took is not left unwritten
+                ob.owed = False
+                with contextlib.suppress(Exception):  # the callers' own errors say what failed
+                    ob.after()
 
     async def sleep(self, sim_seconds: float, then: float | None = None) -> None:
         await self.sleep_until(self._t + sim_seconds, then)
@@ -489,6 +522,7 @@ class LockstepClock:
         self._k = g.k
         self._out.append(g)
         g.watch(self, send)
+        self._after_grant()  # the vehicle flies it meanwhile
 
     async def _throttle(self, target_s: float) -> None:
         """At most ``max_speed`` x real time (sleeping between grants does not change a flight)."""

@@ -185,6 +185,7 @@ class MissionRunner:
         self._gps_lost = False
         self._guidance: dict[str, float] = {}
         self._sampler: asyncio.Task | None = None
+        self._rows: list[dict[str, Any]] = []  # taken by the sampler, not yet written
         self.hover_thrust: float | None = None  # the vehicle's (MPC_THR_HOVER), read before use
         self.interface: SetpointInterface | None = None  # made by fly_line (needs hover_thrust)
         self._after_safe: list[tuple[str, dict[str, Any]]] = []  # events the safety path logs
@@ -658,8 +659,12 @@ class MissionRunner:
 
     async def _sample_loop(self) -> None:
         """One telemetry row per control period of sim time, for the whole mission (in
-        lockstep from the vehicle's ticks: the sampler takes no part in the grants)."""
-        await self.drone.clock.every(1.0 / self.sc.mission.control_rate_hz, self._sample)
+        lockstep from the vehicle's ticks: the sampler takes no part in the grants). A row is
+        taken at its time and written once the next grant is out (``clock.every``'s
+        ``after``), while the vehicle flies it: formatting and writing a row was a quarter of
+        the harness's path from a tracking marker to the next grant."""
+        rate = self.sc.mission.control_rate_hz
+        await self.drone.clock.every(1.0 / rate, self._sample, self._write_rows)
 
     def _sample(self) -> None:
         """The row of the sim time reached: the vehicle as then, the stage and the law's last
@@ -682,6 +687,12 @@ class MissionRunner:
         if self.stage == Stage.TRACK:
             row.update(self._guidance)
             row.update(self._setpoint)
-        self.rec.sample(row)
+        self._rows.append(row)
+
+    def _write_rows(self) -> None:
+        """The rows taken since the last write, to telemetry.csv (flushed)."""
+        rows, self._rows = self._rows, []
+        for row in rows:
+            self.rec.sample(row)
         if self.rec.errors:
             raise RecordsFailed(f"records: {self.rec.unwritten()}")

@@ -115,13 +115,17 @@ class SimClockView:
     async def sleep(self, sim_seconds: float, then: float | None = None) -> None:
         await self.sleep_until(self.now() + sim_seconds)
 
-    async def every(self, period_s: float, fn: Callable[[], None]) -> None:
-        """Call ``fn()`` at each multiple of ``period_s`` of sim time, until cancelled (or
-        ``fn`` raises)."""
+    async def every(
+        self, period_s: float, fn: Callable[[], None], after: Callable[[], None] | None = None
+    ) -> None:
+        """Call ``fn()`` at each multiple of ``period_s`` of sim time, then ``after()`` if given
+        (no grant to wait for here), until cancelled (or a callback raises)."""
         t_next = grid_after(self.now(), period_s)
         while True:
             await self.sleep_until(t_next)
             fn()
+            if after is not None:
+                after()
             t_next += period_s
 
     def newest(self) -> float:

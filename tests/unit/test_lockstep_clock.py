@@ -339,6 +339,44 @@ async def test_every_calls_back_at_each_period_from_the_ticks_without_a_grant():
     assert len(seen) == 12, "a cancelled observer was called"
 
 
+async def test_every_after_runs_once_the_next_grant_is_out_with_what_fn_took():
+    """``after`` (the sampler's writing) runs when the next grant has been sent, not in the
+    marker's drain: the rows taken since, each at its own time; and once more at the end."""
+    clock, vehicle = await _attached(ticks=True)
+    taken: list[float] = []
+    writes: list[tuple[list[float], int]] = []
+
+    def write() -> None:
+        writes.append((list(taken), len(vehicle.grants)))
+        taken.clear()
+
+    observer = asyncio.ensure_future(clock.every(0.05, lambda: taken.append(clock.now()), write))
+    await _settle()
+    await clock.sleep_until(0.62)
+    assert vehicle.grants == [250, 500, 620]
+    rows = [0.05 * i for i in range(1, 6)], [0.05 * i for i in range(6, 11)]  # markers too
+    assert [w[0] for w in writes] == [pytest.approx(r) for r in rows]
+    assert [w[1] for w in writes] == [2, 3], "a write before the next grant was out"
+    observer.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await observer
+    assert writes[-1][0] == pytest.approx([0.55, 0.6]), "rows left unwritten at the end"
+
+
+async def test_every_raises_what_its_after_raised():
+    clock, _ = await _attached(ticks=True)
+
+    def fail() -> None:
+        raise OSError("records: disk full")
+
+    observer = asyncio.ensure_future(clock.every(0.05, lambda: None, fail))
+    await _settle()
+    await clock.sleep_until(0.62)
+    assert observer.done()
+    with pytest.raises(OSError, match="disk full"):
+        observer.result()
+
+
 async def test_every_without_ticks_sees_the_markers_only():
     clock, _ = await _attached(ticks=False)
     seen: list[float] = []
