@@ -4,7 +4,7 @@ A run directory holds (``RUN_FILES`` lists them, ``docs/cli.md`` documents every
 
 * live, written while flying and flushed as written:
   ``telemetry.csv`` (one row per runner sample: what the harness saw through MAVSDK, its
-  setpoint and the guidance law's internals; flushed per row), ``events.jsonl`` (stages, GPS
+  setpoint and the guidance law's internals; flushed as written), ``events.jsonl`` (stages, GPS
   transitions, status texts; flushed per line), ``truth.csv`` (the bundled fake autopilot's
   ground truth and estimator state at 50 Hz, written and flushed by the fake) and
   ``flight.tlog`` (every MAVLink frame both ways: written by the fake, or by
@@ -48,7 +48,8 @@ TELEMETRY_COLUMNS = (
 
 RUN_FILES: dict[str, str] = {
     "telemetry.csv": "live: the runner's samples (estimate as seen through MAVSDK, setpoint, "
-    "guidance internals, stage), one row per control period, flushed per row",
+    "guidance internals, stage), one row per control period, flushed as written (in lockstep once "
+    "the next grant is out)",
     "events.jsonl": "live: stage starts, GPS transitions, status texts, command retries, the end; "
     "flushed per line",
     "truth.csv": "live: the fake autopilot's ground truth and estimator state (50 Hz, flushed)",
