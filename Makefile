@@ -22,7 +22,7 @@ $(BIN)/sitl-harness: pyproject.toml
 # ~0.1 s of CPU each. Up to date, this is a stat per file.
 COMPILE := $(BIN)/python -m compileall -q src fake_autopilot
 # The fake's step modules compiled to C by mypyc (fake_autopilot/native.py): the same flight,
-# bit for bit, at about half the fake's CPU. Built once per change of those modules (~75 s; a
+# bit for bit, at about half the fake's CPU. Built once per change of those modules (~85 s; a
 # no-op while fresh); NATIVE=0 skips the build, SITL_NATIVE=0 at run time ignores a build.
 NATIVE ?= 1
 NATIVE_BUILD := $(if $(filter 1,$(NATIVE)),$(BIN)/python -m fake_autopilot.native_build build,true)

@@ -7,7 +7,7 @@ is the same IEEE doubles in the same order and ``random`` is still CPython's, so
 bit-identical either way (``tests/e2e/test_native.py`` flies one both ways and compares the
 files).
 
-    python -m fake_autopilot.native_build [build|status|clean]   # build: ~75 s, once per change
+    python -m fake_autopilot.native_build [build|status|clean]   # build: ~85 s, once per change
 
 ``fake_autopilot/__init__.py`` calls :func:`activate`: the build is used only when its stamp
 names the digest of the very sources it was compiled from and this interpreter's ABI, so an

@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         if fresh():
             print("fake_autopilot: native build up to date")
         else:
-            print("fake_autopilot: compiling its step modules with mypyc (once per change, ~75 s)")
+            print("fake_autopilot: compiling its step modules with mypyc (once per change, ~85 s)")
             try:
                 build()
             except (Exception, SystemExit) as e:  # setuptools reports a compiler error by exit
