@@ -28,7 +28,7 @@ from . import modes, orbit, px4_messages
 from .clock import SimClock
 from .commander import Commander, OffboardSetpoint
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
-from .floats import isfinite
+from .floats import finite
 from .geodesy import GeoOrigin
 from .geofence import Geofence, areas_from_plan
 from .link import Endpoint, LinkFaults, LinkWindow, MavlinkLink, TlogWriter
@@ -88,10 +88,6 @@ _NEEDS_QUOTES = frozenset(',"\r\n')
 
 
 _EKF_SEVERITY = {"lost": cmdr.WARNING, "invalid": cmdr.CRITICAL, "reset": cmdr.WARNING}
-
-
-def _finite(x: float) -> bool:
-    return x is not None and isfinite(x)
 
 
 def _link_window(entry: TimelineEntry) -> LinkWindow:
@@ -601,9 +597,9 @@ class FakeAutopilot:
         else:
             p += [msg.param5, msg.param6, msg.param7]
         if cmd == CMD_ARM_DISARM:
-            if not _finite(p[0]):
+            if not finite(p[0]):
                 return cmdr.DENIED
-            forced = _finite(p[1]) and int(p[1]) == cmdr.FORCE_MAGIC
+            forced = finite(p[1]) and int(p[1]) == cmdr.FORCE_MAGIC
             return c.arm(forced) if p[0] >= 0.5 else c.disarm(forced, "external command")
         if cmd == CMD_NAV_TAKEOFF:
             return c.takeoff(p[6])
@@ -612,11 +608,11 @@ class FakeAutopilot:
         if cmd == CMD_NAV_RTL:
             return c.set_mode(modes.Main.AUTO, modes.Sub.RTL)
         if cmd == CMD_DO_SET_MODE:
-            if not (_finite(p[0]) and _finite(p[1])):
+            if not (finite(p[0]) and finite(p[1])):
                 return cmdr.DENIED
             if not int(p[0]) & 1:
                 return cmdr.UNSUPPORTED
-            return c.set_mode(int(p[1]), int(p[2]) if _finite(p[2]) else 0)
+            return c.set_mode(int(p[1]), int(p[2]) if finite(p[2]) else 0)
         if cmd == CMD_DO_REPOSITION:
             return self._reposition(p, is_int)
         if cmd == orbit.CMD_DO_ORBIT:
@@ -636,7 +632,7 @@ class FakeAutopilot:
             self._outbox.append(self.telemetry.autopilot_version())
             return None
         if cmd == CMD_SET_MESSAGE_INTERVAL:
-            if not (_finite(p[0]) and _finite(p[1])):
+            if not (finite(p[0]) and finite(p[1])):
                 return cmdr.DENIED
             return (
                 cmdr.ACCEPTED if self.telemetry.set_interval(int(p[0]), p[1]) else cmdr.UNSUPPORTED
@@ -646,7 +642,7 @@ class FakeAutopilot:
         if cmd == CMD_FLIGHTTERMINATION:
             if not c.armed:
                 return cmdr.DENIED
-            if _finite(p[0]) and p[0] >= 0.5:
+            if finite(p[0]) and p[0] >= 0.5:
                 c.disarm(True, "flight termination")
             return cmdr.ACCEPTED
         return cmdr.UNSUPPORTED
@@ -663,28 +659,28 @@ class FakeAutopilot:
         if not px4_messages.reposition_changes_mode(p[1]):
             return cmdr.UNSUPPORTED  # PX4: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, nothing else
         lat, lon = self._latlon(p, is_int)
-        if not (_finite(lat) and _finite(lon)) or (is_int and p[4] == 0 and p[5] == 0):
+        if not (finite(lat) and finite(lon)) or (is_int and p[4] == 0 and p[5] == 0):
             n, e = c.carrot.n, c.carrot.e
         else:
             if not (-90 <= lat <= 90 and -180 <= lon <= 180):
                 return cmdr.DENIED
             n, e, _ = self.origin.to_ned(lat, lon, self.origin.alt_m)
         alt = p[6]
-        d = self.origin.alt_m - alt if _finite(alt) else est.pd
+        d = self.origin.alt_m - alt if finite(alt) else est.pd
         if not c.geofence.allows(c, n, e, d):  # PX4's navigator: not applied, Hold stays
             self._status(cmdr.WARNING, "Reposition is outside geofence")
             return c.set_mode(modes.Main.AUTO, modes.Sub.LOITER)
-        if _finite(p[0]) and p[0] > 0:
+        if finite(p[0]) and p[0] > 0:
             c.change_speed(p[0])
         return c.reposition(n, e, d, p[3])
 
     def _set_home(self, p: list[float], is_int: bool) -> int:
         c = self.commander
-        if _finite(p[0]) and p[0] >= 0.5:
+        if finite(p[0]) and p[0] >= 0.5:
             c.set_home_here()
         else:
             lat, lon = self._latlon(p, is_int)
-            if not all(_finite(x) for x in (lat, lon, p[6])):
+            if not all(finite(x) for x in (lat, lon, p[6])):
                 return cmdr.DENIED
             if not (-90 <= lat <= 90 and -180 <= lon <= 180):
                 return cmdr.DENIED
@@ -694,7 +690,7 @@ class FakeAutopilot:
         return cmdr.ACCEPTED
 
     def _request_message(self, msg: Any, msg_id: float) -> int | None:
-        if not _finite(msg_id):
+        if not finite(msg_id):
             return cmdr.DENIED
         built = self.telemetry.build(int(msg_id))
         if built is None:
@@ -709,7 +705,7 @@ class FakeAutopilot:
         if int(self.params["SYS_FAILURE_EN"]) != 1:
             self._status(cmdr.WARNING, "Failure injection denied: SYS_FAILURE_EN is 0")
             return cmdr.DENIED
-        if not (_finite(p[0]) and _finite(p[1])):
+        if not (finite(p[0]) and finite(p[1])):
             return cmdr.DENIED
         unit, ftype = int(p[0]), int(p[1])
         if unit != FAILURE_UNIT_GPS:
@@ -787,7 +783,7 @@ class FakeAutopilot:
             return
         m = msg.type_mask
         lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
-        if m & 7 != 7 and not (-90 <= lat <= 90 and -180 <= lon <= 180 and _finite(msg.alt)):
+        if m & 7 != 7 and not (-90 <= lat <= 90 and -180 <= lon <= 180 and finite(msg.alt)):
             return  # not a place on Earth: ignored, the last setpoint stays in force
         c = self.commander
         if msg.coordinate_frame in (
@@ -810,15 +806,15 @@ class FakeAutopilot:
         if msg.target_component not in (0, 1):
             return
         m = msg.type_mask
-        thrust = min(1.0, max(0.0, msg.thrust)) if _finite(msg.thrust) else 0.0
-        if m & 128 == 0 and all(_finite(x) for x in msg.q) and any(msg.q):
+        thrust = min(1.0, max(0.0, msg.thrust)) if finite(msg.thrust) else 0.0
+        if m & 128 == 0 and all(finite(x) for x in msg.q) and any(msg.q):
             qw, qx, qy, qz = msg.q
             norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             sp: Any = AttitudeSetpoint(qw / norm, qx / norm, qy / norm, qz / norm, thrust)
             kind = "attitude"
         else:
             rates = [
-                0.0 if (m & b or not _finite(v)) else v
+                0.0 if (m & b or not finite(v)) else v
                 for b, v in (
                     (1, msg.body_roll_rate),
                     (2, msg.body_pitch_rate),

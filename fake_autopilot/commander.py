@@ -18,7 +18,7 @@ from .battery import Battery
 from .control import AttitudeSetpoint, RateSetpoint, TrajectorySetpoint
 from .dynamics import RigidBodyState
 from .estimator import Estimator
-from .floats import isfinite
+from .floats import finite
 from .geodesy import GeoOrigin
 from .modes import (
     ALTCTL,
@@ -73,10 +73,6 @@ class VehicleView(Protocol):
     def gps(self) -> GpsSensor: ...
     @property
     def battery(self) -> Battery: ...
-
-
-def _finite(x: float) -> bool:
-    return x is not None and isfinite(x)
 
 
 @dataclass
@@ -302,7 +298,7 @@ class Commander:
             self.status(CRITICAL, "Takeoff denied: no position estimate")
             return TEMP_REJECTED
         self._set_mode(TAKEOFF)
-        if _finite(alt_amsl):  # a finite p7 is AMSL (PX4 FlightTaskTakeoff)
+        if finite(alt_amsl):  # a finite p7 is AMSL (PX4 FlightTaskTakeoff)
             est = self.sim.est
             home_d = self.home_ned[2] if self.home_ned else 0.0  # set on arming
             home_amsl = self.sim.origin.alt_m - home_d
@@ -354,7 +350,7 @@ class Commander:
             return TEMP_REJECTED
         self._set_mode(HOLD)
         self.target = (n, e, d)
-        self.target_yaw = yaw if _finite(yaw) else self.sim.yaw_est
+        self.target_yaw = yaw if finite(yaw) else self.sim.yaw_est
         self._hold_from_ground = not self.in_air
         return ACCEPTED
 
@@ -367,7 +363,7 @@ class Commander:
         return ACCEPTED
 
     def change_speed(self, speed: float) -> int:
-        if not _finite(speed) or speed <= 0:
+        if not finite(speed) or speed <= 0:
             self.cruise_speed = NAN
         else:
             self.cruise_speed = min(speed, self.params["MPC_XY_VEL_MAX"])
@@ -420,12 +416,12 @@ class Commander:
         return self.navigator.mission_state(self.mode == MISSION, self.mode == HOLD, valid)
 
     def _cruise(self) -> float:
-        v = self.cruise_speed if _finite(self.cruise_speed) else self.params["MPC_XY_CRUISE"]
+        v = self.cruise_speed if finite(self.cruise_speed) else self.params["MPC_XY_CRUISE"]
         return min(v, self.params["MPC_XY_VEL_MAX"])
 
     def _setpoint(self, dt: float) -> Command:
         p, est, c = self.params, self.sim.est, self.carrot
-        yaw = self.target_yaw if _finite(self.target_yaw) else self.sim.yaw_est
+        yaw = self.target_yaw if finite(self.target_yaw) else self.sim.yaw_est
         up, dn = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
         if self.blind or (self.mode == ALTCTL):
             # No horizontal position: level flight; hold or descend on the barometer.

@@ -26,6 +26,7 @@ from . import commander as cmdr
 from . import modes
 from .commander import Carrot
 from .control import TrajectorySetpoint
+from .floats import finite
 
 if TYPE_CHECKING:
     from .commander import Commander
@@ -53,10 +54,6 @@ class YawBehaviour(IntEnum):
     FRONT_TANGENT = 3
     RC_CONTROLLED = 4  # no RC here: as INITIAL_HEADING
     UNCHANGED = 5
-
-
-def _finite(x: float | None) -> bool:
-    return x is not None and math.isfinite(x)
 
 
 @dataclass
@@ -147,17 +144,17 @@ def command(c: Commander, p: list[float], is_int: bool) -> int:
         return cmdr.TEMP_REJECTED
     current = c.orbit if c.mode == modes.ORBIT else None
     r_cmd = p[0]
-    radius = abs(r_cmd) if _finite(r_cmd) and r_cmd != 0 else (current.radius if current else 1.0)
+    radius = abs(r_cmd) if finite(r_cmd) and r_cmd != 0 else (current.radius if current else 1.0)
     direction = (
         math.copysign(1.0, r_cmd)
-        if _finite(r_cmd) and r_cmd != 0
+        if finite(r_cmd) and r_cmd != 0
         else (math.copysign(1.0, current.velocity) if current else 1.0)
     )
-    speed = abs(p[1]) if _finite(p[1]) else (abs(current.velocity) if current else None)
+    speed = abs(p[1]) if finite(p[1]) else (abs(current.velocity) if current else None)
     speed = DEFAULT_VELOCITY_M_S if speed is None else speed
     speed = min(speed, VELOCITY_MAX_M_S, math.sqrt(ACCELERATION_MAX_M_S2 * max(radius, 1e-3)))
     yb_raw = p[2]
-    if _finite(yb_raw) and 0 <= yb_raw < 4.5:
+    if finite(yb_raw) and 0 <= yb_raw < 4.5:
         yaw_b = YawBehaviour(int(yb_raw + 0.5))
     elif current is not None:
         yaw_b = current.yaw_behaviour
@@ -165,10 +162,10 @@ def command(c: Commander, p: list[float], is_int: bool) -> int:
         yaw_b = YawBehaviour(int(c.params["MC_ORBIT_YAW_MOD"]))
     lat, lon = p[4], p[5]
     if is_int:
-        has_center = _finite(lat) and _finite(lon) and INT32_MAX not in (int(lat), int(lon))
+        has_center = finite(lat) and finite(lon) and INT32_MAX not in (int(lat), int(lon))
         lat, lon = lat * 1e-7, lon * 1e-7
     else:
-        has_center = _finite(lat) and _finite(lon)
+        has_center = finite(lat) and finite(lon)
     if has_center:
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
             return cmdr.DENIED
@@ -178,7 +175,7 @@ def command(c: Commander, p: list[float], is_int: bool) -> int:
     else:
         cn, ce = est.pn - radius, est.pe  # the vehicle is on the circle (PX4: centre r south)
     alt = p[6]
-    d = origin.alt_m - alt if _finite(alt) else (current.d if current else est.pd)
+    d = origin.alt_m - alt if finite(alt) else (current.d if current else est.pd)
     task = OrbitTask(
         cn,
         ce,
