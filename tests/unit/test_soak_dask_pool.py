@@ -13,14 +13,8 @@ from pathlib import Path
 import pytest
 
 from sitl_harness.soak import SoakError
-from sitl_harness.soak.dask_pool import (
-    ARTIFACTS,
-    KEEP_PASSING,
-    KEPT_ROOT,
-    pack,
-    parse_address,
-    unpack,
-)
+from sitl_harness.soak.dask_pool import ARTIFACTS, KEPT_ROOT, pack, parse_address, unpack
+from sitl_harness.soak.usage import KEEP_PASSING
 
 
 @pytest.mark.parametrize(

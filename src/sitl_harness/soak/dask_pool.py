@@ -33,8 +33,6 @@ from typing import Any
 
 from .matrix import SoakError
 from .supervisor import Supervisor, fly_attempt, fly_retrying_starved
-from .usage import ENV_ADDRESS as ENV_ADDRESS  # the names the soak had here
-from .usage import KEEP_PASSING as KEEP_PASSING
 
 CONNECT_TIMEOUT_S = 10.0
 ARTIFACTS = "artifacts_tgz"  # the key of a run directory shipped back with its result
