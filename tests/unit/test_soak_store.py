@@ -114,37 +114,6 @@ def test_the_out_lock_refuses_a_second_holder_while_the_first_lives(tmp_path):
     os.close(fd)
 
 
-HOLD_WORKERS = textwrap.dedent(
-    """
-    import sys
-    from pathlib import Path
-    from sitl_harness.soak.store import hold_workers_lock
-    fd = hold_workers_lock(Path(sys.argv[1]))
-    print("held", flush=True)
-    sys.stdin.read()
-    """
-)
-
-
-def test_the_out_lock_waits_for_a_killed_soaks_workers(tmp_path):
-    """A worker of an earlier soak still alive (its soak is gone): the lock waits for it,
-    then refuses; once the worker is gone the --out is free."""
-    worker = subprocess.Popen(
-        [sys.executable, "-c", HOLD_WORKERS, str(tmp_path)],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert worker.stdout.readline().strip() == "held"
-        with pytest.raises(SoakError, match="in use by the workers of a killed soak"):
-            lock_out(tmp_path, wait_s=0.5)
-    finally:
-        worker.stdin.close()
-        worker.wait(10)
-    os.close(lock_out(tmp_path, wait_s=0.5))
-
-
 def _read_truth_by_dict(path: Path) -> dict:
     """The reference: truth.csv read with csv.DictReader, a row skipped when it has missing
     or extra fields or a number that does not parse (what read_truth must match)."""

@@ -4,8 +4,7 @@ W worker threads in this process, or ``--scheduler``'s; ``dask_pool``), each res
 logged, and at the end the campaign report. ``fly`` flies one run here, alone (``--replay``).
 
 Interrupted (SIGINT, SIGTERM) it shuts its cluster down and says how to ``--resume``; killed
-(SIGKILL) its embedded workers (threads) die with it, their missions by their death signal, and
-the ``--out`` lock waits for the last of them, so a ``--resume`` never flies beside them.
+(SIGKILL) its embedded workers (threads) die with it, and their missions by their death signal.
 """
 
 from __future__ import annotations
@@ -303,7 +302,7 @@ class SoakRunner:
         if self.pool is None:  # no --scheduler: a cluster of W worker threads here
             from .dask_pool import DaskPool
 
-            self.pool = DaskPool(None, max(1, self.o.workers), self.work, self.out)
+            self.pool = DaskPool(None, max(1, self.o.workers), self.work)
         t0 = time.monotonic()
         deadline = t0 + remaining if remaining is not None else None
         base = proc_status()

@@ -152,14 +152,13 @@ class DaskPool:
         address: str | None,
         workers: int = 1,
         work_dir: Path | None = None,
-        out: Path | None = None,
     ) -> None:
         """Connect to the scheduler at ``address``, or (``None``) start an embedded
         ``LocalCluster`` of ``workers`` single-threaded workers, one mission each at a time,
-        whose runs fly in ``work_dir`` and which hold ``out``'s workers' lock. They are threads
-        of this process: a worker only supervises its mission's own process (``supervisor``),
-        and a worker process each cost ~1.5 s of CPU to start (a nanny and a worker importing
-        Dask), more than a mission of the CI soak."""
+        whose runs fly in ``work_dir``. They are threads of this process, so they end with it
+        (``store.lock_out`` has none to wait for): a worker only supervises its mission's own
+        process (``supervisor``), and a worker process each cost ~1.5 s of CPU to start (a
+        nanny and a worker importing Dask), more than a mission of the CI soak."""
         try:
             import dask
             from distributed import Client, LocalCluster
@@ -181,10 +180,6 @@ class DaskPool:
                 local_directory=str(work_dir) if work_dir else None,
             )
             self.client = Client(self.cluster, set_as_default=False)
-            if out is not None:
-                from .worker_lock import HoldWorkersLock
-
-                self.client.register_plugin(HoldWorkersLock(str(out)))
             return
         try:
             _probe(address)  # nobody listening: say so at once, not after Dask's 10 s of retries

@@ -26,11 +26,10 @@ MANIFEST_NAME = "soak.json"
 RESOURCES_NAME = "resources.jsonl"  # the soak process's own resources, one sample a line
 
 LOCK_NAME = "soak.lock"
-WORKERS_LOCK_NAME = "soak.workers.lock"
 
 
 def has_content(out: Path) -> bool:
-    return out.is_dir() and any(p.name not in (LOCK_NAME, WORKERS_LOCK_NAME) for p in out.iterdir())
+    return out.is_dir() and any(p.name != LOCK_NAME for p in out.iterdir())
 
 
 def _lock_holder(fd: int) -> int | None:
@@ -41,10 +40,9 @@ def _lock_holder(fd: int) -> int | None:
 
 def lock_out(out: Path, wait_s: float = 5.0) -> int:
     """Take ``out/soak.lock`` (``flock``, exclusive) and write our pid in it; returns the fd.
-    A lock held by a live soak is refused at once (a one-line error). The soak's workers hold
-    a lock too (they inherit this one, or hold ``soak.workers.lock`` shared), so it is held
-    until the last of them is gone: a dead soak's workers still dying are waited for
-    (``wait_s``), never flown beside."""
+    A lock held by a live soak is refused at once (a one-line error); one still held after its
+    soak died (by a process that inherited it) is waited for (``wait_s``), never flown beside.
+    The embedded cluster's workers are the soak's own threads, so they end with it."""
     try:
         fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
     except OSError as e:
@@ -59,49 +57,14 @@ def lock_out(out: Path, wait_s: float = 5.0) -> int:
             live = holder is not None and proc.alive(holder)
             if live or time.monotonic() > end:
                 os.close(fd)
-                who = f"pid {holder}" if live else "the workers of a killed soak"
+                who = f"pid {holder}" if live else "a process of a killed soak"
                 raise SoakError(
                     f"{out}: in use by another soak ({who}); wait for it to end or use "
                     "another --out"
                 ) from None
             time.sleep(0.1)
-    try:
-        _wait_for_old_workers(out / WORKERS_LOCK_NAME, end)
-    except SoakError:
-        os.close(fd)
-        raise
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-    return fd
-
-
-def _wait_for_old_workers(path: Path, end: float) -> None:
-    """Until no process holds ``path`` (the workers of an earlier soak hold it shared)."""
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-    except OSError as e:
-        raise SoakError(f"{path}: cannot create the workers' lock file: {e.strerror}") from None
-    try:
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                return
-            except BlockingIOError:
-                if time.monotonic() > end:
-                    raise SoakError(
-                        f"{path.parent}: in use by the workers of a killed soak; wait for them "
-                        "to end or use another --out"
-                    ) from None
-                time.sleep(0.1)
-    finally:
-        os.close(fd)
-
-
-def hold_workers_lock(out: Path) -> int:
-    """In a worker process of the soak on ``out``: hold ``soak.workers.lock`` shared for as
-    long as this process lives (``lock_out`` waits for it); returns the fd."""
-    fd = os.open(out / WORKERS_LOCK_NAME, os.O_RDONLY | os.O_CREAT | os.O_CLOEXEC, 0o644)
-    fcntl.flock(fd, fcntl.LOCK_SH)
     return fd
 
 
