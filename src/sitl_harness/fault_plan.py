@@ -9,6 +9,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from fake_autopilot.sensors import LINK_FAULT_KNOBS
+
 from .scenario import FaultSpec, Scenario, ScenarioError
 
 __all__ = [
@@ -37,13 +39,7 @@ KNOBS: dict[str, dict[str, tuple[float, float]]] = {
     "intermittent": {"period_s": (0.05, 600.0), "duty": (0.0, 1.0)},
     "slow": {"rate_hz": (0.05, 20.0)},
     "delayed": {"delay_s": (0.0, 10.0)},
-    "link_outage": {},
-    "link_degraded": {
-        "loss_pct": (0.0, 100.0),
-        "uplink_loss_pct": (0.0, 100.0),
-        "latency_s": (0.0, 5.0),
-        "jitter_s": (0.0, 5.0),
-    },
+    **LINK_FAULT_KNOBS,  # the link kinds' knobs and ranges are the fake's own (its --faults)
 }
 DEFAULTS: dict[str, float] = {
     "jump_m": 5.0,
