@@ -171,6 +171,14 @@ async def fly(sc: Scenario, opts: FlightOptions) -> FlightOutcome:
     return outcome
 
 
+METRIC_COLUMNS = {
+    False: ("t", "lat", "lon", "alt", "roll", "pitch"),  # truth.csv
+    True: ("t", "lat", "lon", "alt", "roll_deg", "pitch_deg"),  # telemetry.csv, in degrees
+}
+"""The columns ``_metrics`` reads (by ``deg``): only they are parsed, and only junk in them
+makes a row skipped."""
+
+
 def _metrics(
     sc: Scenario, data: dict[str, np.ndarray], result: MissionResult, deg: bool
 ) -> FlightMetrics | None:
@@ -222,10 +230,13 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
     truth = seen = None
     if rec.dir is not None:
         if rec.truth_path and rec.truth_path.exists():
-            truth = _metrics(sc, read_csv_columns(rec.truth_path), result, deg=False)
+            data = read_csv_columns(rec.truth_path, columns=METRIC_COLUMNS[False])
+            truth = _metrics(sc, data, result, deg=False)
         tel = rec.dir / "telemetry.csv"
         if tel.exists():
-            seen = _metrics(sc, read_csv_columns(tel), result, deg=True)
+            seen = _metrics(
+                sc, read_csv_columns(tel, columns=METRIC_COLUMNS[True]), result, deg=True
+            )
     summary = {
         "scenario": sc.name,
         "source": str(sc.source) if sc.source else None,

@@ -23,6 +23,7 @@ import contextlib
 import csv
 import errno
 import fcntl
+import io
 import json
 import os
 import secrets
@@ -31,7 +32,7 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, BinaryIO, TextIO, cast
 
@@ -171,23 +172,35 @@ numbers (``truth.csv``'s are ``fake_autopilot.autopilot.TRUTH_COLUMNS``)."""
 
 
 def read_csv_columns(
-    path: Path, text_columns: frozenset[str] = TEXT_COLUMNS
+    path: Path,
+    text_columns: frozenset[str] = TEXT_COLUMNS,
+    columns: Collection[str] | None = None,
 ) -> dict[str, np.ndarray]:
     """A CSV file written by the harness or the fake as columns: numbers as float arrays (empty
-    = NaN), ``text_columns`` as object arrays. Never raises on content: rows of the wrong length
-    (a line cut short by a kill), rows with a non-number in a number column, lines holding NUL
-    or bytes that are not UTF-8 are skipped. ``{}`` for a file with no header."""
+    = NaN), ``text_columns`` as object arrays; only ``columns`` (those the file has) if given.
+    Never raises on content: rows of the wrong length (a line cut short by a kill), rows with a
+    non-number in a number column read, lines holding NUL or bytes that are not UTF-8 are
+    skipped. ``{}`` for a file with no header."""
+    with open(path, encoding="utf-8", errors="replace", newline="") as f:
+        text = f.read()
+    whole = _columns_at_once(text, text_columns, columns)
+    return whole if whole is not None else _columns_line_by_line(text, text_columns, columns)
+
+
+def _columns_line_by_line(
+    text: str, text_columns: frozenset[str], columns: Collection[str] | None
+) -> dict[str, np.ndarray]:
     import numpy as np
 
-    with open(path, encoding="utf-8", errors="replace", newline="") as f:
-        lines = [line for line in f if "\0" not in line and "\ufffd" not in line]
+    lines = [x for x in io.StringIO(text, newline="") if "\0" not in x and "\ufffd" not in x]
     parsed = _csv_rows(lines)
     if not parsed or not parsed[0]:
         return {}
     header = parsed[0]
     width = len(header)
-    numeric = [i for i, k in enumerate(header) if k not in text_columns]
-    text = [i for i, k in enumerate(header) if k in text_columns]
+    read = [i for i, k in enumerate(header) if columns is None or k in columns]
+    numeric = [i for i in read if header[i] not in text_columns]
+    textual = [i for i in read if header[i] in text_columns]
     numbers: list[list[float]] = []
     texts: list[list[str]] = []
     for r in parsed[1:]:
@@ -198,17 +211,76 @@ def read_csv_columns(
         except ValueError:  # junk in a number column: the row is skipped
             continue
         numbers.append(row)
-        texts.append([r[i] for i in text])
+        texts.append([r[i] for i in textual])
     by_column = np.array(numbers, dtype=float).reshape(len(numbers), len(numeric)).T.copy()
     number_at = {i: n for n, i in enumerate(numeric)}
-    text_at = {i: n for n, i in enumerate(text)}
+    text_at = {i: n for n, i in enumerate(textual)}
     out: dict[str, np.ndarray] = {}
-    for i, key in enumerate(header):
+    for i in read:
         if i in text_at:
-            out[key] = np.array([t[text_at[i]] for t in texts], dtype=object)
+            out[header[i]] = np.array([t[text_at[i]] for t in texts], dtype=object)
         else:
-            out[key] = by_column[number_at[i]]
+            out[header[i]] = by_column[number_at[i]]
     return out
+
+
+def _columns_at_once(
+    text: str, text_columns: frozenset[str], columns: Collection[str] | None
+) -> dict[str, np.ndarray] | None:
+    """The columns of a clean file in one pass of numpy's parser, several times faster than
+    row by row; None for any other file, which is then read line by line. Clean: every line
+    ends in ``\\n`` or ``\\r\\n`` (the last may be cut), none is empty, none holds a quote, a
+    NUL or an undecodable byte, every row is as wide as the header and every number cell read
+    parses. Both ways give the same columns: a file that is not clean goes the slow way whole
+    (numpy refuses what ``float`` refuses; ``tests/unit/test_records.py`` checks it)."""
+    import numpy as np
+
+    if not text or "\0" in text or "\ufffd" in text or '"' in text:
+        return None
+    if text.count("\r") != text.count("\r\n"):  # a lone carriage return also ends a csv line
+        return None
+    lines = [line.removesuffix("\r") for line in text.split("\n")]
+    if lines[-1] == "":
+        lines.pop()  # the file ends in a newline
+    if len(lines) < 2 or not all(lines):
+        return None
+    header = lines[0].split(",")
+    width = len(header)
+    read = [i for i, k in enumerate(header) if columns is None or k in columns]
+    numeric = [i for i in read if header[i] not in text_columns]
+    if any(header[i] in text_columns for i in read):
+        cells = [line.split(",") for line in lines[1:]]
+        if any(len(c) != width for c in cells):
+            return None
+    elif any(line.count(",") != width - 1 for line in lines):
+        return None
+    try:
+        numbers = np.loadtxt(
+            io.StringIO(_nan_filled("\n".join(lines[1:]))),
+            delimiter=",",
+            comments=None,
+            usecols=numeric,
+            dtype=float,
+            ndmin=2,
+        )
+    except ValueError:  # junk in a number column
+        return None
+    if len(numbers) != len(lines) - 1:
+        return None
+    number_at = {i: n for n, i in enumerate(numeric)}
+    out: dict[str, np.ndarray] = {}
+    for i in read:
+        if i in number_at:
+            out[header[i]] = numbers[:, number_at[i]].copy()
+        else:
+            out[header[i]] = np.array([c[i] for c in cells], dtype=object)
+    return out
+
+
+def _nan_filled(lines: str) -> str:
+    """``lines`` (no empty one) with ``nan`` in every empty cell: numpy reads it as NaN."""
+    s = f"\n{lines}\n".replace(",,", ",nan,").replace(",,", ",nan,")  # twice: ",,," too
+    return s.replace("\n,", "\nnan,").replace(",\n", ",nan\n")[1:-1]
 
 
 def _csv_rows(lines: list[str]) -> list[list[str]]:

@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fake_autopilot.battery import Battery
 from fake_autopilot.vehicle import QuadParams
-from sitl_harness import argtypes
+from sitl_harness import argtypes, records
 from sitl_harness.cli.connect_url import parse_connect_url
 from sitl_harness.cli.execute import Plan
 from sitl_harness.cli.fly import common_plan
@@ -298,8 +298,9 @@ def test_read_csv_skips_a_line_cut_short_by_a_kill(tmp_path: Path):
     assert cols["x"][0] == 1.0 and math.isnan(cols["x"][1])
 
 
-def _read_line_by_line(path: Path) -> dict[str, list]:
-    """The reference: every line parsed on its own (what ``read_csv_columns`` promises)."""
+def _read_line_by_line(path: Path, columns: set[str] | None = None) -> dict[str, list]:
+    """The reference: every line parsed on its own (what ``read_csv_columns`` promises); with
+    ``columns``, only they are read and only junk in them skips a row."""
     with open(path, encoding="utf-8", errors="replace", newline="") as f:
         lines = [x for x in f if "\0" not in x and "\ufffd" not in x]
     rows = []
@@ -311,19 +312,20 @@ def _read_line_by_line(path: Path) -> dict[str, list]:
     if not rows or not rows[0]:
         return {}
     header = rows[0]
+    wanted = set(header) if columns is None else columns
     kept = []
     for r in rows[1:]:
         if len(r) != len(header):
             continue
         try:
             kept.append([
-                x if k in {"stage", "mode", "gps_fault", "link_fault"}
+                x if k in {"stage", "mode", "gps_fault", "link_fault"} or k not in wanted
                 else (math.nan if x == "" else float(x))
                 for k, x in zip(header, r, strict=True)
             ])  # fmt: skip
         except ValueError:
             continue
-    return {k: [r[i] for r in kept] for i, k in enumerate(header)}
+    return {k: [r[i] for r in kept] for i, k in enumerate(header) if k in wanted}
 
 
 def test_read_csv_is_line_by_line_parsing_on_any_junk(tmp_path: Path):
@@ -348,6 +350,56 @@ def test_read_csv_is_line_by_line_parsing_on_any_junk(tmp_path: Path):
                 assert np.array_equal(col, np.array(want[k], dtype=float), equal_nan=True)
         rows_seen += len(next(iter(got.values()), []))
     assert rows_seen > 100  # the cases parse rows, not only refusals (136 with this seed)
+
+
+def _same_columns(got: dict, want: dict) -> None:
+    assert list(got) == list(want)
+    for k, col in got.items():
+        assert len(col) == len(want[k])
+        if col.dtype == object:
+            assert list(col) == want[k]
+        else:
+            assert np.array_equal(col, np.array(want[k], dtype=float), equal_nan=True)
+
+
+def test_read_csv_in_one_pass_is_line_by_line_parsing(tmp_path: Path):
+    """A clean file is read by numpy at once: it must give what each line parsed alone gives,
+    for every way a cell can be written (numpy and float must refuse the same numbers), empty
+    cells, both line ends, rows too short or too long, a last row cut, some columns read."""
+    rng = np.random.default_rng(11)
+    cells = ["0", "1.5", "", "nan", "-2e3", "track", "x", " ", "1_0", "+1", "inf", "-Infinity",
+             "0x10", "1e999", " 2 ", "1.", ".5", "1e", "--1", "\t3", "٣", "nan(1)", "1j",
+             "1,5", "7\r8", "", "3", "4.25"]  # fmt: skip
+    p = tmp_path / "t.csv"
+    at_once = 0
+    for _ in range(3000):
+        head = ["t,stage,x,gps_fault", "a,b", "t,x,y,mode", "t"][rng.integers(4)]
+        width = head.count(",") + 1
+        end = ["\n", "\r\n"][rng.integers(2)]
+        rows = []
+        for _ in range(rng.integers(6)):
+            n = width + (0 if rng.random() < 0.9 else rng.choice([-1, 1]))
+            weights = [0.3 if c in ("0", "1.5", "", "3", "4.25", "track") else 0.05 for c in cells]
+            pick = rng.choice(len(cells), size=max(n, 0), p=np.array(weights) / sum(weights))
+            rows.append(",".join(cells[i] for i in pick))
+        text = head + end + "".join(r + end for r in rows)
+        if rows and rng.random() < 0.2:
+            text = text[: -rng.integers(1, 4)]  # a last row cut
+        p.write_text(text, encoding="utf-8", newline="")
+        columns = [None, {"t", "x"}, {"mode", "y"}, {"b"}][rng.integers(4)]
+        _same_columns(read_csv_columns(p, columns=columns), _read_line_by_line(p, columns))
+        at_once += records._columns_at_once(text, records.TEXT_COLUMNS, columns) is not None
+    assert at_once > 300  # the fast path was taken, not only refused (839 with this seed)
+
+
+def test_read_csv_of_some_columns_skips_a_row_only_for_junk_in_them(tmp_path: Path):
+    p = tmp_path / "t.csv"
+    p.write_text("t,x,y,mode\n0.0,1,2,Hold\n0.1,junk,3,Hold\n0.2,4,,Land\n0.3,5,6\n")
+    cols = read_csv_columns(p, columns=("t", "y", "mode"))
+    assert list(cols) == ["t", "y", "mode"]
+    assert cols["t"].tolist() == [0.0, 0.1, 0.2] and list(cols["mode"]) == ["Hold", "Hold", "Land"]
+    assert cols["y"][:2].tolist() == [2.0, 3.0] and math.isnan(cols["y"][2])
+    assert read_csv_columns(p)["t"].tolist() == [0.0, 0.2]  # all read: junk in x skips 0.1
 
 
 def test_read_csv_keeps_a_quoted_comma(tmp_path: Path):
