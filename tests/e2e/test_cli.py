@@ -340,7 +340,7 @@ def test_fly_south_of_the_equator(tmp_path: Path):
     used to pass ``--home -33.86,...`` as two words: 'expected one argument' at connect)."""
     a1, a2 = (-33.86, 151.21), (-33.86015, 151.21)
     proc = run_cli("fly", "--from", f"{a1[0]},{a1[1]}", "--to", f"{a2[0]},{a2[1]}",
-                   "--seed", "2", "--out", "south", "--json",
+                   "--seed", "2", "--out", "south", "--json", "--no-plots",
                    cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
@@ -768,9 +768,11 @@ def _ignore_sigint() -> None:  # what a non-interactive shell does for a backgro
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _start_and_wait_for_track(cwd: Path, run: str, speed: str, ignore_sigint: bool = False):
+def _start_and_wait_for_track(
+    cwd: Path, run: str, speed: str, ignore_sigint: bool = False, *extra: str
+):
     proc = subprocess.Popen([*CLI, "fly", "--from", A1, "--to", A2, "--sim-speed", speed,
-                             "--out", run], cwd=cwd, stdout=subprocess.PIPE,
+                             "--out", run, *extra], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,
                             preexec_fn=_ignore_sigint if ignore_sigint else None)  # fmt: skip
     events = cwd / run / "events.jsonl"
@@ -828,7 +830,11 @@ def test_sigterm_mid_track_makes_safe_and_exits_130(sig: signal.Signals, tmp_pat
     """SIGTERM, and SIGINT to a run started with SIGINT ignored (a background job of a
     non-interactive shell: it used to fly on, deaf to kill -INT)."""
     proc, children = _start_and_wait_for_track(
-        tmp_path, "term", "10", ignore_sigint=sig == signal.SIGINT
+        tmp_path,
+        "term",
+        "10",
+        sig == signal.SIGINT,
+        "--no-plots",  # the plots: test_plots_...
     )
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=30)
