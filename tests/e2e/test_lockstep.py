@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from busy_loops import busy_loops
+from run_once import run_once
 
 from fake_autopilot import simspeed
 from sitl_harness import event_loop
@@ -42,17 +43,29 @@ async def _fly(
     return {"_dir": run_dir, **{name: (run_dir / name).read_bytes() for name in FILES}}
 
 
+def _flown_once(tmp_path_factory, name: str, pipeline: bool) -> dict:
+    """A flight at full speed shared by this module's tests, flown once per pytest run (also
+    when xdist spreads them over workers: ``run_once``); its files as ``_fly`` returns them."""
+
+    def produce(run_dir: Path) -> str:
+        event_loop.run(_fly(run_dir, simspeed.MAX, pipeline=pipeline))
+        return str(run_dir)
+
+    run_dir = Path(run_once(tmp_path_factory, name, produce))
+    return {"_dir": run_dir, **{f: (run_dir / f).read_bytes() for f in FILES}}
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> dict:
     """The flight at full speed: what every other run must reproduce."""
-    return event_loop.run(_fly(tmp_path_factory.mktemp("ref"), simspeed.MAX))
+    return _flown_once(tmp_path_factory, "lockstep_reference", pipeline=True)
 
 
 @pytest.fixture(scope="module")
 def unpipelined(tmp_path_factory) -> tuple[dict, Path]:
     """The same flight at full speed without the grant ahead, and its run directory."""
-    run_dir = tmp_path_factory.mktemp("unpipelined")
-    return event_loop.run(_fly(run_dir, simspeed.MAX, pipeline=False)), run_dir
+    files = _flown_once(tmp_path_factory, "lockstep_unpipelined", pipeline=False)
+    return files, files["_dir"]
 
 
 def _assert_same(files: dict, reference: dict) -> None:
