@@ -233,7 +233,8 @@ def small_matrix(tmp_path: Path, text: str = SMALL, name: str = "small.toml") ->
 def test_interrupted_soak_resumes_without_redoing_or_losing_runs(tmp_path):
     matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
-    p = _soak(str(matrix), "--out", str(out), "--seed", "5")
+    plain = ("--seed", "5", "--no-plots")  # the plots: test_ci_soak_20_missions_2_workers
+    p = _soak(str(matrix), "--out", str(out), *plain)
     try:
         deadline = time.monotonic() + 120
         while len(_results(out)) < 3:
@@ -257,7 +258,7 @@ def test_interrupted_soak_resumes_without_redoing_or_losing_runs(tmp_path):
     torn = b'{"run_id": "r000007", "status": "pa'
     with open(out / "results.jsonl", "ab") as f:
         f.write(torn)
-    p2 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume")
+    p2 = _soak(str(matrix), "--out", str(out), *plain, "--resume")
     stdout, stderr = p2.communicate(timeout=300)
     assert p2.returncode in (0, 1), stderr[-2000:]
     assert "skipped 1 unreadable line(s)" in stderr
@@ -268,8 +269,11 @@ def test_interrupted_soak_resumes_without_redoing_or_losing_runs(tmp_path):
     assert sorted(ids) == [f"r{k:06d}" for k in range(8)], ids  # each run exactly once
     assert [r["run_id"] for r in res[: len(done)]] == [r["run_id"] for r in done]
     assert "Soak small:" in stdout and "8 runs" in stdout
+    # --no-plots: the report without its pictures, every link of report.html still resolving.
+    assert (out / "report.md").is_file() and not (out / "plots").exists()
+    check_html(out / "report.html")
     # Resuming again has nothing left to fly: it only reports.
-    p3 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume")
+    p3 = _soak(str(matrix), "--out", str(out), *plain, "--resume")
     p3.communicate(timeout=60)
     assert p3.returncode in (0, 1) and len(_results(out)) == 8
     # A resume with another seed (another soak) is refused.
@@ -292,7 +296,7 @@ def test_sigkilled_soak_leaves_nothing_flying_and_resumes_each_run_once(tmp_path
     orphan re-parented to init keeps flying), and --resume flies every run id exactly once."""
     matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
-    p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--quiet")
+    p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--quiet", "--no-plots")
     try:
         _wait_for(lambda: len(_results(out)) >= 2, "2 results", p)
         # Just after a result: a worker has started its next mission, which has seconds to go.
@@ -314,7 +318,7 @@ def test_sigkilled_soak_leaves_nothing_flying_and_resumes_each_run_once(tmp_path
     left = [(pid, cmd) for pid, cmd in flying.items() if _alive(pid)]
     assert left == [], "workers or fake autopilots left flying"
     assert _processes_mentioning(str(out)) == []
-    p2 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume", "--quiet")
+    p2 = _soak(str(matrix), "--out", str(out), "--seed", "5", "--resume", "--quiet", "--no-plots")
     _, stderr = p2.communicate(timeout=300)
     assert p2.returncode in (0, 1), stderr[-2000:]
     ids = [r["run_id"] for r in _results(out)]

@@ -94,7 +94,7 @@ def test_a_worker_killed_mid_mission_has_it_flown_again_and_recorded_once(tmp_pa
     address, workers = cluster
     matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
-    p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--scheduler", address)
+    p = _soak(str(matrix), "--out", str(out), "--seed", "5", "--scheduler", address, "--no-plots")
     try:
         _wait_for(lambda: len(_results(out)) >= 1, "a first result", p, timeout=180)
         _wait_for(lambda: all(len(_flying(w)) >= 2 for w in workers), "both flying", p)
@@ -181,7 +181,8 @@ def test_a_client_killed_mid_campaign_resumes_to_the_same_campaign(tmp_path, sha
     address, _ = shared_cluster
     matrix = small_matrix(tmp_path)
     out = tmp_path / "out"
-    args = (str(matrix), "--out", str(out), "--seed", "5", "--scheduler", address, "--quiet")
+    args = (str(matrix), "--out", str(out), "--seed", "5", "--scheduler", address, "--quiet",
+            "--no-plots")  # fmt: skip
     p = _soak(*args)
     try:
         _wait_for(lambda: len(_results(out)) >= 2, "2 results", p, timeout=180)

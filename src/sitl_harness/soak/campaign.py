@@ -69,6 +69,7 @@ class SoakOptions:
     keep_passing: str = "none"  # a passing run's files: "none", "worker" or "client"
     work: Path | None = None  # where runs are flown (default OUT/work)
     scheduler: str | None = None  # a Dask scheduler (tcp://HOST:PORT): fly the runs there
+    plots: bool = True  # the campaign's PNG plots and those of each failure kept (--no-plots)
 
 
 class SoakRunner:
@@ -386,12 +387,13 @@ class SoakRunner:
         rep = build_report(self.out, self.m, self.o.seed, base, end)
         text = render_report(rep, "markdown")
         (self.out / "report.md").write_text(text)
-        try:
-            write_plots(rep, self.out / "plots")
-        except Exception as e:  # the report stands without its pictures
-            print(f"{PROG}: warning: plots not written: {e}", file=sys.stderr)
-        for warning in plot_kept_runs(rep, self.out):
-            print(f"{PROG}: warning: {warning}", file=sys.stderr)
+        if self.o.plots:
+            try:
+                write_plots(rep, self.out / "plots")
+            except Exception as e:  # the report stands without its pictures
+                print(f"{PROG}: warning: plots not written: {e}", file=sys.stderr)
+            for warning in plot_kept_runs(rep, self.out):
+                print(f"{PROG}: warning: {warning}", file=sys.stderr)
         try:
             write_html(rep, self.out)
         except OSError as e:

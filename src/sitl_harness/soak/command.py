@@ -114,6 +114,12 @@ def add_soak_parser(subparsers: Any) -> argparse.ArgumentParser:
         ", else here, W worker threads); start its workers with --nthreads 1",
     )
     p.add_argument("--quiet", action="store_true", help="no progress, no report on stdout")
+    p.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="skip the PNG plots (of the campaign, and of each failure kept): report.md, "
+        "report.html and results.jsonl only",
+    )
     p.set_defaults(func=_cli_func)
     return p
 
@@ -174,6 +180,7 @@ def _run(args: argparse.Namespace) -> int:
         keep_passing=args.keep_passing,
         quiet=args.quiet,
         fmt=args.format,
+        plots=not args.no_plots,
     )
     return SoakRunner(opts).run()
 
