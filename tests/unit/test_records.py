@@ -328,6 +328,16 @@ def _read_line_by_line(path: Path, columns: set[str] | None = None) -> dict[str,
     return {k: [r[i] for r in kept] for i, k in enumerate(header) if k in wanted}
 
 
+def _same_columns(got: dict, want: dict) -> None:
+    assert list(got) == list(want)
+    for k, col in got.items():
+        assert len(col) == len(want[k])
+        if col.dtype == object:
+            assert list(col) == want[k]
+        else:
+            assert np.array_equal(col, np.array(want[k], dtype=float), equal_nan=True)
+
+
 def test_read_csv_is_line_by_line_parsing_on_any_junk(tmp_path: Path):
     """One reader over the whole file (fast) must give what parsing each line alone gives:
     quotes that run into the next line, stray carriage returns, empty cells, junk."""
@@ -340,26 +350,10 @@ def test_read_csv_is_line_by_line_parsing_on_any_junk(tmp_path: Path):
         head = ["t,stage,x,gps_fault\n", "a,b\n", "t,x,y,mode\n", ""][rng.integers(4)]
         body = "".join(pieces[i] for i in rng.integers(len(pieces), size=rng.integers(60)))
         p.write_text(head + body, encoding="utf-8")
-        got, want = read_csv_columns(p), _read_line_by_line(p)
-        assert list(got) == list(want)
-        for k, col in got.items():
-            assert len(col) == len(want[k])
-            if col.dtype == object:
-                assert list(col) == want[k]
-            else:
-                assert np.array_equal(col, np.array(want[k], dtype=float), equal_nan=True)
+        got = read_csv_columns(p)
+        _same_columns(got, _read_line_by_line(p))
         rows_seen += len(next(iter(got.values()), []))
     assert rows_seen > 100  # the cases parse rows, not only refusals (136 with this seed)
-
-
-def _same_columns(got: dict, want: dict) -> None:
-    assert list(got) == list(want)
-    for k, col in got.items():
-        assert len(col) == len(want[k])
-        if col.dtype == object:
-            assert list(col) == want[k]
-        else:
-            assert np.array_equal(col, np.array(want[k], dtype=float), equal_nan=True)
 
 
 def test_read_csv_in_one_pass_is_line_by_line_parsing(tmp_path: Path):
