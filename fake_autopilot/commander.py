@@ -238,7 +238,8 @@ class Commander:
 
     def offboard_fresh(self) -> bool:
         return (
-            self.offboard is not None and self.t - self.offboard.t <= self.params["COM_OF_LOSS_T"]
+            self.offboard is not None
+            and self.t - self.offboard.t <= self.params.values["COM_OF_LOSS_T"]
         )
 
     def prearm_failure(self) -> str | None:
@@ -420,7 +421,7 @@ class Commander:
         return min(v, self.params["MPC_XY_VEL_MAX"])
 
     def _setpoint(self, dt: float) -> Command:
-        p, est, c = self.params, self.sim.est, self.carrot
+        p, est, c = self.params.values, self.sim.est, self.carrot  # a dict: read each step
         yaw = self.target_yaw if finite(self.target_yaw) else self.sim.yaw_est
         up, dn = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
         if self.blind or (self.mode == ALTCTL):
@@ -543,7 +544,7 @@ class Commander:
         else:
             self.landed_state = TAKING_OFF if self.mode == TAKEOFF else ON_GROUND
         # Auto-disarm after landing, or armed on the ground without taking off.
-        p = self.params
+        p = self.params.values
         if not self.in_air and self._ground_since is not None and p["COM_DISARM_LAND"] >= 0:
             if t - self._ground_since > 0.5 + p["COM_DISARM_LAND"]:
                 self.disarm(True, "auto disarm after landing")
@@ -562,7 +563,7 @@ class Commander:
             self._pos_lost = self._descend_only = self.failsafe = False
             self._pos_invalid_since = None
             return
-        p, t = self.params, self.t
+        p, t = self.params.values, self.t
         # Offboard setpoint loss.
         if self.mode == OFFBOARD and not self.offboard_fresh():
             act = int(p["COM_OBL_RC_ACT"])

@@ -114,7 +114,7 @@ class Geofence:
         None too before home is set."""
         if c.home_ned is None:
             return None
-        p = c.params
+        p = c.params.values
         hn, he, hd = c.home_ned
         max_hor, max_ver = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
         if max_hor > 0 and math.hypot(n - hn, e - he) > max_hor:
@@ -129,7 +129,7 @@ class Geofence:
         return None
 
     def active(self, c: Commander) -> bool:
-        p = c.params
+        p = c.params.values
         return bool(self.areas) or p["GF_MAX_HOR_DIST"] > 0 or p["GF_MAX_VER_DIST"] > 0
 
     def allows(self, c: Commander, n: float, e: float, d: float) -> bool:

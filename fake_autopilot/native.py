@@ -28,7 +28,7 @@ from pathlib import Path
 COMPILED = (
     "state", "vehicle", "rotation", "geodesy", "noise", "dynamics", "mixer", "control", "estimator",
     "sensors", "imu", "battery", "wind", "simulation", "navigator", "commander",
-    "lockstep", "frames", "floats", "telemetry", "autopilot",
+    "lockstep", "frames", "floats", "telemetry", "autopilot", "clock",
 )  # fmt: skip
 """Modules of one step (``autopilot.step``), compiled together: calls between them are C calls."""
 
