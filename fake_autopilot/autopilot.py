@@ -36,7 +36,7 @@ from .links import GcsLink
 from .lockstep import LOCKSTEP_IDLE_WALL_S, Lockstep, is_control, is_grant, is_tick_period, marker
 from .lockstep import tick as lockstep_tick
 from .mavlink import mav
-from .mission_transfer import MissionTransfer
+from .mission_transfer import MissionTransfer, State
 from .params import INT32, ParamError, ParamTable
 from .sensors import GpsFault, GpsFaultKind, TimelineEntry, parse_timeline
 from .simulation import Simulation, quat_to_euler
@@ -85,6 +85,7 @@ needs quoting: one format instead of 33 (``_write_truth``)."""
 assert _TRUTH_ROW.count("%") == len(TRUTH_COLUMNS)
 _TRUTH_TEXT = tuple(TRUTH_COLUMNS.index(k) for k in ("mode", "gps_fault", "link_fault"))
 _NEEDS_QUOTES = frozenset(',"\r\n')
+_TRANSFER_IDLE = State.IDLE  # a global: an enum member read off its class is a lookup
 
 
 _EKF_SEVERITY = {"lost": cmdr.WARNING, "invalid": cmdr.CRITICAL, "reset": cmdr.WARNING}
@@ -279,8 +280,9 @@ class FakeAutopilot:
         next_tick = ls.next_tick_ms(round(sim.t * 1000.0))
         while sim.t + 1e-9 < target:
             self.step(flush=False)
-            for m in link.release_due(sim.t):  # messages a link latency held back
-                self.handle(m)
+            if link.held:  # messages a link latency held back
+                for m in link.release_due(sim.t):
+                    self.handle(m)
             t_ms = round(sim.t * 1000.0)
             if t_ms >= next_tick:
                 next_tick = ls.next_tick_ms(t_ms)
@@ -549,7 +551,8 @@ class FakeAutopilot:
     def _mission_messages(self, t: float) -> None:
         """The mission protocol's timers and progress at sim ``t``, and what they send."""
         c, missions = self.commander, self.missions
-        missions.tick(t)
+        if missions.state is not _TRANSFER_IDLE:  # its timers run only in a transfer
+            missions.tick(t)
         if c.navigator.announced:
             c.navigator.tick(t, c.mission_state())
         if missions.out:  # answers and re-requests: to the link of the transfer

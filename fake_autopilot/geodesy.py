@@ -21,6 +21,8 @@ from math import atan2, hypot
 A = 6378137.0  # WGS84 semi-major axis, m
 F = 1.0 / 298.257223563
 E2 = F * (2.0 - F)
+RAD_TO_DEG = 180.0 / math.pi
+"""What ``math.degrees`` multiplies by (CPython's ``radToDeg``): the same double, bit for bit."""
 
 
 def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
@@ -47,7 +49,7 @@ def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]
         lat = atan2(z + E2 * n * s, p)
     s, c = math.sin(lat), math.cos(lat)
     h = p * c + z * s - A * math.sqrt(1.0 - E2 * s * s)
-    return math.degrees(lat), math.degrees(lon), h
+    return lat * RAD_TO_DEG, lon * RAD_TO_DEG, h  # math.degrees, without its boxed call
 
 
 @dataclass(frozen=True)

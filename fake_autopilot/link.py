@@ -230,6 +230,9 @@ class MavlinkLink:
         self.sock.setblocking(False)
         self._delayed_out: list[tuple[float, int, bytes]] = []
         self._delayed_in: list[tuple[float, int, Any]] = []  # parsed messages
+        self.held = 0
+        """Messages and frames a link latency holds back (``release_due`` has work only then:
+        the step loop asks it only when there is)."""
         self._backlog: deque[Any] = deque()  # parsed, beyond MAX_MESSAGES of a receive()
         self._behind_grant: list[Any] = []  # parsed after a grant in the same datagram
         self._peer_heard_wall = -float("inf")
@@ -276,6 +279,7 @@ class MavlinkLink:
             if delay > 0:
                 self._seq += 1
                 heapq.heappush(self._delayed_out, (t_sim + delay, self._seq, frame))
+                self.held += 1
                 return
         self._sendto(frame)
 
@@ -376,6 +380,7 @@ class MavlinkLink:
             if delay > 0:
                 self._seq += 1
                 heapq.heappush(self._delayed_in, (t_sim + delay, self._seq, msg))
+                self.held += 1
                 return
         out.append(self._delivered(msg, t_sim))
 
@@ -385,8 +390,10 @@ class MavlinkLink:
         out = []
         while self._delayed_in and self._delayed_in[0][0] <= t_sim:
             out.append(self._delivered(heapq.heappop(self._delayed_in)[2], t_sim))
+            self.held -= 1
         while self._delayed_out and self._delayed_out[0][0] <= t_sim:
             self._sendto(heapq.heappop(self._delayed_out)[2])
+            self.held -= 1
         return out
 
     def _accepts(self, addr: Any) -> bool:
