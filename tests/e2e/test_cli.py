@@ -35,7 +35,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geographiclib.geodesic import Geodesic
-from matplotlib.image import imread
 from pymavlink import mavutil
 from run_once import run_once  # tests/e2e
 
@@ -249,6 +248,8 @@ def test_table_columns_rows_and_values(flown):
 
 
 def test_plots_are_real_images(flown):
+    from matplotlib.image import imread  # here, not at collection: ~0.3 s in every worker
+
     _, run, _ = flown
     for name in ("track.png", "cross_track.png", "attitude.png"):
         path = run / name
@@ -820,6 +821,8 @@ def test_sigkill_mid_track_leaves_a_readable_tlog_and_table(tmp_path: Path):
     header, cols, stages = read_table(run / "table.csv")
     assert header == list(TABLE_COLUMNS) and len(cols["t"]) == len(rows)
     assert stages[-1] == "track" and np.isfinite(cols["true_lat"]).all()
+    from matplotlib.image import imread
+
     assert imread(run / "track.png").shape[0] > 100
     rep = run_cli("report", "killed", cwd=tmp_path)
     assert rep.returncode == 0 and "incomplete run (killed mid-flight?)" in rep.stdout

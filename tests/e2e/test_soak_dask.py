@@ -6,6 +6,7 @@ once, with no fake autopilot left behind; bad --scheduler values are one line, e
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
 import os
 import signal
@@ -27,7 +28,8 @@ from test_soak import (  # tests/e2e
 
 from sitl_harness.soak import load_matrix, plan
 
-pytest.importorskip("distributed")
+if importlib.util.find_spec("distributed") is None:  # installed? (importing it is ~0.3 s)
+    pytest.skip("the soak on a Dask cluster needs distributed", allow_module_level=True)
 pytestmark = pytest.mark.sitl
 
 DASK = str(Path(sys.executable).with_name("dask"))
