@@ -3,11 +3,12 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 SPEED ?= max
-# pytest-xdist workers for make test: one more than the cores (JOBS=0 runs the suite in this
+# pytest-xdist workers for make test: two more than the cores (JOBS=0 runs the suite in this
 # process). Lockstep flights stand still while they wait, but the free-running and timeout tests
-# wait on the wall clock; the extra worker fills those waits (2 cores: 244-274 s with 3 workers,
-# 270-328 s with 2, measured alternately on 2026-12-23).
-JOBS ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
+# wait on the wall clock, several at once; the extra workers fill those waits. On 2 cores,
+# measured alternately: 109.5 and 113.0 s of pytest with 4 workers, 116.9 and 124.1 s with 3
+# (2026-12-24; 143-152 s with 3 and 175-181 s with 2 in a slower hour of the host).
+JOBS ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 2 )))
 
 .PHONY: paper test lint bench clean
 

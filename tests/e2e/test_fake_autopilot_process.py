@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import signal
 import socket
 import subprocess
@@ -185,7 +186,7 @@ async def test_a_full_disk_ends_the_logs_not_the_flight():
 
     opts = LaunchOptions(lockstep=True, truth_log="/dev/full", tlog="/dev/full")
     with launch(opts) as ap:
-        d = Drone(lockstep=True)
+        d = Drone(math.inf, lockstep=True)  # as fast as it computes: the disk is the point
         await d.connect(ap.mavsdk_url)
         try:
             await d.wait_until_ready(30.0)
