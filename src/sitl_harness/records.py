@@ -198,29 +198,43 @@ def _columns_line_by_line(
         return {}
     header = parsed[0]
     width = len(header)
-    read = [i for i, k in enumerate(header) if columns is None or k in columns]
-    numeric = [i for i in read if header[i] not in text_columns]
-    textual = [i for i in read if header[i] in text_columns]
+    read, numeric = _read_columns(header, text_columns, columns)
     numbers: list[list[float]] = []
-    texts: list[list[str]] = []
+    rows: list[list[str]] = []
     for r in parsed[1:]:
         if len(r) != width:
             continue
         try:
-            row = list(map(float, [r[i] or "nan" for i in numeric]))  # empty = NaN
+            numbers.append(list(map(float, [r[i] or "nan" for i in numeric])))  # empty = NaN
         except ValueError:  # junk in a number column: the row is skipped
             continue
-        numbers.append(row)
-        texts.append([r[i] for i in textual])
-    by_column = np.array(numbers, dtype=float).reshape(len(numbers), len(numeric)).T.copy()
+        rows.append(r)
+    by_row = np.array(numbers, dtype=float).reshape(len(numbers), len(numeric))
+    return _columns(header, read, numeric, by_row, rows)
+
+
+def _read_columns(
+    header: list[str], text_columns: frozenset[str], columns: Collection[str] | None
+) -> tuple[list[int], list[int]]:
+    """The indices of the columns read (``columns``, or all), and of those holding numbers."""
+    read = [i for i, k in enumerate(header) if columns is None or k in columns]
+    return read, [i for i in read if header[i] not in text_columns]
+
+
+def _columns(
+    header: list[str], read: list[int], numeric: list[int], numbers: np.ndarray, rows: list
+) -> dict[str, np.ndarray]:
+    """Each column read, by name: ``numbers``' column (one per ``numeric`` index, a row per
+    row kept) or the text cells of ``rows`` (the kept rows' cells)."""
+    import numpy as np
+
     number_at = {i: n for n, i in enumerate(numeric)}
-    text_at = {i: n for n, i in enumerate(textual)}
     out: dict[str, np.ndarray] = {}
-    for i in read:
-        if i in text_at:
-            out[header[i]] = np.array([t[text_at[i]] for t in texts], dtype=object)
+    for i in read:  # a repeated name: its last column
+        if i in number_at:
+            out[header[i]] = numbers[:, number_at[i]].copy()
         else:
-            out[header[i]] = by_column[number_at[i]]
+            out[header[i]] = np.array([r[i] for r in rows], dtype=object)
     return out
 
 
@@ -246,9 +260,9 @@ def _columns_at_once(
         return None
     header = lines[0].split(",")
     width = len(header)
-    read = [i for i, k in enumerate(header) if columns is None or k in columns]
-    numeric = [i for i in read if header[i] not in text_columns]
-    if any(header[i] in text_columns for i in read):
+    read, numeric = _read_columns(header, text_columns, columns)
+    cells: list[list[str]] = []  # split only for a text column read
+    if len(numeric) < len(read):
         cells = [line.split(",") for line in lines[1:]]
         if any(len(c) != width for c in cells):
             return None
@@ -267,14 +281,7 @@ def _columns_at_once(
         return None
     if len(numbers) != len(lines) - 1:
         return None
-    number_at = {i: n for n, i in enumerate(numeric)}
-    out: dict[str, np.ndarray] = {}
-    for i in read:
-        if i in number_at:
-            out[header[i]] = numbers[:, number_at[i]].copy()
-        else:
-            out[header[i]] = np.array([c[i] for c in cells], dtype=object)
-    return out
+    return _columns(header, read, numeric, numbers, cells)
 
 
 def _nan_filled(lines: str) -> str:
