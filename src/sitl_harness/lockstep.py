@@ -118,6 +118,12 @@ class _Observer:
         if not self.fut.done():
             self.fut.set_exception(e)
 
+    def run_after(self) -> None:
+        """``after()``, if ``fn`` ran since it last did."""
+        if self.owed and self.after is not None:
+            self.owed = False
+            self.after()
+
 
 class LockstepClock:
     """Sim time granted step by step; ``max_speed`` caps it (``math.inf``: as fast as the two
@@ -242,11 +248,10 @@ class LockstepClock:
     def _after_grant(self) -> None:
         """A grant is out: ``every``'s ``after``, if ``fn`` ran since it last did."""
         ob = self._observer
-        if ob is None or not ob.owed or ob.after is None:
+        if ob is None:
             return
-        ob.owed = False
         try:
-            ob.after()
+            ob.run_after()
         except Exception as e:
             self._observer = None
             ob.fail(e)
@@ -332,10 +337,8 @@ class LockstepClock:
         finally:
             if self._observer is ob:
                 self._observer = None
-            if ob.owed and ob.after is not None:  # what fn took is not left unwritten
-                ob.owed = False
-                with contextlib.suppress(Exception):  # the callers' own errors say what failed
-                    ob.after()
+            with contextlib.suppress(Exception):  # the callers' own errors say what failed
+                ob.run_after()  # what fn took is not left unwritten
 
     async def sleep(self, sim_seconds: float, then: float | None = None) -> None:
         await self.sleep_until(self._t + sim_seconds, then)
