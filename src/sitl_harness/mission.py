@@ -179,9 +179,9 @@ METRIC_COLUMNS = {
 makes a row skipped."""
 
 
-def _metrics(
-    sc: Scenario, data: dict[str, np.ndarray], result: MissionResult, deg: bool
-) -> FlightMetrics | None:
+def _metrics(sc: Scenario, path: Path, result: MissionResult, deg: bool) -> FlightMetrics | None:
+    """The metrics of truth.csv (``deg`` False) or telemetry.csv (True) at ``path``."""
+    data = read_csv_columns(path, columns=METRIC_COLUMNS[deg])
     st = result.stage_times
     if not data or "track" not in st or "t" not in data:
         return None
@@ -230,13 +230,10 @@ def _finish(sc, opts, rec, result, ap, wall_s, request_timeout_s=None) -> Flight
     truth = seen = None
     if rec.dir is not None:
         if rec.truth_path and rec.truth_path.exists():
-            data = read_csv_columns(rec.truth_path, columns=METRIC_COLUMNS[False])
-            truth = _metrics(sc, data, result, deg=False)
+            truth = _metrics(sc, rec.truth_path, result, deg=False)
         tel = rec.dir / "telemetry.csv"
         if tel.exists():
-            seen = _metrics(
-                sc, read_csv_columns(tel, columns=METRIC_COLUMNS[True]), result, deg=True
-            )
+            seen = _metrics(sc, tel, result, deg=True)
     summary = {
         "scenario": sc.name,
         "source": str(sc.source) if sc.source else None,
